@@ -1,0 +1,32 @@
+//! Corral simulation core: scenarios, the heterogeneous arena on rapier2d, rewards,
+//! metrics and batched parallel stepping.
+//!
+//! ```no_run
+//! use corral_sim::{ScenarioConfig, VecArena, VecArenaOptions, RobotKind};
+//! let cfg = ScenarioConfig::from_file("scenarios/paper-sim.toml")?;
+//! let mut envs = VecArena::new(cfg, 64, 7, VecArenaOptions::default())?;
+//! let actions = RobotKind::ALL.map(|k| vec![0.0f32; 64 * envs.config().robots.count(k) * k.act_dim()]);
+//! let out = envs.step(actions.each_ref().map(|a| a.as_slice()))?;
+//! println!("catcher rewards: {:?}", out.kind(RobotKind::Catcher).reward);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+pub mod arena;
+pub mod error;
+pub mod geometry;
+pub mod kind;
+pub mod metrics;
+pub mod output;
+pub mod rewards;
+pub mod rng;
+pub mod scenario;
+pub mod vec_arena;
+
+pub use arena::{Arena, Layout, Robot};
+pub use error::SimError;
+pub use kind::{RobotKind, Team};
+pub use metrics::Metric;
+pub use output::{StepOutput, STATE_DIM, STATE_FIELDS};
+pub use rewards::RewardTerm;
+pub use scenario::{ScenarioConfig, ScenarioError};
+pub use vec_arena::{AutoReset, VecArena, VecArenaOptions};

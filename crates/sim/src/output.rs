@@ -1,0 +1,233 @@
+//! Batched step outputs: per-kind buffers shaped `(envs, robots, …)`, allocated once.
+
+use crate::arena::Arena;
+use crate::kind::{RobotKind, Team};
+use crate::metrics::Metric;
+use crate::rewards::RewardTerm;
+use crate::scenario::ScenarioConfig;
+
+/// Fields of a robot's true state row: `x, y, z` (m), `theta` (rad), `vx, vy, vz` (m/s).
+pub const STATE_FIELDS: [&str; 7] = ["x", "y", "z", "theta", "vx", "vy", "vz"];
+/// Length of a robot's true state row.
+pub const STATE_DIM: usize = STATE_FIELDS.len();
+
+/// Outputs of one robot kind for every env.
+#[derive(Clone, Debug)]
+pub struct KindBuffers {
+    /// The kind.
+    pub kind: RobotKind,
+    /// Robots of the kind per env.
+    pub robots: usize,
+    /// True state, `f32 (envs, robots, STATE_DIM)`.
+    pub state: Vec<f32>,
+    /// Reward this step, `f32 (envs, robots)`.
+    pub reward: Vec<f32>,
+    /// Reward terms this step, `f32 (envs, robots, RewardTerm::COUNT)`.
+    pub reward_terms: Vec<f32>,
+    /// Whether each robot is in play, `bool (envs, robots)`.
+    pub alive: Vec<bool>,
+}
+
+/// Everything one batched step produces.
+#[derive(Clone, Debug)]
+pub struct StepOutput {
+    /// Number of envs.
+    pub envs: usize,
+    /// Per-kind outputs, indexed by `RobotKind as usize`.
+    pub kinds: [KindBuffers; RobotKind::COUNT],
+    /// Group reward per team this step, `f32 (envs, 2)` (catching, runner).
+    pub team_reward: Vec<f32>,
+    /// Episode ended by a terminal event, `bool (envs)`.
+    pub terminated: Vec<bool>,
+    /// Episode cut at `episode.max_steps`, `bool (envs)`.
+    pub truncated: Vec<bool>,
+    /// Steps since the env's reset, `u32 (envs)`.
+    pub episode_step: Vec<u32>,
+    /// The env was reset by this call (reset, or next-step auto-reset), `bool (envs)`.
+    pub reset: Vec<bool>,
+    /// An episode finished in this call and its metrics are in `metrics`, `bool (envs)`.
+    pub episode_done: Vec<bool>,
+    /// Metrics of the episode that finished, `f32 (envs, Metric::COUNT)`; NaN elsewhere.
+    pub metrics: Vec<f32>,
+}
+
+impl StepOutput {
+    /// Buffers for `envs` arenas of `cfg`.
+    pub fn new(cfg: &ScenarioConfig, envs: usize) -> Self {
+        let kinds = RobotKind::ALL.map(|kind| {
+            let n = cfg.robots.count(kind);
+            KindBuffers {
+                kind,
+                robots: n,
+                state: vec![0.0; envs * n * STATE_DIM],
+                reward: vec![0.0; envs * n],
+                reward_terms: vec![0.0; envs * n * RewardTerm::COUNT],
+                alive: vec![false; envs * n],
+            }
+        });
+        Self {
+            envs,
+            kinds,
+            team_reward: vec![0.0; envs * 2],
+            terminated: vec![false; envs],
+            truncated: vec![false; envs],
+            episode_step: vec![0; envs],
+            reset: vec![false; envs],
+            episode_done: vec![false; envs],
+            metrics: vec![f32::NAN; envs * Metric::COUNT],
+        }
+    }
+
+    /// Outputs of one kind.
+    pub fn kind(&self, kind: RobotKind) -> &KindBuffers {
+        &self.kinds[kind as usize]
+    }
+
+    /// Raw views for writing envs in parallel.
+    pub(crate) fn raw(&mut self) -> RawOutput {
+        RawOutput {
+            kinds: self.kinds.each_mut().map(|k| RawKind {
+                state: Raw::new(&mut k.state, k.robots * STATE_DIM),
+                reward: Raw::new(&mut k.reward, k.robots),
+                terms: Raw::new(&mut k.reward_terms, k.robots * RewardTerm::COUNT),
+                alive: Raw::new(&mut k.alive, k.robots),
+            }),
+            team_reward: Raw::new(&mut self.team_reward, 2),
+            terminated: Raw::new(&mut self.terminated, 1),
+            truncated: Raw::new(&mut self.truncated, 1),
+            episode_step: Raw::new(&mut self.episode_step, 1),
+            reset: Raw::new(&mut self.reset, 1),
+            episode_done: Raw::new(&mut self.episode_done, 1),
+            metrics: Raw::new(&mut self.metrics, Metric::COUNT),
+        }
+    }
+}
+
+/// A buffer split into equal per-env rows, shareable across rayon workers.
+pub(crate) struct Raw<T> {
+    ptr: *mut T,
+    row: usize,
+    len: usize,
+}
+
+impl<T> Clone for Raw<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Raw<T> {}
+
+// SAFETY: a `Raw` only hands out disjoint rows (see `Raw::row`), each to one worker.
+unsafe impl<T: Send> Send for Raw<T> {}
+// SAFETY: as above; shared access never aliases a row.
+unsafe impl<T: Send> Sync for Raw<T> {}
+
+impl<T> Raw<T> {
+    fn new(buf: &mut [T], row: usize) -> Self {
+        Self { ptr: buf.as_mut_ptr(), row, len: buf.len() }
+    }
+
+    /// Row `e` of the buffer.
+    ///
+    /// # Safety
+    /// The buffer must outlive `'a`, and no two live borrows may use the same `e`.
+    pub(crate) unsafe fn row<'a>(self, e: usize) -> &'a mut [T] {
+        assert!((e + 1) * self.row <= self.len, "env row out of range");
+        // SAFETY: in bounds (checked above); disjointness is the caller's contract.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(e * self.row), self.row) }
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct RawKind {
+    state: Raw<f32>,
+    reward: Raw<f32>,
+    terms: Raw<f32>,
+    alive: Raw<bool>,
+}
+
+/// Raw per-env views of a [`StepOutput`].
+#[derive(Clone, Copy)]
+pub(crate) struct RawOutput {
+    kinds: [RawKind; RobotKind::COUNT],
+    team_reward: Raw<f32>,
+    terminated: Raw<bool>,
+    truncated: Raw<bool>,
+    episode_step: Raw<u32>,
+    reset: Raw<bool>,
+    episode_done: Raw<bool>,
+    metrics: Raw<f32>,
+}
+
+/// Mutable views of one env's rows.
+pub(crate) struct EnvOutput<'a> {
+    pub(crate) state: [&'a mut [f32]; RobotKind::COUNT],
+    pub(crate) reward: [&'a mut [f32]; RobotKind::COUNT],
+    pub(crate) terms: [&'a mut [f32]; RobotKind::COUNT],
+    pub(crate) alive: [&'a mut [bool]; RobotKind::COUNT],
+    pub(crate) team_reward: &'a mut [f32],
+    pub(crate) terminated: &'a mut bool,
+    pub(crate) truncated: &'a mut bool,
+    pub(crate) episode_step: &'a mut u32,
+    pub(crate) reset: &'a mut bool,
+    pub(crate) episode_done: &'a mut bool,
+    pub(crate) metrics: &'a mut [f32],
+}
+
+impl RawOutput {
+    /// The rows of env `e`.
+    ///
+    /// # Safety
+    /// The [`StepOutput`] must outlive `'a` and not be touched otherwise meanwhile, and no
+    /// two live views may share an `e`.
+    pub(crate) unsafe fn env<'a>(&self, e: usize) -> EnvOutput<'a> {
+        // SAFETY: forwarded contract of `Raw::row`.
+        unsafe {
+            EnvOutput {
+                state: self.kinds.map(|k| k.state.row(e)),
+                reward: self.kinds.map(|k| k.reward.row(e)),
+                terms: self.kinds.map(|k| k.terms.row(e)),
+                alive: self.kinds.map(|k| k.alive.row(e)),
+                team_reward: self.team_reward.row(e),
+                terminated: &mut self.terminated.row(e)[0],
+                truncated: &mut self.truncated.row(e)[0],
+                episode_step: &mut self.episode_step.row(e)[0],
+                reset: &mut self.reset.row(e)[0],
+                episode_done: &mut self.episode_done.row(e)[0],
+                metrics: self.metrics.row(e),
+            }
+        }
+    }
+}
+
+impl EnvOutput<'_> {
+    /// Writes the arena's current state, rewards and flags (`zero_rewards` after a reset).
+    pub(crate) fn write_step(&mut self, arena: &Arena, zero_rewards: bool) {
+        let offsets = arena.offsets();
+        let robots = arena.robots();
+        for kind in RobotKind::ALL {
+            let k = kind as usize;
+            for (i, idx) in (offsets[k]..offsets[k + 1]).enumerate() {
+                let r = &robots[idx];
+                self.state[k][i * STATE_DIM..(i + 1) * STATE_DIM]
+                    .copy_from_slice(&[r.pos[0], r.pos[1], r.z, r.theta, r.vel[0], r.vel[1], r.vel[2]]);
+                self.alive[k][i] = r.alive;
+                let terms = &mut self.terms[k][i * RewardTerm::COUNT..(i + 1) * RewardTerm::COUNT];
+                if zero_rewards {
+                    terms.fill(0.0);
+                    self.reward[k][i] = 0.0;
+                } else {
+                    terms.copy_from_slice(arena.rewards().terms(idx));
+                    self.reward[k][i] = arena.reward(idx);
+                }
+            }
+        }
+        for team in Team::ALL {
+            self.team_reward[team as usize] =
+                if zero_rewards { 0.0 } else { arena.rewards().team(team) };
+        }
+        *self.terminated = !zero_rewards && arena.terminated();
+        *self.truncated = !zero_rewards && arena.truncated();
+        *self.episode_step = arena.step_count();
+    }
+}
