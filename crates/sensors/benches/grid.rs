@@ -17,7 +17,10 @@ struct Lcg(u64);
 
 impl Lcg {
     fn unit(&mut self) -> f32 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (self.0 >> 40) as f32 / (1u64 << 24) as f32
     }
     fn range(&mut self, lo: f32, hi: f32) -> f32 {
@@ -49,15 +52,29 @@ fn world(seed: u64) -> World {
         ([-0.25, h], [0.25, h + 0.5]),
         ([ARENA + 0.25, h], [0.25, h + 0.5]),
     ] {
-        scene.push_static(Shape::Box { center, half_extents, angle: 0.0 }, Category::Wall);
+        scene.push_static(
+            Shape::Box {
+                center,
+                half_extents,
+                angle: 0.0,
+            },
+            Category::Wall,
+        );
     }
     for i in 0..20 {
         let center = [rng.range(3.0, ARENA - 3.0), rng.range(3.0, ARENA - 3.0)];
         let size = rng.range(1.0, 4.0);
         let shape = if i % 2 == 0 {
-            Shape::Box { center, half_extents: [0.5 * size, 0.5 * rng.range(1.0, 4.0)], angle: rng.range(0.0, 3.2) }
+            Shape::Box {
+                center,
+                half_extents: [0.5 * size, 0.5 * rng.range(1.0, 4.0)],
+                angle: rng.range(0.0, 3.2),
+            }
         } else {
-            Shape::Disc { center, radius: 0.5 * size }
+            Shape::Disc {
+                center,
+                radius: 0.5 * size,
+            }
         };
         scene.push_static(shape, Category::StaticObstacle);
     }
@@ -76,11 +93,23 @@ fn world(seed: u64) -> World {
         .into_iter()
         .map(|(category, size)| {
             let (x, y) = (rng.range(2.0, ARENA - 2.0), rng.range(2.0, ARENA - 2.0));
-            let theta = if category == Category::Observer { NORTH_UP } else { rng.range(-3.2, 3.2) };
-            Robot { spec: GridSpec { size, cell: CELL }, category, pose: GridPose::new(x, y, theta) }
+            let theta = if category == Category::Observer {
+                NORTH_UP
+            } else {
+                rng.range(-3.2, 3.2)
+            };
+            Robot {
+                spec: GridSpec { size, cell: CELL },
+                category,
+                pose: GridPose::new(x, y, theta),
+            }
         })
         .collect();
-    let mut world = World { scene, robots, ids: Vec::with_capacity(9) };
+    let mut world = World {
+        scene,
+        robots,
+        ids: Vec::with_capacity(9),
+    };
     push_robots(&mut world);
     world
 }
@@ -91,7 +120,13 @@ fn push_robots(world: &mut World) {
     world.ids.clear();
     for robot in &world.robots {
         let center = [robot.pose.x, robot.pose.y];
-        world.ids.push(world.scene.push_dynamic(Shape::Disc { center, radius: 0.5 }, robot.category));
+        world.ids.push(world.scene.push_dynamic(
+            Shape::Disc {
+                center,
+                radius: 0.5,
+            },
+            robot.category,
+        ));
     }
 }
 
@@ -105,7 +140,8 @@ fn bench_sizes(c: &mut Criterion) {
                 let w = &worlds[k % SCENES];
                 k += 1;
                 let r = &w.robots[robot];
-                w.scene.render(&r.spec, r.pose, Some(w.ids[robot]), black_box(&mut out));
+                w.scene
+                    .render(&r.spec, r.pose, Some(w.ids[robot]), black_box(&mut out));
             })
         });
     }
@@ -113,7 +149,11 @@ fn bench_sizes(c: &mut Criterion) {
 
 fn bench_all_nine(c: &mut Criterion) {
     let mut worlds: Vec<World> = (0..SCENES as u64).map(world).collect();
-    let mut outs: Vec<Vec<u8>> = worlds[0].robots.iter().map(|r| vec![0u8; r.spec.len()]).collect();
+    let mut outs: Vec<Vec<u8>> = worlds[0]
+        .robots
+        .iter()
+        .map(|r| vec![0u8; r.spec.len()])
+        .collect();
     let mut k = 0;
     c.bench_function("all_nine_robots_step", |b| {
         b.iter(|| {
@@ -121,7 +161,8 @@ fn bench_all_nine(c: &mut Criterion) {
             k += 1;
             push_robots(w);
             for ((robot, id), out) in w.robots.iter().zip(&w.ids).zip(outs.iter_mut()) {
-                w.scene.render(&robot.spec, robot.pose, Some(*id), black_box(out));
+                w.scene
+                    .render(&robot.spec, robot.pose, Some(*id), black_box(out));
             }
         })
     });

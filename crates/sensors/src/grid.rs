@@ -35,9 +35,15 @@ impl fmt::Display for GridSpecError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             GridSpecError::BadSize(size) => {
-                write!(f, "grid size must be in 1..={MAX_GRID_SIZE} cells per side, got {size}")
+                write!(
+                    f,
+                    "grid size must be in 1..={MAX_GRID_SIZE} cells per side, got {size}"
+                )
             }
-            GridSpecError::BadCell(cell) => write!(f, "grid cell size must be a finite number of metres > 0, got {cell}"),
+            GridSpecError::BadCell(cell) => write!(
+                f,
+                "grid cell size must be a finite number of metres > 0, got {cell}"
+            ),
         }
     }
 }
@@ -78,7 +84,10 @@ impl GridSpec {
         let forward = (half - row as f32 - 0.5) * self.cell;
         let left = (half - col as f32 - 0.5) * self.cell;
         let (s, c) = pose.theta.sin_cos();
-        [pose.x + c * forward - s * left, pose.y + s * forward + c * left]
+        [
+            pose.x + c * forward - s * left,
+            pose.y + s * forward + c * left,
+        ]
     }
 
     /// The cell `(row, col)` whose square contains the world point `point` (metres) for a sensor
@@ -158,13 +167,34 @@ impl GridFrame {
         }
     }
 
-    /// `true` when a circle at `center` (world m) of `radius` m can reach the window.
-    pub fn may_touch(&self, center: [f32; 2], radius: f32) -> bool {
-        let dx = center[0] - self.origin[0];
-        let dy = center[1] - self.origin[1];
-        let reach = self.reach + radius;
-        // NOTE: written so that NaN distances fail the test (culled).
-        dx * dx + dy * dy <= reach * reach
+    /// `true` when a disc at `c` (world m) of radius `r` m can reach the window's bounding circle.
+    pub fn may_touch_disc(&self, c: [f32; 2], r: f32) -> bool {
+        let d = [c[0] - self.origin[0], c[1] - self.origin[1]];
+        within(d[0] * d[0] + d[1] * d[1], self.reach + r)
+    }
+
+    /// `true` when the rectangle at `c` with unit axis `axis` and half extents `half` (world m)
+    /// can reach the window's bounding circle.
+    pub fn may_touch_rect(&self, c: [f32; 2], axis: [f32; 2], half: [f32; 2]) -> bool {
+        let d = [self.origin[0] - c[0], self.origin[1] - c[1]];
+        let x = ((d[0] * axis[0] + d[1] * axis[1]).abs() - half[0]).max(0.0);
+        let y = ((d[1] * axis[0] - d[0] * axis[1]).abs() - half[1]).max(0.0);
+        within(x * x + y * y, self.reach)
+    }
+
+    /// `true` when the capsule `a`–`b` of radius `r` (world m) can reach the window's bounding
+    /// circle.
+    pub fn may_touch_capsule(&self, a: [f32; 2], b: [f32; 2], r: f32) -> bool {
+        let ab = [b[0] - a[0], b[1] - a[1]];
+        let ao = [self.origin[0] - a[0], self.origin[1] - a[1]];
+        let l2 = ab[0] * ab[0] + ab[1] * ab[1];
+        let t = if l2 > 0.0 {
+            ((ao[0] * ab[0] + ao[1] * ab[1]) / l2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d = [ao[0] - t * ab[0], ao[1] - t * ab[1]];
+        within(d[0] * d[0] + d[1] * d[1], self.reach + r)
     }
 
     /// World point (m) → grid coordinates `[u, v]` (cells).
@@ -173,7 +203,10 @@ impl GridFrame {
         let dy = p[1] - self.origin[1];
         let forward = self.cos * dx + self.sin * dy;
         let left = -self.sin * dx + self.cos * dy;
-        [self.half - left * self.inv_cell, self.half - forward * self.inv_cell]
+        [
+            self.half - left * self.inv_cell,
+            self.half - forward * self.inv_cell,
+        ]
     }
 
     /// World vector (m) → grid-frame vector `[du, dv]` (cells).
@@ -184,24 +217,59 @@ impl GridFrame {
     }
 }
 
+/// `dist2 <= reach²`, false for NaN (so that NaN geometry is culled).
+fn within(dist2: f32, reach: f32) -> bool {
+    dist2 <= reach * reach
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn invalid_specs_are_rejected_with_the_value() {
-        assert_eq!(GridSpec { size: 0, cell: 0.5 }.validate(), Err(GridSpecError::BadSize(0)));
-        assert_eq!(GridSpec { size: 40, cell: 0.0 }.validate(), Err(GridSpecError::BadCell(0.0)));
-        assert!(GridSpec { size: 40, cell: f32::NAN }.validate().is_err());
-        assert!(GridSpec { size: MAX_GRID_SIZE + 1, cell: 1.0 }.validate().is_err());
-        assert_eq!(GridSpec { size: 40, cell: 0.5 }.validate(), Ok(()));
+        assert_eq!(
+            GridSpec { size: 0, cell: 0.5 }.validate(),
+            Err(GridSpecError::BadSize(0))
+        );
+        assert_eq!(
+            GridSpec {
+                size: 40,
+                cell: 0.0
+            }
+            .validate(),
+            Err(GridSpecError::BadCell(0.0))
+        );
+        assert!(GridSpec {
+            size: 40,
+            cell: f32::NAN
+        }
+        .validate()
+        .is_err());
+        assert!(GridSpec {
+            size: MAX_GRID_SIZE + 1,
+            cell: 1.0
+        }
+        .validate()
+        .is_err());
+        assert_eq!(
+            GridSpec {
+                size: 40,
+                cell: 0.5
+            }
+            .validate(),
+            Ok(())
+        );
         let msg = GridSpecError::BadCell(-1.0).to_string();
         assert!(msg.contains("-1"), "{msg}");
     }
 
     #[test]
     fn cell_center_and_cell_at_agree() {
-        let spec = GridSpec { size: 7, cell: 0.25 };
+        let spec = GridSpec {
+            size: 7,
+            cell: 0.25,
+        };
         let pose = GridPose::new(3.0, -2.0, 0.7);
         for row in 0..7 {
             for col in 0..7 {

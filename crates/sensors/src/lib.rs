@@ -23,16 +23,19 @@
 //!
 //! # Touch rule (tangency)
 //!
-//! A shape touches a cell when the closed shape intersects the closed cell square *inset by*
-//! [`TOUCH_EPSILON`] cell widths on every side, i.e. the square
-//! `[col + ε, col + 1 − ε] × [row + ε, row + 1 − ε]` in cell units, with ε = 10⁻³ (0.5 mm for
-//! 0.5 m cells). Consequences:
+//! A shape touches cell `(row, col)` when the closed shape intersects the closed cell square
+//! *inset by* [`TOUCH_EPSILON`] cell widths on every side, i.e., in cell units, the square
+//! `[col + ε, col + 1 − ε] × [row + ε, row + 1 − ε]` with ε = 10⁻³ (0.5 mm for 0.5 m cells).
+//! Equivalently: the shape must contain a point of the cell that is at least ε·cell metres away
+//! from each of the cell's four edge lines. Consequences:
 //!
-//! - a shape that only meets a cell's boundary (exact tangency, or a box edge lying on a cell
-//!   edge) does not set that cell's bit, nor does one that reaches less than ε into it;
-//! - a shape that reaches more than ε into a cell always sets its bit (the test is exact, not
-//!   sampled: discs by distance, boxes by their exact slice of each row, capsules as a box plus
-//!   two end discs);
+//! - exact tangency never sets a bit: a disc touching a cell edge from outside, or a box whose
+//!   edge lies on a cell edge, leaves that neighbouring cell clear, and so does any shape that
+//!   reaches less than ε into the cell;
+//! - a shape that reaches further than ε into a cell across one edge, away from the cell's
+//!   corners, sets it; at a corner it must reach ε past both edges;
+//! - the test is exact, not sampled: a disc is tested by distance, a box by its exact slice of
+//!   each row, a capsule as a box plus its two end discs;
 //! - zero-size shapes (a point, a zero-width segment) still mark the cells they lie in.
 //!
 //! # Item ids

@@ -48,7 +48,10 @@ impl Scene {
 
     /// Empty scene with room for `statics` static and `dynamics` dynamic items.
     pub fn with_capacity(statics: usize, dynamics: usize) -> Self {
-        Scene { statics: Vec::with_capacity(statics), dynamics: Vec::with_capacity(dynamics) }
+        Scene {
+            statics: Vec::with_capacity(statics),
+            dynamics: Vec::with_capacity(dynamics),
+        }
     }
 
     /// Removes every static item (keeps capacity); their ids become free for reuse.
@@ -163,7 +166,10 @@ mod tests {
     #[test]
     fn static_and_dynamic_ids_are_distinct() {
         let mut scene = Scene::new();
-        let disc = Shape::Disc { center: [0.0, 0.0], radius: 1.0 };
+        let disc = Shape::Disc {
+            center: [0.0, 0.0],
+            radius: 1.0,
+        };
         let s0 = scene.push_static(disc, Category::Wall);
         let d0 = scene.push_dynamic(disc, Category::Runner);
         let s1 = scene.push_static(disc, Category::Wall);
@@ -173,18 +179,27 @@ mod tests {
         assert_ne!(s0, d0);
         assert!(d0.is_dynamic() && !s0.is_dynamic());
         assert_eq!(d0.index(), 0);
-        assert_eq!((scene.len(), scene.static_len(), scene.dynamic_len()), (3, 2, 1));
+        assert_eq!(
+            (scene.len(), scene.static_len(), scene.dynamic_len()),
+            (3, 2, 1)
+        );
     }
 
     #[test]
     fn clearing_keeps_the_other_list_and_reuses_ids() {
         let mut scene = Scene::with_capacity(4, 4);
-        let disc = Shape::Disc { center: [0.0, 0.0], radius: 1.0 };
+        let disc = Shape::Disc {
+            center: [0.0, 0.0],
+            radius: 1.0,
+        };
         scene.push_static(disc, Category::Wall);
         scene.push_dynamic(disc, Category::Runner);
         scene.clear_dynamic();
         assert_eq!(scene.len(), 1);
-        assert_eq!(scene.push_dynamic(disc, Category::Runner), ItemId(ItemId::DYNAMIC_FLAG));
+        assert_eq!(
+            scene.push_dynamic(disc, Category::Runner),
+            ItemId(ItemId::DYNAMIC_FLAG)
+        );
         scene.clear_static();
         scene.clear_dynamic();
         assert!(scene.is_empty());
@@ -195,7 +210,12 @@ mod tests {
     fn wrong_buffer_size_panics_with_sizes() {
         let scene = Scene::new();
         let mut out = [0u8; 10];
-        scene.render(&GridSpec { size: 4, cell: 1.0 }, GridPose::new(0.0, 0.0, 0.0), None, &mut out);
+        scene.render(
+            &GridSpec { size: 4, cell: 1.0 },
+            GridPose::new(0.0, 0.0, 0.0),
+            None,
+            &mut out,
+        );
     }
 
     #[test]
@@ -203,6 +223,14 @@ mod tests {
     fn invalid_spec_panics_with_reason() {
         let scene = Scene::new();
         let mut out = [0u8; 16];
-        scene.render(&GridSpec { size: 4, cell: -1.0 }, GridPose::new(0.0, 0.0, 0.0), None, &mut out);
+        scene.render(
+            &GridSpec {
+                size: 4,
+                cell: -1.0,
+            },
+            GridPose::new(0.0, 0.0, 0.0),
+            None,
+            &mut out,
+        );
     }
 }

@@ -24,18 +24,28 @@ fn render(scene: &Scene, spec: GridSpec, pose: GridPose, skip: Option<ItemId>) -
 }
 
 fn show(grid: &[u8], n: usize) -> String {
-    grid.chunks(n).map(|row| row.iter().map(|b| format!("{b:02x} ")).collect::<String>() + "\n").collect()
+    grid.chunks(n)
+        .map(|row| row.iter().map(|b| format!("{b:02x} ")).collect::<String>() + "\n")
+        .collect()
 }
 
 fn assert_grid(actual: &[u8], expected: &[u8], n: usize) {
     assert_eq!(actual.len(), n * n);
-    assert!(actual == expected, "grid mismatch\nexpected:\n{}actual:\n{}", show(expected, n), show(actual, n));
+    assert!(
+        actual == expected,
+        "grid mismatch\nexpected:\n{}actual:\n{}",
+        show(expected, n),
+        show(actual, n)
+    );
 }
 
 /// World point at `forward`, `left` metres in the frame of a sensor at `pose`.
 fn robot_to_world(pose: GridPose, forward: f32, left: f32) -> [f32; 2] {
     let (s, c) = pose.theta.sin_cos();
-    [pose.x + c * forward - s * left, pose.y + s * forward + c * left]
+    [
+        pose.x + c * forward - s * left,
+        pose.y + s * forward + c * left,
+    ]
 }
 
 fn disc(center: [f32; 2], radius: f32) -> Shape {
@@ -43,7 +53,11 @@ fn disc(center: [f32; 2], radius: f32) -> Shape {
 }
 
 fn rect(center: [f32; 2], half_extents: [f32; 2], angle: f32) -> Shape {
-    Shape::Box { center, half_extents, angle }
+    Shape::Box {
+        center,
+        half_extents,
+        angle,
+    }
 }
 
 /// The grid turned 90° clockwise: `out[col][n - 1 - row] = grid[row][col]`.
@@ -130,7 +144,10 @@ fn rotated_heading_moves_shapes_with_the_robot() {
     // Runner 1.5 m ahead, 0.5 m to the right -> cell (1, 3).
     scene.push_dynamic(disc(robot_to_world(pose, 1.5, -0.5), 0.3), Category::Runner);
     // Box aligned with the heading, 1.5 m behind and 1.5 m to the left -> cell (4, 1).
-    scene.push_static(rect(robot_to_world(pose, -1.5, 1.5), [0.3, 0.3], pose.theta), Category::StaticObstacle);
+    scene.push_static(
+        rect(robot_to_world(pose, -1.5, 1.5), [0.3, 0.3], pose.theta),
+        Category::StaticObstacle,
+    );
     #[rustfmt::skip]
     let expected = [
         O, O, O, O, O, O,
@@ -150,7 +167,10 @@ fn heading_rotates_world_box_into_diamond() {
     // not its diagonal neighbours.
     let pose = GridPose::new(-3.0, 4.0, 45f32.to_radians());
     let mut scene = Scene::new();
-    scene.push_static(rect(robot_to_world(pose, 1.5, 1.5), [0.5, 0.5], 0.0), Category::StaticObstacle);
+    scene.push_static(
+        rect(robot_to_world(pose, 1.5, 1.5), [0.5, 0.5], 0.0),
+        Category::StaticObstacle,
+    );
     #[rustfmt::skip]
     let expected = [
         O, S, O, O, O, O,
@@ -167,7 +187,10 @@ fn heading_rotates_world_box_into_diamond() {
 fn ninety_degree_turn_rotates_grid() {
     let mut scene = Scene::new();
     scene.push_dynamic(disc([1.5, 0.5], 0.3), Category::Runner);
-    scene.push_static(rect([-1.5, -2.0], [0.3, 0.4], 0.0), Category::StaticObstacle);
+    scene.push_static(
+        rect([-1.5, -2.0], [0.3, 0.4], 0.0),
+        Category::StaticObstacle,
+    );
     #[rustfmt::skip]
     let facing_east = [
         O, O, O, O, O, O,
@@ -196,15 +219,29 @@ fn ninety_degree_turn_rotates_grid() {
     // The same holds at any heading and position, for every shape kind.
     let mut scene = Scene::new();
     scene.push_static(rect([3.3, 1.1], [2.0, 0.6], 0.4), Category::Wall);
-    scene.push_static(Shape::Segment { a: [-1.0, 5.0], b: [2.0, 3.1], half_width: 0.2 }, Category::StaticObstacle);
+    scene.push_static(
+        Shape::Segment {
+            a: [-1.0, 5.0],
+            b: [2.0, 3.1],
+            half_width: 0.2,
+        },
+        Category::StaticObstacle,
+    );
     scene.push_dynamic(disc([0.4, -1.7], 0.7), Category::Catcher);
     let spec = GridSpec { size: 8, cell: 0.9 };
     for k in 0..12 {
         let pose = GridPose::new(0.7, 1.3, 0.37 * k as f32);
-        let turned = GridPose { theta: pose.theta + std::f32::consts::FRAC_PI_2, ..pose };
+        let turned = GridPose {
+            theta: pose.theta + std::f32::consts::FRAC_PI_2,
+            ..pose
+        };
         let before = render(&scene, spec, pose, None);
         assert!(before.iter().any(|&b| b != 0));
-        assert_grid(&render(&scene, spec, turned, None), &rotate_cw(&before, 8), 8);
+        assert_grid(
+            &render(&scene, spec, turned, None),
+            &rotate_cw(&before, 8),
+            8,
+        );
     }
 }
 
@@ -233,9 +270,12 @@ fn shapes_just_outside_window_draw_nothing() {
     scene.push_dynamic(disc([3.6, 0.0], 0.5), Category::Runner); // ahead, 0.1 m short of the edge
     scene.push_static(rect([0.0, 3.3], [1.0, 0.2], 0.0), Category::Wall); // left, 0.1 m short
     scene.push_static(rect([-3.05, -1.0], [0.04, 5.0], 0.0), Category::Wall); // behind
-    // Near the front-left corner: inside the bounding box of the corner cell, 0.024 m away from it.
+                                                                              // Near the front-left corner: inside the bounding box of the corner cell, 0.024 m away from it.
     scene.push_dynamic(disc([3.3, 3.3], 0.4), Category::Catcher);
-    scene.push_static(rect([1000.0, 0.0], [1.0, 1.0], 0.0), Category::StaticObstacle); // far away
+    scene.push_static(
+        rect([1000.0, 0.0], [1.0, 1.0], 0.0),
+        Category::StaticObstacle,
+    ); // far away
     assert_grid(&render(&scene, SIX, ORIGIN, None), &[O; 36], 6);
 }
 
@@ -247,7 +287,14 @@ fn shapes_partly_inside_set_only_inside_cells() {
     // Crosses the front edge: forward [2.7, 4.3] -> row 0, left [0.2, 0.8] -> col 2.
     scene.push_static(rect([3.5, 0.5], [0.8, 0.3], 0.0), Category::Wall);
     // Runs far past the back-left corner along the diagonal.
-    scene.push_dynamic(Shape::Segment { a: [-1.5, 1.5], b: [-40.0, 40.0], half_width: 0.1 }, Category::MovingObstacle);
+    scene.push_dynamic(
+        Shape::Segment {
+            a: [-1.5, 1.5],
+            b: [-40.0, 40.0],
+            half_width: 0.1,
+        },
+        Category::MovingObstacle,
+    );
     #[rustfmt::skip]
     let expected = [
         O, O, W, O, O, O,
@@ -264,7 +311,14 @@ fn shapes_partly_inside_set_only_inside_cells() {
 fn segment_marks_cells_along_its_path() {
     // Centre line left = 1.2 - 0.24 forward, from forward -2.5 to 2.5, half width 0.1.
     let mut scene = Scene::new();
-    scene.push_static(Shape::Segment { a: [-2.5, 1.8], b: [2.5, 0.6], half_width: 0.1 }, Category::Wall);
+    scene.push_static(
+        Shape::Segment {
+            a: [-2.5, 1.8],
+            b: [2.5, 0.6],
+            half_width: 0.1,
+        },
+        Category::Wall,
+    );
     #[rustfmt::skip]
     let expected = [
         O, O, W, O, O, O,
@@ -343,14 +397,20 @@ fn tangency_does_not_touch_but_overlap_beyond_epsilon_does() {
     // Half an epsilon past the edges still does not touch the neighbours.
     let eps = TOUCH_EPSILON * four.cell;
     let mut scene = Scene::new();
-    scene.push_static(rect([1.5, 0.5], [0.5 + 0.5 * eps, 0.5 + 0.5 * eps], 0.0), Category::StaticObstacle);
+    scene.push_static(
+        rect([1.5, 0.5], [0.5 + 0.5 * eps, 0.5 + 0.5 * eps], 0.0),
+        Category::StaticObstacle,
+    );
     assert_grid(&render(&scene, four, ORIGIN, None), &only(0, 1, S), 4);
     // Two epsilons past the front/back edges touches the cell behind; past the side edges, the
     // cells on either side; past all four, also the diagonal neighbours (a 2ε × 2ε corner overlap
     // meets their inset squares).
     let grow = |df: f32, dl: f32| {
         let mut scene = Scene::new();
-        scene.push_static(rect([1.5, 0.5], [0.5 + df, 0.5 + dl], 0.0), Category::StaticObstacle);
+        scene.push_static(
+            rect([1.5, 0.5], [0.5 + df, 0.5 + dl], 0.0),
+            Category::StaticObstacle,
+        );
         render(&scene, four, ORIGIN, None)
     };
     #[rustfmt::skip]
@@ -386,12 +446,20 @@ fn tangency_does_not_touch_but_overlap_beyond_epsilon_does() {
 #[test]
 fn every_category_sets_its_documented_bit() {
     let expected = [O, W, S, M, C, B, K, R];
-    assert_eq!((1..8).map(|i| expected[i]).collect::<Vec<_>>(), Category::ALL.map(|c| 1u8 << c as u8).to_vec());
+    assert_eq!(
+        (1..8).map(|i| expected[i]).collect::<Vec<_>>(),
+        Category::ALL.map(|c| 1u8 << c as u8).to_vec()
+    );
     for category in Category::ALL {
         let mut scene = Scene::new();
         scene.push_dynamic(disc([0.5, 0.5], 0.2), category);
         let grid = render(&scene, SIX, ORIGIN, None);
-        assert_eq!(grid[2 * 6 + 2], 1 << (category as u8), "{}", category.name());
+        assert_eq!(
+            grid[2 * 6 + 2],
+            1 << (category as u8),
+            "{}",
+            category.name()
+        );
         assert_eq!(grid.iter().filter(|&&b| b != 0).count(), 1);
     }
 }
@@ -402,7 +470,11 @@ fn odd_size_centres_robot_in_middle_cell() {
     scene.push_dynamic(disc([0.05, -0.1], 0.2), Category::Catcher);
     let mut expected = [O; 25];
     expected[2 * 5 + 2] = C;
-    assert_grid(&render(&scene, GridSpec { size: 5, cell: 1.0 }, ORIGIN, None), &expected, 5);
+    assert_grid(
+        &render(&scene, GridSpec { size: 5, cell: 1.0 }, ORIGIN, None),
+        &expected,
+        5,
+    );
 }
 
 #[test]
@@ -422,6 +494,13 @@ fn non_finite_input_draws_nothing() {
     let mut scene = Scene::new();
     scene.push_static(rect([0.5, 0.5], [f32::NAN, 1.0], 0.0), Category::Wall);
     scene.push_dynamic(disc([0.5, f32::INFINITY], 1.0), Category::Runner);
-    scene.push_dynamic(Shape::Segment { a: [0.0, 0.0], b: [1.0, 1.0], half_width: -1.0 }, Category::Runner);
+    scene.push_dynamic(
+        Shape::Segment {
+            a: [0.0, 0.0],
+            b: [1.0, 1.0],
+            half_width: -1.0,
+        },
+        Category::Runner,
+    );
     assert_grid(&render(&scene, SIX, ORIGIN, None), &[O; 36], 6);
 }

@@ -161,6 +161,7 @@ impl VecArena {
                 // is not otherwise touched during this parallel section.
                 let mut out = unsafe { raw.env(e) };
                 *out.episode_done = false;
+                out.metrics.fill(f32::NAN);
                 if slot.needs_reset {
                     reset_slot(slot, base, e)?;
                     out.write_step(&slot.arena, true);

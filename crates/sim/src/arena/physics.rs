@@ -42,7 +42,13 @@ impl Physics {
         let a = &cfg.arena;
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::ZERO;
-        world.integration_parameters.dt = a.dt / a.substeps as f32;
+        let h = a.dt / a.substeps as f32;
+        world.integration_parameters.dt = h;
+        // NOTE: speculative contacts must reach as far as two bodies can close in one
+        // sub-step, or a body driven into a wall every step settles inside it.
+        let fastest = robots.iter().map(|r| r.max_speed).fold(0.0f32, f32::max);
+        let closing = 2.0 * fastest.max(self.mover_speed) * h;
+        world.integration_parameters.normalized_prediction_distance = closing + 0.02;
         let (w, h, t) = (a.width, a.height, a.wall_thickness);
         // Walls enclose the interior [0, w] × [0, h], overlapping at the corners.
         for (cx, cy, hx, hy) in [

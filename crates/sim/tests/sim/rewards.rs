@@ -1,0 +1,107 @@
+//! Every reward term on hand-built scenes.
+
+use corral_sim::geometry::Obstacle;
+use corral_sim::RewardTerm::*;
+use corral_sim::RobotKind::*;
+use corral_sim::Team;
+
+use super::*;
+
+fn term(arena: &Arena, kind: RobotKind, i: usize, t: corral_sim::RewardTerm) -> f32 {
+    arena.reward_term(arena.offsets()[kind as usize] + i, t)
+}
+
+#[test]
+fn catch_term_counts_catcher_runner_pairs_and_runners_pay_it() {
+    let cfg = config([2, 0, 0, 2], "[episode]\ncatch_radius = 2.0\n[rewards]\ncatch = 0.5\n");
+    let mut arena = Scene::new()
+        .with(Catcher, at(5.0, 5.0, 0.0))
+        .with(Catcher, at(15.0, 15.0, 0.0))
+        .with(Runner, at(6.5, 5.0, 0.0)) // 1.5 m from catcher 0
+        .with(Runner, at(5.0, 6.8, 0.0)) // 1.8 m from catcher 0
+        .build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    assert_eq!(term(&arena, Catcher, 0, Catch), 1.0, "two runners in range at 0.5 each");
+    assert_eq!(term(&arena, Catcher, 1, Catch), 0.0);
+    assert_eq!(term(&arena, Runner, 0, Evade), -0.5);
+    assert_eq!(term(&arena, Runner, 1, Evade), -0.5);
+    assert_eq!(arena.rewards().catch_pairs(), 2);
+}
+
+#[test]
+fn collision_term_penalises_contacts_with_team_and_obstacles() {
+    let cfg = config([2, 0, 0, 1], "[rewards]\nsafety_distance = 0.1\ncollision = 1.0\n");
+    let mut arena = Scene::new()
+        .with(Catcher, at(5.0, 5.0, 0.0))
+        .with(Catcher, at(6.05, 5.0, 0.0)) // 0.05 m gap: in contact
+        .with(Runner, at(6.05, 6.05, 0.0)) // 0.05 m above catcher 1
+        .obstacle(Obstacle::Disc { center: [5.0, 3.95], radius: 0.5 }) // 0.05 m below catcher 0
+        .build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    assert_eq!(term(&arena, Catcher, 0, Collision), -2.0, "teammate + obstacle");
+    assert_eq!(term(&arena, Catcher, 1, Collision), -1.0, "teammate; runners are not in the catching team's set");
+    assert_eq!(term(&arena, Runner, 0, Collision), -1.0, "runner touched by a catcher");
+}
+
+#[test]
+fn collision_term_counts_walls() {
+    let cfg = config([1, 0, 0, 0], "");
+    let mut arena = Scene::new().with(Catcher, at(0.55, 0.55, 0.0)).build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    assert_eq!(term(&arena, Catcher, 0, Collision), -2.0, "touching the -x and -y walls");
+}
+
+#[test]
+fn no_contact_no_collision_term() {
+    let cfg = config([2, 0, 0, 0], "");
+    let mut arena = Scene::new().with(Catcher, at(5.0, 5.0, 0.0)).with(Catcher, at(6.2, 5.0, 0.0)).build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    assert_eq!(term(&arena, Catcher, 0, Collision), 0.0);
+}
+
+#[test]
+fn observer_distance_term_uses_its_assigned_runner() {
+    let cfg = config([0, 2, 0, 2], "[rewards]\nobserver_distance = 2.0\n");
+    let mut arena = Scene::new()
+        .with(Observer, up(2.0, 2.0, 5.0))
+        .with(Observer, up(18.0, 18.0, 5.0))
+        .with(Runner, at(17.0, 18.0, 0.0)) // nearest to observer 1
+        .with(Runner, at(2.0, 5.0, 0.0)) // nearest to observer 0
+        .build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    // arena size = 20 m; observer 0 is 3 m from runner 1, observer 1 is 1 m from runner 0.
+    assert!((term(&arena, Observer, 0, ObserverDistance) + 2.0 * 3.0 / 20.0).abs() < 1e-5);
+    assert!((term(&arena, Observer, 1, ObserverDistance) + 2.0 * 1.0 / 20.0).abs() < 1e-5);
+    assert_eq!(arena.rewards().observer_target(0).0, 1);
+}
+
+#[test]
+fn comm_terms_sum_distances_and_penalise_robots_out_of_range() {
+    let cfg = config([2, 1, 1, 0], "[comms]\nrange = 5.0\n[rewards]\ncomm_distance = 1.0\ncomm_coverage = 0.1\n");
+    let mut arena = Scene::new()
+        .with(Catcher, at(10.0, 13.0, 0.0)) // 3 m from the comm robot
+        .with(Catcher, at(10.0, 18.0, 0.0)) // 8 m: out of range
+        .with(Observer, up(14.0, 10.0, 5.0)) // 4 m horizontally
+        .with(Communication, at(10.0, 10.0, 0.0))
+        .build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    let want = -(3.0 + 8.0 + 4.0) / 20.0;
+    assert!((term(&arena, Communication, 0, CommDistance) - want).abs() < 1e-5);
+    assert!((term(&arena, Communication, 0, CommCoverage) + 0.1).abs() < 1e-6);
+    assert!(!arena.rewards().all_covered());
+}
+
+#[test]
+fn team_reward_is_the_sum_of_its_robots() {
+    let cfg = config([2, 0, 0, 1], "");
+    let mut arena = Scene::new()
+        .with(Catcher, at(5.0, 5.0, 0.0))
+        .with(Catcher, at(6.05, 5.0, 0.0))
+        .with(Runner, at(5.0, 6.8, 0.0))
+        .build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    let catching: f32 = (0..2).map(|i| arena.reward(i)).sum();
+    assert_eq!(arena.rewards().team(Team::Catching), catching);
+    assert_eq!(arena.rewards().team(Team::Runner), arena.reward(2));
+    assert!(catching != 0.0);
+}

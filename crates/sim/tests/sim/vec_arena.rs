@@ -1,0 +1,183 @@
+//! Batched stepping: determinism across thread counts, resets, auto-reset, bad actions.
+
+use corral_sim::{AutoReset, SimError, StepOutput, VecArena, VecArenaOptions};
+use rand::{RngExt, SeedableRng};
+
+use super::*;
+
+fn scenario(name: &str) -> ScenarioConfig {
+    ScenarioConfig::from_file(format!("{}/../../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"))).expect("loads")
+}
+
+fn random_actions(cfg: &ScenarioConfig, envs: usize, rng: &mut rand_pcg::Pcg64Mcg) -> [Vec<f32>; 4] {
+    RobotKind::ALL.map(|k| (0..envs * cfg.robots.count(k) * k.act_dim()).map(|_| rng.random_range(-1.2..1.2)).collect())
+}
+
+fn step(v: &mut VecArena, a: &[Vec<f32>; 4]) -> Result<StepOutput, SimError> {
+    v.step([&a[0], &a[1], &a[2], &a[3]]).cloned()
+}
+
+/// Every float of a step output as bits, plus the flags.
+fn fingerprint(out: &StepOutput) -> Vec<u32> {
+    let mut bits = Vec::new();
+    for k in &out.kinds {
+        bits.extend(k.state.iter().chain(&k.reward).chain(&k.reward_terms).map(|x| x.to_bits()));
+        bits.extend(k.alive.iter().map(|&a| a as u32));
+    }
+    bits.extend(out.team_reward.iter().chain(&out.metrics).map(|x| x.to_bits()));
+    bits.extend(out.terminated.iter().chain(&out.truncated).chain(&out.episode_done).map(|&b| b as u32));
+    bits.extend(out.episode_step.iter().copied());
+    bits
+}
+
+fn run(name: &str, envs: usize, threads: usize, steps: usize, seed: u64) -> Vec<Vec<u32>> {
+    let mut cfg = scenario(name);
+    cfg.episode.max_steps = 60; // exercise auto-reset inside the run
+    let opts = VecArenaOptions { threads: Some(threads), ..Default::default() };
+    let mut v = VecArena::new(cfg.clone(), envs, seed, opts).expect("builds");
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(seed);
+    let mut prints = vec![fingerprint(v.output())];
+    for _ in 0..steps {
+        let a = random_actions(&cfg, envs, &mut rng);
+        prints.push(fingerprint(&step(&mut v, &a).expect("steps")));
+    }
+    prints
+}
+
+#[test]
+fn same_seed_is_bitwise_identical_across_thread_counts() {
+    for name in ["paper-sim", "smoke-all"] {
+        let one = run(name, 6, 1, 150, 42);
+        let two = run(name, 6, 2, 150, 42);
+        assert_eq!(one.len(), two.len());
+        for (t, (a, b)) in one.iter().zip(&two).enumerate() {
+            assert!(a == b, "{name}: step {t} differs between 1 and 2 threads");
+        }
+    }
+}
+
+#[test]
+fn different_seeds_give_different_episodes() {
+    assert_ne!(run("smoke-all", 2, 1, 5, 1), run("smoke-all", 2, 1, 5, 2));
+}
+
+#[test]
+fn reset_with_seed_replays_a_fresh_vec_arena() {
+    let cfg = scenario("smoke-all");
+    let mut a = VecArena::new(cfg.clone(), 3, 5, VecArenaOptions::default()).expect("builds");
+    let first = fingerprint(a.output());
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+    for _ in 0..10 {
+        step(&mut a, &random_actions(&cfg, 3, &mut rng)).expect("steps");
+    }
+    assert_eq!(fingerprint(a.reset(Some(5), None).expect("reset")), first);
+}
+
+#[test]
+fn partial_reset_only_touches_masked_envs() {
+    let cfg = scenario("smoke-all");
+    let mut v = VecArena::new(cfg.clone(), 3, 5, VecArenaOptions::default()).expect("builds");
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(0);
+    for _ in 0..5 {
+        step(&mut v, &random_actions(&cfg, 3, &mut rng)).expect("steps");
+    }
+    let before = v.output().clone();
+    let out = v.reset(None, Some(&[false, true, false])).expect("reset");
+    assert_eq!(out.reset, vec![false, true, false]);
+    assert_eq!(out.episode_step, vec![5, 0, 5]);
+    let n = cfg.robots.count(RobotKind::Catcher) * corral_sim::STATE_DIM;
+    let c = &out.kinds[0].state;
+    assert_eq!(&c[..n], &before.kinds[0].state[..n], "env 0 untouched");
+    assert_ne!(&c[n..2 * n], &before.kinds[0].state[n..2 * n], "env 1 got a new episode");
+    let e = v.reset(None, Some(&[true])).expect_err("wrong mask length");
+    assert!(matches!(e, SimError::MaskLength { expected: 3, got: 1 }), "{e}");
+}
+
+#[test]
+fn truncation_reports_metrics_then_next_step_auto_resets() {
+    let mut cfg = scenario("smoke-2v1");
+    cfg.episode.max_steps = 5;
+    let mut v = VecArena::new(cfg.clone(), 2, 1, VecArenaOptions::default()).expect("builds");
+    let zeros = RobotKind::ALL.map(|k| vec![0.0f32; 2 * cfg.robots.count(k) * k.act_dim()]);
+    for t in 1..=4 {
+        let out = step(&mut v, &zeros).expect("steps");
+        assert!(!out.truncated[0] && !out.episode_done[0], "step {t}");
+    }
+    let out = step(&mut v, &zeros).expect("steps");
+    assert_eq!(out.truncated, vec![true, true]);
+    assert_eq!(out.terminated, vec![false, false]);
+    assert_eq!(out.episode_done, vec![true, true]);
+    assert_eq!(out.metrics[corral_sim::Metric::EpisodeLength as usize], 5.0);
+    let out = step(&mut v, &zeros).expect("steps");
+    assert_eq!(out.reset, vec![true, true]);
+    assert_eq!(out.episode_step, vec![0, 0]);
+    assert!(!out.truncated[0] && !out.episode_done[0]);
+    assert!(out.metrics.iter().all(|m| m.is_nan()));
+}
+
+#[test]
+fn disabled_auto_reset_keeps_the_finished_env() {
+    let mut cfg = scenario("smoke-2v1");
+    cfg.episode.max_steps = 2;
+    let opts = VecArenaOptions { autoreset: AutoReset::Disabled, ..Default::default() };
+    let mut v = VecArena::new(cfg.clone(), 1, 1, opts).expect("builds");
+    let zeros = RobotKind::ALL.map(|k| vec![0.0f32; cfg.robots.count(k) * k.act_dim()]);
+    step(&mut v, &zeros).expect("steps");
+    assert!(step(&mut v, &zeros).expect("steps").truncated[0]);
+    let out = step(&mut v, &zeros).expect("steps");
+    assert!(!out.reset[0] && out.episode_step[0] == 3 && out.truncated[0]);
+}
+
+#[test]
+fn non_finite_actions_are_an_error_and_nothing_moves() {
+    let cfg = scenario("smoke-all");
+    let mut v = VecArena::new(cfg.clone(), 2, 1, VecArenaOptions::default()).expect("builds");
+    let before = fingerprint(v.output());
+    let mut a = RobotKind::ALL.map(|k| vec![0.0f32; 2 * cfg.robots.count(k) * k.act_dim()]);
+    a[1][4] = f32::NAN; // env 1, observer 0, component 1
+    let e = step(&mut v, &a).expect_err("NaN");
+    assert!(
+        matches!(e, SimError::NonFiniteAction { kind: RobotKind::Observer, env: 1, robot: 0, component: 1, value } if value.is_nan()),
+        "{e}"
+    );
+    assert!(e.to_string().contains("observer") && e.to_string().contains("env 1"), "{e}");
+    a[1][4] = f32::INFINITY;
+    assert!(step(&mut v, &a).is_err());
+    assert_eq!(fingerprint(v.output()), before, "a rejected step changed the world");
+}
+
+#[test]
+fn wrong_action_length_names_the_kind_and_shape() {
+    let cfg = scenario("smoke-all");
+    let mut v = VecArena::new(cfg.clone(), 2, 1, VecArenaOptions::default()).expect("builds");
+    let mut a = RobotKind::ALL.map(|k| vec![0.0f32; 2 * cfg.robots.count(k) * k.act_dim()]);
+    a[0].pop();
+    let e = step(&mut v, &a).expect_err("short");
+    let msg = e.to_string();
+    assert!(msg.contains("catcher") && msg.contains("expected 8") && msg.contains("got 7"), "{msg}");
+}
+
+#[test]
+fn caught_runners_stay_by_default_and_leave_when_configured() {
+    for remove in [false, true] {
+        let extra = format!("[episode]\nremove_caught_runners = {remove}\ncatch_radius = 2.0\n");
+        let cfg = config([1, 0, 0, 2], &extra);
+        let mut arena = Scene::new()
+            .with(RobotKind::Catcher, at(5.0, 5.0, 0.0))
+            .with(RobotKind::Runner, at(6.5, 5.0, 0.0))
+            .with(RobotKind::Runner, at(15.0, 15.0, 0.0))
+            .build(&cfg);
+        drive(&mut arena, 1, IDLE);
+        let alive: Vec<bool> = arena.robots_of(RobotKind::Runner).iter().map(|r| r.alive).collect();
+        assert_eq!(alive, vec![!remove, true], "remove_caught_runners = {remove}");
+        assert!(!arena.terminated(), "one runner still in play");
+    }
+}
+
+#[test]
+fn removing_every_runner_terminates() {
+    let cfg = config([1, 0, 0, 1], "[episode]\nremove_caught_runners = true\n");
+    let mut arena = Scene::new().with(RobotKind::Catcher, at(5.0, 5.0, 0.0)).with(RobotKind::Runner, at(6.5, 5.0, 0.0)).build(&cfg);
+    drive(&mut arena, 1, IDLE);
+    assert!(arena.terminated() && !arena.truncated());
+}
