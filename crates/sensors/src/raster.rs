@@ -28,19 +28,41 @@ impl Span {
     /// Smallest interval containing both.
     fn hull(self, other: Span) -> Span {
         Span {
-            lo: self.lo.min(other.lo),
-            hi: self.hi.max(other.hi),
+            lo: fmin(self.lo, other.lo),
+            hi: fmax(self.hi, other.hi),
         }
     }
 }
 
-/// `floor(x)` as an integer for a non-NaN `x` clamped to `[-limit, limit]`.
-// PERF: `f32::floor`/`ceil` are libm calls on baseline x86-64 (no SSE4.1); a truncating cast
-// plus a compare is exact in the clamped range and several times cheaper. Called per row.
+/// Larger of two non-NaN numbers.
+// PERF: a plain compare compiles to one `maxss`; `f32::max` adds NaN handling we do not need
+// (every value reaching the per-row code is finite). Same for `fmin`.
+fn fmax(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// Smaller of two non-NaN numbers.
+fn fmin(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `floor(x)` as an integer for a non-NaN `x` clamped to `[-limit, limit]` (`limit` ≤ 2²²).
+// PERF: `f32::floor`/`ceil` are libm calls on baseline x86-64 (no SSE4.1) and `as i32` adds
+// saturation checks; adding 1.5·2²³ rounds to the nearest integer, which then sits in the low
+// mantissa bits (exact for |x| ≤ 2²²). Called twice per row.
 fn floor_clamped(x: f32, limit: f32) -> i32 {
-    let x = x.max(-limit).min(limit);
-    let t = x as i32;
-    t - i32::from((t as f32) > x)
+    const MAGIC: f32 = 12_582_912.0;
+    let x = fmin(fmax(x, -limit), limit);
+    let r = (x + MAGIC).to_bits() as i32 - MAGIC.to_bits() as i32;
+    r - i32::from(r as f32 > x)
 }
 
 /// Inclusive index range `lo..=hi` of rows (or columns) whose inset interval meets `[min, max]`,
@@ -90,7 +112,7 @@ impl Disc {
     /// u-extent of the disc inside the v-strip `[v0, v1]`: the widest chord, taken at the
     /// strip's v nearest the centre.
     fn span(&self, v0: f32, v1: f32) -> Span {
-        let dv = (v0 - self.c[1]).max(self.c[1] - v1).max(0.0);
+        let dv = fmax(fmax(v0 - self.c[1], self.c[1] - v1), 0.0);
         let w2 = self.r * self.r - dv * dv;
         if w2 < 0.0 {
             return Span::EMPTY;
@@ -191,14 +213,14 @@ impl Rect {
     /// u-extent of the rectangle inside the v-strip `[v0, v1]`.
     // PERF: two clamps and two multiply-adds per row instead of clipping four edges.
     fn span(&self, v0: f32, v1: f32) -> Span {
-        let s0 = v0.max(self.v_min);
-        let s1 = v1.min(self.v_max);
+        let s0 = fmax(v0, self.v_min);
+        let s1 = fmin(v1, self.v_max);
         // NOTE: every bound is finite (checked in `new`, strips are finite), so no NaN here.
         if s0 > s1 {
             return Span::EMPTY;
         }
-        let lo = self.left.at(self.left.v.max(s0).min(s1));
-        let hi = self.right.at(self.right.v.max(s0).min(s1));
+        let lo = self.left.at(fmin(fmax(self.left.v, s0), s1));
+        let hi = self.right.at(fmin(fmax(self.right.v, s0), s1));
         Span { lo, hi }
     }
 }

@@ -11,7 +11,7 @@ use crate::shape::{Prepared, Shape};
 /// a dynamic item's id is `i | ItemId::DYNAMIC_FLAG`, so a static and a dynamic id never compare
 /// equal. An id stays valid until its list is cleared ([`Scene::clear_static`] /
 /// [`Scene::clear_dynamic`]); after that the same value names the next item pushed at that index.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct ItemId(pub u32);
 
 impl ItemId {

@@ -27,9 +27,21 @@ pub struct BenchArgs {
     /// Seed of the arenas and of the random actions.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Compute observations (grids, vectors, entity lists) each step: `on` or `off`.
+    #[arg(long, value_enum, default_value_t = Switch::On)]
+    pub sensors: Switch,
     /// Print one JSON object instead of a line of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// An on/off switch.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Switch {
+    /// Enabled.
+    On,
+    /// Disabled.
+    Off,
 }
 
 fn view(b: &[Vec<f32>; 4]) -> [&[f32]; 4] {
@@ -44,7 +56,11 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     if args.steps == 0 {
         anyhow::bail!("--steps must be >= 1");
     }
-    let opts = VecArenaOptions { threads: args.threads, ..Default::default() };
+    let opts = VecArenaOptions {
+        threads: args.threads,
+        skip_observations: args.sensors == Switch::Off,
+        ..Default::default()
+    };
     let mut envs = VecArena::new(cfg.clone(), args.envs, args.seed, opts)?;
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(args.seed ^ 0xBE9C);
     let batches: Vec<[Vec<f32>; 4]> = (0..ACTION_BATCHES)
@@ -71,6 +87,7 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         "file": args.scenario.scenario.display().to_string(),
         "envs": args.envs,
         "threads": envs.threads(),
+        "sensors": args.sensors == Switch::On,
         "steps": args.steps,
         "robots_per_env": robots,
         "wall_s": wall,
@@ -83,8 +100,9 @@ pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
         println!("{report}");
     } else {
         println!(
-            "{}: {} envs x {} steps on {} threads: {:.0} env-steps/s, {:.0} agent-steps/s ({:.2} us per env-step)",
+            "{} (sensors {}): {} envs x {} steps on {} threads: {:.0} env-steps/s, {:.0} agent-steps/s ({:.2} us per env-step)",
             cfg.id,
+            if args.sensors == Switch::On { "on" } else { "off" },
             args.envs,
             args.steps,
             envs.threads(),

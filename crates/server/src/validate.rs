@@ -15,14 +15,19 @@ pub struct ValidateArgs {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     /// Print the full resolved scenario as TOML instead of the summary.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "spec_json")]
     pub full: bool,
+    /// Print the observation/action spec as JSON instead of the summary.
+    #[arg(long = "spec-json")]
+    pub spec_json: bool,
 }
 
 pub fn run(args: &ValidateArgs) -> anyhow::Result<()> {
     let cfg = ScenarioArgs { scenario: args.file.clone(), overrides: args.overrides.clone() }.load()?;
     if args.full {
         print!("{}", cfg.to_toml_string());
+    } else if args.spec_json {
+        println!("{}", corral_sim::ObsSpec::new(&cfg).to_json());
     } else {
         print!("{}", summary(&cfg));
     }
@@ -87,6 +92,24 @@ pub fn summary(cfg: &ScenarioConfig) -> String {
         "comms     range C2 {} m, direct {} m, runner positions {:?}, latency {} steps, drop {}/m",
         c.range, c.direct_range, c.runner_positions, c.latency_steps, c.drop_per_metre
     );
+    let spec = corral_sim::ObsSpec::new(cfg);
+    let _ = writeln!(s, "spec      {}; grid bits: {}", spec.version, spec.categories.join(", "));
+    for k in spec.kinds.iter().filter(|k| k.count > 0) {
+        let entities: Vec<String> =
+            k.entities.iter().map(|e| format!("{} ({} x {})", e.name, e.capacity, e.fields.len())).collect();
+        let _ = writeln!(
+            s,
+            "          {:<14} grid u8 ({n}, {n}), vec f32 ({}), entities {}, action f32 ({}) [{}]",
+            k.kind,
+            k.vec_fields.len(),
+            entities.join(", "),
+            k.act_dim,
+            k.act_fields.join(", "),
+            n = k.grid_size
+        );
+    }
+    let _ = writeln!(s, "          vec fields: {}", corral_sim::obs::VEC_FIELDS.join(", "));
+    let _ = writeln!(s, "          global state f32 ({}); reward terms: {}", spec.global_state_dim, spec.reward_terms.join(", "));
     let _ = writeln!(s, "status    ok");
     s
 }

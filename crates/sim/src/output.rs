@@ -3,6 +3,7 @@
 use crate::arena::Arena;
 use crate::kind::{RobotKind, Team};
 use crate::metrics::Metric;
+use crate::obs::{self, ObsRows};
 use crate::rewards::RewardTerm;
 use crate::scenario::ScenarioConfig;
 
@@ -26,6 +27,24 @@ pub struct KindBuffers {
     pub reward_terms: Vec<f32>,
     /// Whether each robot is in play, `bool (envs, robots)`.
     pub alive: Vec<bool>,
+    /// Grid side N of the kind.
+    pub grid_size: usize,
+    /// Grid sensor bit masks, `u8 (envs, robots, N, N)`.
+    pub grid: Vec<u8>,
+    /// Vector observation, `f32 (envs, robots, VEC_DIM)`.
+    pub vec: Vec<f32>,
+    /// Capacity of the runner list.
+    pub runner_cap: usize,
+    /// Known runners, `f32 (envs, robots, K, RUNNER_DIM)`.
+    pub runners: Vec<f32>,
+    /// Valid runner entries, `bool (envs, robots, K)`.
+    pub runners_mask: Vec<bool>,
+    /// Capacity of the team list (0 but for communication robots).
+    pub team_cap: usize,
+    /// Teammates, `f32 (envs, robots, K_team, TEAM_DIM)`.
+    pub team: Vec<f32>,
+    /// Valid team entries, `bool (envs, robots, K_team)`.
+    pub team_mask: Vec<bool>,
 }
 
 /// Everything one batched step produces.
@@ -49,6 +68,10 @@ pub struct StepOutput {
     pub episode_done: Vec<bool>,
     /// Metrics of the episode that finished, `f32 (envs, Metric::COUNT)`; NaN elsewhere.
     pub metrics: Vec<f32>,
+    /// Length S of the global state.
+    pub state_dim: usize,
+    /// Global state for centralised critics, `f32 (envs, S)` (see [`crate::obs::ObsSpec`]).
+    pub global_state: Vec<f32>,
 }
 
 impl StepOutput {
@@ -56,6 +79,8 @@ impl StepOutput {
     pub fn new(cfg: &ScenarioConfig, envs: usize) -> Self {
         let kinds = RobotKind::ALL.map(|kind| {
             let n = cfg.robots.count(kind);
+            let g = cfg.robots.grid(kind).size as usize;
+            let (rk, tk) = (obs::runner_capacity(cfg), obs::team_capacity(cfg, kind));
             KindBuffers {
                 kind,
                 robots: n,
@@ -63,6 +88,15 @@ impl StepOutput {
                 reward: vec![0.0; envs * n],
                 reward_terms: vec![0.0; envs * n * RewardTerm::COUNT],
                 alive: vec![false; envs * n],
+                grid_size: g,
+                grid: vec![0; envs * n * g * g],
+                vec: vec![0.0; envs * n * obs::VEC_DIM],
+                runner_cap: rk,
+                runners: vec![0.0; envs * n * rk * obs::RUNNER_DIM],
+                runners_mask: vec![false; envs * n * rk],
+                team_cap: tk,
+                team: vec![0.0; envs * n * tk * obs::TEAM_DIM],
+                team_mask: vec![false; envs * n * tk],
             }
         });
         Self {
@@ -75,12 +109,25 @@ impl StepOutput {
             reset: vec![false; envs],
             episode_done: vec![false; envs],
             metrics: vec![f32::NAN; envs * Metric::COUNT],
+            state_dim: obs::global_state_dim(cfg),
+            global_state: vec![0.0; envs * obs::global_state_dim(cfg)],
         }
     }
 
     /// Outputs of one kind.
     pub fn kind(&self, kind: RobotKind) -> &KindBuffers {
         &self.kinds[kind as usize]
+    }
+
+    /// Writes env `e`'s rows from `arena`: state, rewards, flags and observations
+    /// (what [`crate::VecArena`] does after each step; for hand-built scenes and tools).
+    pub fn write_env(&mut self, e: usize, arena: &mut Arena) {
+        assert!(e < self.envs, "env {e} out of range for {} envs", self.envs);
+        let raw = self.raw();
+        // SAFETY: `self` is borrowed mutably for the whole call and only row `e` is viewed.
+        let mut out = unsafe { raw.env(e) };
+        out.write_step(arena, false);
+        arena.observe(&mut out.obs);
     }
 
     /// Raw views for writing envs in parallel.
@@ -91,7 +138,14 @@ impl StepOutput {
                 reward: Raw::new(&mut k.reward, k.robots),
                 terms: Raw::new(&mut k.reward_terms, k.robots * RewardTerm::COUNT),
                 alive: Raw::new(&mut k.alive, k.robots),
+                grid: Raw::new(&mut k.grid, k.robots * k.grid_size * k.grid_size),
+                vec: Raw::new(&mut k.vec, k.robots * obs::VEC_DIM),
+                runners: Raw::new(&mut k.runners, k.robots * k.runner_cap * obs::RUNNER_DIM),
+                runners_mask: Raw::new(&mut k.runners_mask, k.robots * k.runner_cap),
+                team: Raw::new(&mut k.team, k.robots * k.team_cap * obs::TEAM_DIM),
+                team_mask: Raw::new(&mut k.team_mask, k.robots * k.team_cap),
             }),
+            global_state: Raw::new(&mut self.global_state, self.state_dim),
             team_reward: Raw::new(&mut self.team_reward, 2),
             terminated: Raw::new(&mut self.terminated, 1),
             truncated: Raw::new(&mut self.truncated, 1),
@@ -133,6 +187,9 @@ impl<T> Raw<T> {
     /// The buffer must outlive `'a`, and no two live borrows may use the same `e`.
     pub(crate) unsafe fn row<'a>(self, e: usize) -> &'a mut [T] {
         assert!((e + 1) * self.row <= self.len, "env row out of range");
+        if self.row == 0 {
+            return &mut [];
+        }
         // SAFETY: in bounds (checked above); disjointness is the caller's contract.
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(e * self.row), self.row) }
     }
@@ -144,6 +201,12 @@ pub(crate) struct RawKind {
     reward: Raw<f32>,
     terms: Raw<f32>,
     alive: Raw<bool>,
+    grid: Raw<u8>,
+    vec: Raw<f32>,
+    runners: Raw<f32>,
+    runners_mask: Raw<bool>,
+    team: Raw<f32>,
+    team_mask: Raw<bool>,
 }
 
 /// Raw per-env views of a [`StepOutput`].
@@ -157,6 +220,7 @@ pub(crate) struct RawOutput {
     reset: Raw<bool>,
     episode_done: Raw<bool>,
     metrics: Raw<f32>,
+    global_state: Raw<f32>,
 }
 
 /// Mutable views of one env's rows.
@@ -172,6 +236,7 @@ pub(crate) struct EnvOutput<'a> {
     pub(crate) reset: &'a mut bool,
     pub(crate) episode_done: &'a mut bool,
     pub(crate) metrics: &'a mut [f32],
+    pub(crate) obs: ObsRows<'a>,
 }
 
 impl RawOutput {
@@ -195,6 +260,15 @@ impl RawOutput {
                 reset: &mut self.reset.row(e)[0],
                 episode_done: &mut self.episode_done.row(e)[0],
                 metrics: self.metrics.row(e),
+                obs: ObsRows {
+                    grid: self.kinds.map(|k| k.grid.row(e)),
+                    vec: self.kinds.map(|k| k.vec.row(e)),
+                    runners: self.kinds.map(|k| k.runners.row(e)),
+                    runners_mask: self.kinds.map(|k| k.runners_mask.row(e)),
+                    team: self.kinds.map(|k| k.team.row(e)),
+                    team_mask: self.kinds.map(|k| k.team_mask.row(e)),
+                    state: self.global_state.row(e),
+                },
             }
         }
     }

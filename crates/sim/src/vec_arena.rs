@@ -40,6 +40,9 @@ pub struct VecArenaOptions {
     pub threads: Option<usize>,
     /// Auto-reset mode (default next-step).
     pub autoreset: AutoReset,
+    /// Skip the observations (grids, vectors, entity lists, global state) to time the
+    /// physics alone; the observation buffers then stay zero (default false).
+    pub skip_observations: bool,
 }
 
 struct Slot {
@@ -107,6 +110,7 @@ impl VecArena {
         let base = self.seed;
         let raw = self.out.raw();
         let restart = seed.is_some();
+        let observe = !self.options.skip_observations;
         self.pool.install(|| {
             self.slots.par_iter_mut().enumerate().try_for_each(|(e, slot)| -> Result<(), SimError> {
                 // SAFETY: each env index is visited by exactly one worker, and `self.out`
@@ -124,6 +128,9 @@ impl VecArena {
                 }
                 reset_slot(slot, base, e)?;
                 out.write_step(&slot.arena, true);
+                if observe {
+                    slot.arena.observe(&mut out.obs);
+                }
                 Ok(())
             })
         })?;
@@ -153,6 +160,7 @@ impl VecArena {
         }
         let base = self.seed;
         let autoreset = self.options.autoreset;
+        let observe = !self.options.skip_observations;
         let raw = self.out.raw();
         let cfg = &self.cfg;
         self.pool.install(|| {
@@ -165,6 +173,9 @@ impl VecArena {
                 if slot.needs_reset {
                     reset_slot(slot, base, e)?;
                     out.write_step(&slot.arena, true);
+                    if observe {
+                        slot.arena.observe(&mut out.obs);
+                    }
                     *out.reset = true;
                     return Ok(());
                 }
@@ -175,6 +186,9 @@ impl VecArena {
                 });
                 slot.arena.step(env_actions);
                 out.write_step(&slot.arena, false);
+                if observe {
+                    slot.arena.observe(&mut out.obs);
+                }
                 if slot.arena.terminated() || slot.arena.truncated() {
                     slot.arena.metrics().write(cfg, out.metrics);
                     *out.episode_done = true;
@@ -209,6 +223,11 @@ impl VecArena {
     /// The base seed.
     pub fn seed(&self) -> u64 {
         self.seed
+    }
+
+    /// The observation spec of the scenario.
+    pub fn spec(&self) -> crate::obs::ObsSpec {
+        crate::obs::ObsSpec::new(&self.cfg)
     }
 
     /// The options.

@@ -13,6 +13,7 @@ use crate::error::SimError;
 use crate::geometry::{wrap_angle, Obstacle, P2};
 use crate::kind::RobotKind;
 use crate::metrics::MetricsState;
+use crate::obs::{ObsRows, Sensors};
 use crate::rewards::{RewardScratch, RewardTerm};
 use crate::rng::{standard_normal as normal, SimRng};
 use crate::scenario::ScenarioConfig;
@@ -57,6 +58,7 @@ pub struct Arena {
     commands: Vec<[f32; 3]>,
     rewards: RewardScratch,
     metrics: MetricsState,
+    sensors: Sensors,
     terminated: bool,
 }
 
@@ -89,6 +91,7 @@ impl Arena {
             rewards: RewardScratch::new(&cfg, &offsets),
             metrics: MetricsState::new(&cfg, &offsets),
             physics: Physics::new(&cfg),
+            sensors: Sensors::new(&cfg, &offsets),
             robots,
             offsets,
             obstacles: Vec::new(),
@@ -128,6 +131,7 @@ impl Arena {
         self.obstacles.clear();
         self.obstacles.extend_from_slice(&layout.obstacles);
         self.physics.rebuild(&cfg, &self.robots, &self.obstacles, &layout.movers);
+        self.sensors.reset(&cfg, &self.obstacles);
         self.rng = rng;
         self.step = 0;
         self.terminated = false;
@@ -229,6 +233,17 @@ impl Arena {
             }
         }
         any
+    }
+
+    /// Computes every observation of the current state into `rows` (after a reset or step).
+    pub fn observe(&mut self, rows: &mut ObsRows<'_>) {
+        let cfg = self.cfg.clone();
+        self.sensors.observe(&cfg, &self.robots, &self.offsets, self.physics.movers(), self.step, &mut self.rng, rows);
+    }
+
+    /// The sensors and communication model.
+    pub fn sensors(&self) -> &Sensors {
+        &self.sensors
     }
 
     /// The scenario.

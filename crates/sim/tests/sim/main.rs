@@ -3,6 +3,7 @@
 mod collisions;
 mod kinematics;
 mod metrics;
+mod observations;
 mod rewards;
 mod vec_arena;
 

@@ -23,7 +23,11 @@ fn fingerprint(out: &StepOutput) -> Vec<u32> {
     for k in &out.kinds {
         bits.extend(k.state.iter().chain(&k.reward).chain(&k.reward_terms).map(|x| x.to_bits()));
         bits.extend(k.alive.iter().map(|&a| a as u32));
+        bits.extend(k.grid.iter().map(|&g| u32::from(g)));
+        bits.extend(k.vec.iter().chain(&k.runners).chain(&k.team).map(|x| x.to_bits()));
+        bits.extend(k.runners_mask.iter().chain(&k.team_mask).map(|&m| m as u32));
     }
+    bits.extend(out.global_state.iter().map(|x| x.to_bits()));
     bits.extend(out.team_reward.iter().chain(&out.metrics).map(|x| x.to_bits()));
     bits.extend(out.terminated.iter().chain(&out.truncated).chain(&out.episode_done).map(|&b| b as u32));
     bits.extend(out.episode_step.iter().copied());

@@ -1,0 +1,215 @@
+//! The communication model: who knows where each runner is, and how old that knowledge is.
+//!
+//! Observers detect runners inside their grid footprint; catchers and communication robots
+//! detect runners inside their own grid window. An observer's report reaches a catcher (or a
+//! communication robot) when the two are within `comms.direct_range`, or when the observer is
+//! within C2 (`comms.range`) of a communication robot, the receiver is within C2 of a
+//! communication robot, and the two communication robots are linked (a chain of comm robots
+//! each within C2 of the next). Reports arrive `comms.latency_steps` steps after the
+//! detection and are dropped with probability `comms.drop_per_metre × dist(observer, receiver)`.
+//! With `runner_positions = "given"` catchers and comm robots know every runner's true
+//! position; with `"none"` the catching team knows none. Runners always know their teammates.
+
+use rand::RngExt;
+
+use crate::arena::{KindOffsets, Robot};
+use crate::geometry::{dist, P2};
+use crate::kind::RobotKind;
+use crate::rng::SimRng;
+use crate::scenario::{RunnerPositions, ScenarioConfig};
+
+/// What one robot knows about one runner.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Known {
+    /// Position the runner had when detected, in m.
+    pub pos: P2,
+    /// Step at which it was detected.
+    pub step: u32,
+    /// Whether anything is known.
+    pub valid: bool,
+}
+
+/// Communication state of one arena.
+#[derive(Clone, Debug, Default)]
+pub struct Comms {
+    runners: usize,
+    /// `known[robot * runners + runner]`.
+    known: Vec<Known>,
+    /// Ring of observer detections, `[(step % slots) * observers * runners + o * runners + r]`.
+    history: Vec<Option<P2>>,
+    slots: usize,
+    /// Connected component of each communication robot (scratch).
+    component: Vec<u16>,
+}
+
+/// Whether `p` lies in the square window of half side `half` of a sensor at `(c, theta)`.
+fn in_window(c: P2, theta: f32, half: f32, p: P2) -> bool {
+    let (s, co) = theta.sin_cos();
+    let d = [p[0] - c[0], p[1] - c[1]];
+    let fwd = co * d[0] + s * d[1];
+    let left = -s * d[0] + co * d[1];
+    fwd.abs() <= half && left.abs() <= half
+}
+
+impl Comms {
+    /// State sized for the scenario.
+    pub fn new(cfg: &ScenarioConfig, offsets: &KindOffsets) -> Self {
+        let runners = cfg.robots.count(RobotKind::Runner);
+        let observers = cfg.robots.count(RobotKind::Observer);
+        let slots = cfg.comms.latency_steps as usize + 1;
+        Self {
+            runners,
+            known: vec![Known::default(); offsets[RobotKind::COUNT] * runners],
+            history: vec![None; slots * observers * runners],
+            slots,
+            component: vec![0; cfg.robots.count(RobotKind::Communication)],
+        }
+    }
+
+    /// Forgets everything (new episode).
+    pub fn reset(&mut self) {
+        self.known.iter_mut().for_each(|k| *k = Known::default());
+        self.history.iter_mut().for_each(|h| *h = None);
+    }
+
+    /// What robot `i` knows about runner `r`.
+    pub fn known(&self, i: usize, r: usize) -> Known {
+        self.known[i * self.runners + r]
+    }
+
+    /// Updates every robot's knowledge after the physics of step `step`.
+    pub fn update(&mut self, cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, step: u32, rng: &mut SimRng) {
+        let nr = self.runners;
+        let runners = &robots[offsets[3]..offsets[4]];
+        let c = &cfg.comms;
+        // Removed runners are forgotten by everyone.
+        for (r, runner) in runners.iter().enumerate() {
+            if !runner.alive {
+                for i in 0..robots.len() {
+                    self.known[i * nr + r].valid = false;
+                }
+            }
+        }
+        let learn = |known: &mut [Known], i: usize, r: usize, pos: P2, at: u32| {
+            let k = &mut known[i * nr + r];
+            if !k.valid || k.step <= at {
+                *k = Known { pos, step: at, valid: true };
+            }
+        };
+        // Runners know their teammates.
+        for i in offsets[3]..offsets[4] {
+            for (r, runner) in runners.iter().enumerate() {
+                if runner.alive && i != offsets[3] + r {
+                    learn(&mut self.known, i, r, runner.pos, step);
+                }
+            }
+        }
+        if c.runner_positions == RunnerPositions::None {
+            for i in offsets[0]..offsets[3] {
+                for r in 0..nr {
+                    self.known[i * nr + r].valid = false;
+                }
+            }
+            return;
+        }
+        // Observers detect runners in their footprint (world-aligned square).
+        let observers = offsets[1]..offsets[2];
+        let slot = step as usize % self.slots;
+        let no = observers.len();
+        let half_obs = 0.5 * cfg.robots.observer.grid.size as f32 * cfg.robots.observer.grid.cell;
+        for (o, i) in observers.clone().enumerate() {
+            for (r, runner) in runners.iter().enumerate() {
+                let seen = runner.alive && in_window(robots[i].pos, 0.0, half_obs, runner.pos);
+                self.history[slot * no * nr + o * nr + r] = seen.then_some(runner.pos);
+                if seen {
+                    learn(&mut self.known, i, r, runner.pos, step);
+                }
+            }
+        }
+        // Catchers and comm robots: their own window, then given positions or relayed reports.
+        let receivers = (offsets[0]..offsets[1]).chain(offsets[2]..offsets[3]);
+        for i in receivers.clone() {
+            let g = cfg.robots.grid(robots[i].kind);
+            let half = 0.5 * g.size as f32 * g.cell;
+            for (r, runner) in runners.iter().enumerate() {
+                let seen = c.runner_positions == RunnerPositions::Given
+                    || in_window(robots[i].pos, robots[i].theta, half, runner.pos);
+                if runner.alive && seen {
+                    learn(&mut self.known, i, r, runner.pos, step);
+                }
+            }
+        }
+        if c.runner_positions == RunnerPositions::Given || step < c.latency_steps || no == 0 {
+            return;
+        }
+        self.link_comm_robots(cfg, robots, offsets);
+        let sent = step - c.latency_steps;
+        let old = sent as usize % self.slots;
+        for (o, oi) in observers.enumerate() {
+            for i in receivers.clone() {
+                if !self.reachable(cfg, robots, offsets, oi, i) {
+                    continue;
+                }
+                let d = dist(robots[oi].pos, robots[i].pos);
+                for r in 0..nr {
+                    let Some(pos) = self.history[old * no * nr + o * nr + r] else { continue };
+                    if !runners[r].alive {
+                        continue;
+                    }
+                    // NOTE: draw only when drops are on, so the stream is unchanged otherwise.
+                    if c.drop_per_metre > 0.0 && rng.random::<f32>() < (c.drop_per_metre * d).min(1.0) {
+                        continue;
+                    }
+                    learn(&mut self.known, i, r, pos, sent);
+                }
+            }
+        }
+    }
+
+    /// Labels linked communication robots with a shared component id.
+    fn link_comm_robots(&mut self, cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets) {
+        let comm = offsets[2]..offsets[3];
+        for (k, c) in self.component.iter_mut().enumerate() {
+            *c = k as u16;
+        }
+        // NOTE: repeated relaxation to the smallest id; comm teams are small.
+        let mut changed = true;
+        while changed {
+            changed = false;
+            for a in 0..comm.len() {
+                for b in a + 1..comm.len() {
+                    if dist(robots[comm.start + a].pos, robots[comm.start + b].pos) <= cfg.comms.range {
+                        let m = self.component[a].min(self.component[b]);
+                        if self.component[a] != m || self.component[b] != m {
+                            self.component[a] = m;
+                            self.component[b] = m;
+                            changed = true;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Whether a report can travel from robot `from` to robot `to` now.
+    fn reachable(&self, cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, from: usize, to: usize) -> bool {
+        if dist(robots[from].pos, robots[to].pos) <= cfg.comms.direct_range {
+            return true;
+        }
+        let c2 = cfg.comms.range;
+        let comm = offsets[2]..offsets[3];
+        for a in comm.clone() {
+            if dist(robots[from].pos, robots[a].pos) > c2 {
+                continue;
+            }
+            for b in comm.clone() {
+                if self.component[a - comm.start] == self.component[b - comm.start]
+                    && dist(robots[to].pos, robots[b].pos) <= c2
+                {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}

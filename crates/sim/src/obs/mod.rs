@@ -1,0 +1,263 @@
+//! Observations: grid sensors, vector observations, entity lists, the global state.
+
+mod comms;
+mod spec;
+
+pub use comms::{Comms, Known};
+pub use spec::*;
+
+use corral_sensors::{Category, GridPose, GridSpec, ItemId, Scene, Shape, NORTH_UP};
+use rand::RngExt;
+
+use crate::arena::{KindOffsets, Robot};
+use crate::geometry::{dist, Obstacle, P2};
+use crate::kind::RobotKind;
+use crate::rng::{standard_normal, SimRng};
+use crate::scenario::ScenarioConfig;
+
+/// Mutable rows of one env's observation buffers, per kind.
+pub struct ObsRows<'a> {
+    /// `u8 (robots, N, N)` per kind.
+    pub grid: [&'a mut [u8]; RobotKind::COUNT],
+    /// `f32 (robots, VEC_DIM)` per kind.
+    pub vec: [&'a mut [f32]; RobotKind::COUNT],
+    /// `f32 (robots, K, RUNNER_DIM)` per kind.
+    pub runners: [&'a mut [f32]; RobotKind::COUNT],
+    /// `bool (robots, K)` per kind.
+    pub runners_mask: [&'a mut [bool]; RobotKind::COUNT],
+    /// `f32 (robots, K_team, TEAM_DIM)` per kind (empty but for communication robots).
+    pub team: [&'a mut [f32]; RobotKind::COUNT],
+    /// `bool (robots, K_team)` per kind.
+    pub team_mask: [&'a mut [bool]; RobotKind::COUNT],
+    /// `f32 (S)`.
+    pub state: &'a mut [f32],
+}
+
+/// Sensor state of one arena: the rasterisation scene and the communication model.
+pub struct Sensors {
+    scene: Scene,
+    /// Scene item of each robot this step (`None` when not drawn).
+    items: Vec<Option<ItemId>>,
+    comms: Comms,
+    specs: [GridSpec; RobotKind::COUNT],
+    runner_cap: usize,
+    /// Scratch: `(distance, runner)` of the known runners of one robot.
+    order: Vec<(f32, usize)>,
+}
+
+impl Sensors {
+    /// Sensors sized for the scenario.
+    pub fn new(cfg: &ScenarioConfig, offsets: &KindOffsets) -> Self {
+        let n = offsets[RobotKind::COUNT];
+        let specs = RobotKind::ALL.map(|k| {
+            let g = cfg.robots.grid(k);
+            GridSpec { size: g.size as usize, cell: g.cell }
+        });
+        Self {
+            scene: Scene::with_capacity(4 + cfg.arena.obstacles.count as usize, n + cfg.arena.moving_obstacles.count as usize),
+            items: vec![None; n],
+            comms: Comms::new(cfg, offsets),
+            specs,
+            runner_cap: runner_capacity(cfg),
+            order: Vec::with_capacity(cfg.robots.count(RobotKind::Runner)),
+        }
+    }
+
+    /// New episode: static geometry (walls, obstacles) goes into the scene once.
+    pub fn reset(&mut self, cfg: &ScenarioConfig, obstacles: &[Obstacle]) {
+        let a = &cfg.arena;
+        let (w, h, t) = (a.width, a.height, a.wall_thickness);
+        self.scene.clear_static();
+        for (cx, cy, hx, hy) in [
+            (-0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
+            (w + 0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
+            (0.5 * w, -0.5 * t, 0.5 * w + t, 0.5 * t),
+            (0.5 * w, h + 0.5 * t, 0.5 * w + t, 0.5 * t),
+        ] {
+            self.scene.push_static(Shape::Box { center: [cx, cy], half_extents: [hx, hy], angle: 0.0 }, Category::Wall);
+        }
+        for o in obstacles {
+            self.scene.push_static(o.shape(), Category::StaticObstacle);
+        }
+        self.comms.reset();
+    }
+
+    /// The communication model's state.
+    pub fn comms(&self) -> &Comms {
+        &self.comms
+    }
+
+    /// Computes every observation of the current state into `rows`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn observe(
+        &mut self,
+        cfg: &ScenarioConfig,
+        robots: &[Robot],
+        offsets: &KindOffsets,
+        movers: &[(P2, P2, f32)],
+        step: u32,
+        rng: &mut SimRng,
+        rows: &mut ObsRows<'_>,
+    ) {
+        self.comms.update(cfg, robots, offsets, step, rng);
+        self.scene.clear_dynamic();
+        for m in movers {
+            self.scene.push_dynamic(Shape::Disc { center: m.0, radius: m.2 }, Category::MovingObstacle);
+        }
+        for (item, r) in self.items.iter_mut().zip(robots) {
+            *item = r
+                .alive
+                .then(|| self.scene.push_dynamic(Shape::Disc { center: r.pos, radius: r.radius }, r.kind.category()));
+        }
+        let size = cfg.arena.width.max(cfg.arena.height);
+        let time = step as f32 / cfg.episode.max_steps as f32;
+        let noise = cfg.randomization.localisation_noise;
+        let drop = cfg.randomization.sensor_noise;
+        for kind in RobotKind::ALL {
+            let k = kind as usize;
+            let spec = self.specs[k];
+            let cells = spec.size * spec.size;
+            for (j, i) in (offsets[k]..offsets[k + 1]).enumerate() {
+                let r = &robots[i];
+                let theta = if kind.is_ground() { r.theta } else { NORTH_UP };
+                let grid = &mut rows.grid[k][j * cells..(j + 1) * cells];
+                self.scene.render(&spec, GridPose { x: r.pos[0], y: r.pos[1], theta }, self.items[i], grid);
+                if drop > 0.0 {
+                    for cell in grid.iter_mut().filter(|c| **c != 0) {
+                        if rng.random::<f32>() < drop {
+                            *cell = 0;
+                        }
+                    }
+                }
+                let mut own = r.pos;
+                if noise > 0.0 {
+                    own[0] += noise * standard_normal(rng);
+                    own[1] += noise * standard_normal(rng);
+                }
+                let vmax = r.max_speed.max(1e-6);
+                let (s, c) = r.theta.sin_cos();
+                let v = &mut rows.vec[k][j * VEC_DIM..(j + 1) * VEC_DIM];
+                v.copy_from_slice(&[
+                    own[0] / size,
+                    own[1] / size,
+                    r.z / size,
+                    c,
+                    s,
+                    r.vel[0] / vmax,
+                    r.vel[1] / vmax,
+                    r.vel[2] / vmax,
+                    time,
+                ]);
+                self.write_runners(cfg, robots, offsets, i, own, theta, step, size, noise, rng, rows, k, j);
+            }
+        }
+        write_team(cfg, robots, offsets, size, rows);
+        write_state(robots, size, time, rows.state);
+    }
+
+    /// Runner entries of robot `i` (row `j` of kind `k`), nearest first when over capacity.
+    #[allow(clippy::too_many_arguments)]
+    fn write_runners(
+        &mut self,
+        cfg: &ScenarioConfig,
+        robots: &[Robot],
+        offsets: &KindOffsets,
+        i: usize,
+        own: P2,
+        theta: f32,
+        step: u32,
+        size: f32,
+        noise: f32,
+        rng: &mut SimRng,
+        rows: &mut ObsRows<'_>,
+        k: usize,
+        j: usize,
+    ) {
+        let cap = self.runner_cap;
+        let nr = offsets[4] - offsets[3];
+        let out = &mut rows.runners[k][j * cap * RUNNER_DIM..(j + 1) * cap * RUNNER_DIM];
+        let mask = &mut rows.runners_mask[k][j * cap..(j + 1) * cap];
+        out.fill(0.0);
+        mask.fill(false);
+        self.order.clear();
+        for r in 0..nr {
+            let known = self.comms.known(i, r);
+            if known.valid {
+                self.order.push((dist(robots[i].pos, known.pos), r));
+            }
+        }
+        if self.order.len() > cap {
+            self.order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        }
+        let (s, c) = theta.sin_cos();
+        for (slot, &(_, r)) in self.order.iter().take(cap).enumerate() {
+            let known = self.comms.known(i, r);
+            let mut p = known.pos;
+            if noise > 0.0 {
+                p[0] += noise * standard_normal(rng);
+                p[1] += noise * standard_normal(rng);
+            }
+            let d = [p[0] - own[0], p[1] - own[1]];
+            let age = (step - known.step) as f32 * cfg.arena.dt;
+            out[slot * RUNNER_DIM..(slot + 1) * RUNNER_DIM].copy_from_slice(&[
+                p[0] / size,
+                p[1] / size,
+                (c * d[0] + s * d[1]) / size,
+                (-s * d[0] + c * d[1]) / size,
+                d[0].hypot(d[1]) / size,
+                age,
+            ]);
+            mask[slot] = true;
+        }
+    }
+}
+
+/// Team entries of the communication robots: every catching-team robot, in buffer order.
+fn write_team(cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, size: f32, rows: &mut ObsRows<'_>) {
+    let k = RobotKind::Communication as usize;
+    let cap = team_capacity(cfg, RobotKind::Communication);
+    for j in 0..offsets[k + 1] - offsets[k] {
+        let out = &mut rows.team[k][j * cap * TEAM_DIM..(j + 1) * cap * TEAM_DIM];
+        let mask = &mut rows.team_mask[k][j * cap..(j + 1) * cap];
+        for (slot, r) in robots[offsets[0]..offsets[3]].iter().enumerate() {
+            let vmax = r.max_speed.max(1e-6);
+            let (s, c) = r.theta.sin_cos();
+            let kind = [r.kind == RobotKind::Catcher, r.kind == RobotKind::Observer, r.kind == RobotKind::Communication];
+            out[slot * TEAM_DIM..(slot + 1) * TEAM_DIM].copy_from_slice(&[
+                r.pos[0] / size,
+                r.pos[1] / size,
+                r.z / size,
+                c,
+                s,
+                r.vel[0] / vmax,
+                r.vel[1] / vmax,
+                r.vel[2] / vmax,
+                kind[0] as u8 as f32,
+                kind[1] as u8 as f32,
+                kind[2] as u8 as f32,
+            ]);
+            mask[slot] = r.alive;
+        }
+    }
+}
+
+/// The global state: every robot's true pose, velocity and alive flag, then the time.
+fn write_state(robots: &[Robot], size: f32, time: f32, out: &mut [f32]) {
+    const F: usize = STATE_ROBOT_FIELDS.len();
+    for (i, r) in robots.iter().enumerate() {
+        let vmax = r.max_speed.max(1e-6);
+        let (s, c) = r.theta.sin_cos();
+        out[i * F..(i + 1) * F].copy_from_slice(&[
+            r.pos[0] / size,
+            r.pos[1] / size,
+            r.z / size,
+            c,
+            s,
+            r.vel[0] / vmax,
+            r.vel[1] / vmax,
+            r.vel[2] / vmax,
+            r.alive as u8 as f32,
+        ]);
+    }
+    out[robots.len() * F] = time;
+}

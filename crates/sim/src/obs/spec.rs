@@ -1,0 +1,168 @@
+//! The observation spec: shapes, dtypes and field names of every output, from the scenario.
+
+use corral_sensors::Category;
+use serde::Serialize;
+
+use crate::kind::RobotKind;
+use crate::metrics::Metric;
+use crate::output::STATE_FIELDS;
+use crate::rewards::RewardTerm;
+use crate::scenario::ScenarioConfig;
+
+/// Version of the observation/action/reward layout; bumped whenever any of them changes.
+pub const LAYOUT_VERSION: &str = "corral/v1";
+
+/// Fields of every robot's vector observation. Positions are divided by the arena size
+/// (`max(width, height)`), velocities by the robot's max speed, `time` is `step / max_steps`.
+pub const VEC_FIELDS: [&str; 9] = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "time"];
+/// Length of the vector observation.
+pub const VEC_DIM: usize = VEC_FIELDS.len();
+
+/// Fields of a runner entry: absolute position and position in the robot's frame (forward,
+/// left; north-up for observers) over the arena size, distance over the arena size, and the
+/// age of the information in seconds.
+pub const RUNNER_FIELDS: [&str; 6] = ["x", "y", "forward", "left", "distance", "age_s"];
+/// Length of a runner entry.
+pub const RUNNER_DIM: usize = RUNNER_FIELDS.len();
+
+/// Fields of a team entry (communication robots only): pose and velocity like the vector
+/// observation, then a one-hot of the teammate's kind.
+pub const TEAM_FIELDS: [&str; 11] =
+    ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "is_catcher", "is_observer", "is_communication"];
+/// Length of a team entry.
+pub const TEAM_DIM: usize = TEAM_FIELDS.len();
+
+/// Fields per robot of the global state; the state ends with one `time` field.
+pub const STATE_ROBOT_FIELDS: [&str; 9] = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "alive"];
+
+/// Spec of one fixed-capacity entity list.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EntitySpec {
+    /// List name (`runners`, `team`).
+    pub name: &'static str,
+    /// Capacity K (entries beyond the known ones are masked out).
+    pub capacity: usize,
+    /// Field names (F = their count); the buffer is `f32 (envs, robots, K, F)` plus a
+    /// `bool (envs, robots, K)` mask.
+    pub fields: Vec<&'static str>,
+}
+
+/// Spec of one robot kind's observations and actions.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct KindSpec {
+    /// Kind name.
+    pub kind: &'static str,
+    /// PettingZoo agent-name prefix.
+    pub agent_prefix: &'static str,
+    /// Robots of the kind per env.
+    pub count: usize,
+    /// Action dimension (actions are `f32` in `[-1, 1]`).
+    pub act_dim: usize,
+    /// Names of the action components.
+    pub act_fields: Vec<&'static str>,
+    /// Grid side N; the grid is `u8 (envs, robots, N, N)` with one bit per category.
+    pub grid_size: usize,
+    /// Grid cell side in m.
+    pub grid_cell: f32,
+    /// Whether the grid is world-aligned (north-up) rather than heading-up.
+    pub grid_north_up: bool,
+    /// Vector observation fields; the buffer is `f32 (envs, robots, D)`.
+    pub vec_fields: Vec<&'static str>,
+    /// Entity lists.
+    pub entities: Vec<EntitySpec>,
+}
+
+/// Shapes, dtypes and names of everything a batched env produces.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ObsSpec {
+    /// Layout version.
+    pub version: &'static str,
+    /// Scenario id.
+    pub scenario: String,
+    /// Grid categories in bit order (bit i = `categories[i]`).
+    pub categories: Vec<&'static str>,
+    /// Per-kind specs, in buffer order (catcher, observer, communication, runner).
+    pub kinds: Vec<KindSpec>,
+    /// Reward term names, in buffer order.
+    pub reward_terms: Vec<&'static str>,
+    /// Metric names, in buffer order.
+    pub metrics: Vec<&'static str>,
+    /// Fields of a robot's true-state row.
+    pub state_fields: Vec<&'static str>,
+    /// Length of the global state vector (`f32 (envs, S)`): per robot in buffer order the
+    /// `STATE_ROBOT_FIELDS`, then `time`.
+    pub global_state_dim: usize,
+    /// Team names in team-reward order.
+    pub teams: Vec<&'static str>,
+}
+
+/// Capacity of the runner list of a scenario.
+pub fn runner_capacity(cfg: &ScenarioConfig) -> usize {
+    match cfg.comms.max_runner_entries {
+        0 => cfg.robots.count(RobotKind::Runner),
+        k => k as usize,
+    }
+}
+
+/// Capacity of the team list of `kind` (communication robots see the whole catching team).
+pub fn team_capacity(cfg: &ScenarioConfig, kind: RobotKind) -> usize {
+    if kind == RobotKind::Communication {
+        RobotKind::ALL.iter().filter(|k| k.team() == crate::Team::Catching).map(|&k| cfg.robots.count(k)).sum()
+    } else {
+        0
+    }
+}
+
+/// Length of the global state.
+pub fn global_state_dim(cfg: &ScenarioConfig) -> usize {
+    cfg.robots.total() * STATE_ROBOT_FIELDS.len() + 1
+}
+
+impl ObsSpec {
+    /// The spec of a scenario.
+    pub fn new(cfg: &ScenarioConfig) -> Self {
+        let kinds = RobotKind::ALL
+            .into_iter()
+            .map(|kind| {
+                let g = cfg.robots.grid(kind);
+                let mut entities =
+                    vec![EntitySpec { name: "runners", capacity: runner_capacity(cfg), fields: RUNNER_FIELDS.to_vec() }];
+                if kind == RobotKind::Communication {
+                    entities.push(EntitySpec {
+                        name: "team",
+                        capacity: team_capacity(cfg, kind),
+                        fields: TEAM_FIELDS.to_vec(),
+                    });
+                }
+                KindSpec {
+                    kind: kind.name(),
+                    agent_prefix: kind.agent_prefix(),
+                    count: cfg.robots.count(kind),
+                    act_dim: kind.act_dim(),
+                    act_fields: if kind.is_ground() { vec!["v", "omega"] } else { vec!["vx", "vy", "vz"] },
+                    grid_size: g.size as usize,
+                    grid_cell: g.cell,
+                    grid_north_up: !kind.is_ground(),
+                    vec_fields: VEC_FIELDS.to_vec(),
+                    entities,
+                }
+            })
+            .collect();
+        Self {
+            version: LAYOUT_VERSION,
+            scenario: cfg.id.clone(),
+            categories: Category::ALL.iter().map(|c| c.name()).collect(),
+            kinds,
+            reward_terms: RewardTerm::ALL.iter().map(|t| t.name()).collect(),
+            metrics: Metric::ALL.iter().map(|m| m.name()).collect(),
+            state_fields: STATE_FIELDS.to_vec(),
+            global_state_dim: global_state_dim(cfg),
+            teams: crate::Team::ALL.iter().map(|t| t.name()).collect(),
+        }
+    }
+
+    /// The spec as pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}

@@ -1,0 +1,138 @@
+//! Observations in the arena: relay of observer reports, latency, given/none modes, grids.
+
+use corral_sim::output::StepOutput;
+use corral_sim::RobotKind::*;
+
+use super::*;
+
+/// Ends in the `[comms]` table, so extra lines given to `relay_scene` land there.
+const RELAY: &str = "[robots.catcher]\ngrid = { size = 4, cell = 0.5 }\n\
+    [robots.communication]\ngrid = { size = 4, cell = 0.5 }\n\
+    [robots.observer]\ngrid = { size = 24, cell = 0.5 }\n\
+    [comms]\nrange = 5.0\ndirect_range = 1.0\n";
+
+/// Observer at (5, 5) sees the runner at (8, 5); the comm robot at (5, 9) is 4 m from the
+/// observer; catcher 0 at (8, 12) is 4.2 m from the comm robot, catcher 1 at (18, 18) far
+/// from everyone. Neither catcher's 2 m window holds the runner.
+fn relay_scene(extra: &str) -> (Arena, StepOutput) {
+    let cfg = config([2, 1, 1, 1], &format!("{RELAY}{extra}"));
+    let arena = Scene::new()
+        .with(Catcher, at(8.0, 12.0, 0.0))
+        .with(Catcher, at(18.0, 18.0, 0.0))
+        .with(Observer, up(5.0, 5.0, 5.0))
+        .with(Communication, at(5.0, 9.0, 0.0))
+        .with(Runner, at(8.0, 5.0, 0.0))
+        .build(&cfg);
+    (arena, StepOutput::new(&cfg, 1))
+}
+
+/// `(mask, age_s)` of the first runner entry of catcher `c`.
+fn catcher_knows(out: &StepOutput, c: usize) -> (bool, f32) {
+    let k = out.kind(Catcher);
+    (k.runners_mask[c * k.runner_cap], k.runners[c * k.runner_cap * corral_sim::obs::RUNNER_DIM + 5])
+}
+
+#[test]
+fn catcher_in_relay_range_receives_the_observer_report() {
+    let (mut arena, mut out) = relay_scene("");
+    out.write_env(0, &mut arena);
+    assert_eq!(catcher_knows(&out, 0), (true, 0.0), "catcher 0 is within C2 of the comm robot");
+    let k = out.kind(Catcher);
+    let entry = &k.runners[..corral_sim::obs::RUNNER_DIM];
+    assert!((entry[0] - 8.0 / 20.0).abs() < 1e-6 && (entry[1] - 5.0 / 20.0).abs() < 1e-6, "{entry:?}");
+    // Runner 7 m behind catcher 0 (heading +x, runner at -y): forward 0, left -7 m.
+    assert!(entry[2].abs() < 1e-6 && (entry[3] + 7.0 / 20.0).abs() < 1e-6, "{entry:?}");
+}
+
+#[test]
+fn catcher_out_of_every_comm_range_receives_nothing() {
+    let (mut arena, mut out) = relay_scene("");
+    for _ in 0..5 {
+        drive(&mut arena, 1, IDLE);
+        out.write_env(0, &mut arena);
+        assert!(!catcher_knows(&out, 1).0, "catcher 1 is out of range of every comm robot");
+    }
+}
+
+#[test]
+fn no_comm_robot_in_range_of_the_observer_means_no_report() {
+    // Same scene with C2 = 3.5 m: the observer (4 m from the comm robot) cannot reach it.
+    let cfg = config([2, 1, 1, 1], &RELAY.replace("range = 5.0", "range = 3.5"));
+    let mut arena = Scene::new()
+        .with(Catcher, at(8.0, 12.0, 0.0))
+        .with(Catcher, at(18.0, 18.0, 0.0))
+        .with(Observer, up(5.0, 5.0, 5.0))
+        .with(Communication, at(5.0, 9.0, 0.0))
+        .with(Runner, at(8.0, 5.0, 0.0))
+        .build(&cfg);
+    let mut out = StepOutput::new(&cfg, 1);
+    out.write_env(0, &mut arena);
+    assert!(!catcher_knows(&out, 0).0);
+}
+
+#[test]
+fn reports_arrive_after_the_configured_latency() {
+    let (mut arena, mut out) = relay_scene("latency_steps = 3\n");
+    out.write_env(0, &mut arena);
+    assert!(!catcher_knows(&out, 0).0, "nothing has arrived at step 0");
+    for step in 1..=2 {
+        drive(&mut arena, 1, IDLE);
+        out.write_env(0, &mut arena);
+        assert!(!catcher_knows(&out, 0).0, "nothing has arrived at step {step}");
+    }
+    drive(&mut arena, 1, IDLE);
+    out.write_env(0, &mut arena);
+    let (known, age) = catcher_knows(&out, 0);
+    assert!(known, "the step-0 report arrives at step 3");
+    assert!((age - 0.3).abs() < 1e-6, "it is 3 steps (0.3 s) old, got {age}");
+}
+
+#[test]
+fn given_positions_reach_every_catcher_and_none_removes_them() {
+    let (mut arena, mut out) = relay_scene("runner_positions = \"given\"\n");
+    out.write_env(0, &mut arena);
+    assert!(catcher_knows(&out, 0).0 && catcher_knows(&out, 1).0);
+    let (mut arena, mut out) = relay_scene("runner_positions = \"none\"\n");
+    out.write_env(0, &mut arena);
+    assert!(!catcher_knows(&out, 0).0 && !catcher_knows(&out, 1).0);
+    let o = out.kind(Observer);
+    assert!(!o.runners_mask[0], "zero-range sensing hides runners from observers too");
+}
+
+#[test]
+fn observer_grid_is_north_up_and_ground_grid_turns_with_heading() {
+    use corral_sensors::Category;
+    let cfg = config([1, 1, 0, 1], "[robots.observer]\ngrid = { size = 20, cell = 1.0 }\n[robots.catcher]\ngrid = { size = 10, cell = 1.0 }\n");
+    // Runner 4 m north of the observer and 4 m to the left of a catcher facing east.
+    let mut arena = Scene::new()
+        .with(Catcher, at(10.0, 6.0, 0.0))
+        .with(Observer, up(10.0, 6.0, 5.0))
+        .with(Runner, at(10.0, 10.0, 0.0))
+        .build(&cfg);
+    let mut out = StepOutput::new(&cfg, 1);
+    out.write_env(0, &mut arena);
+    let runner = Category::Runner.bit();
+    let og = &out.kind(Observer).grid;
+    let cell = |g: &[u8], n: usize, r: usize, c: usize| g[r * n + c];
+    // North-up, 1 m cells, observer at the centre (row/col 10): the runner covers rows 5..7.
+    assert!(cell(og, 20, 5, 9) & runner != 0 && cell(og, 20, 5, 10) & runner != 0, "runner north = low rows");
+    assert!(cell(og, 20, 14, 10) & runner == 0, "nothing south");
+    let cg = &out.kind(Catcher).grid;
+    // Heading east: the runner 4 m to the left lands in the low columns of the middle rows.
+    assert!(cell(cg, 10, 4, 0) & runner != 0 || cell(cg, 10, 5, 0) & runner != 0, "runner to the left = low columns");
+    assert!(cg.iter().all(|c| c & Category::Catcher.bit() == 0), "a robot does not see itself");
+    assert!(cg.iter().any(|c| c & Category::Observer.bit() != 0), "the observer overhead is drawn");
+}
+
+#[test]
+fn walls_show_up_in_the_grid() {
+    use corral_sensors::Category;
+    let cfg = config([1, 0, 0, 0], "[robots.catcher]\ngrid = { size = 8, cell = 0.5 }\n");
+    let mut arena = Scene::new().with(Catcher, at(1.0, 10.0, std::f32::consts::PI)).build(&cfg);
+    let mut out = StepOutput::new(&cfg, 1);
+    out.write_env(0, &mut arena);
+    let g = &out.kind(Catcher).grid;
+    // Facing -x, 1 m from the wall at x = 0: rows 0..2 (2 m..1 m ahead) are wall, the far rows are not.
+    assert!((0..8).all(|c| g[c] & Category::Wall.bit() != 0), "front row is wall");
+    assert!((0..8).all(|c| g[7 * 8 + c] & Category::Wall.bit() == 0), "rear row is floor");
+}
