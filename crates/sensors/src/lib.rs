@@ -19,7 +19,8 @@
 //! behind in high rows, things on the left in low columns. A world-aligned "north-up" grid (used
 //! for the flying observers) is `theta =` [`NORTH_UP`] (π/2): row 0 = north (+y), col 0 = west
 //! (−x). Turning the robot 90° to the left rotates its grid 90° clockwise:
-//! `new[col][N − 1 − row] == old[row][col]` (exactly, for even N).
+//! `new[col][N − 1 − row] == old[row][col]` (for any N; shapes lying within float rounding of a
+//! touch boundary may differ).
 //!
 //! # Touch rule (tangency)
 //!
@@ -32,8 +33,8 @@
 //! - exact tangency never sets a bit: a disc touching a cell edge from outside, or a box whose
 //!   edge lies on a cell edge, leaves that neighbouring cell clear, and so does any shape that
 //!   reaches less than ε into the cell;
-//! - a shape that reaches further than ε into a cell across one edge, away from the cell's
-//!   corners, sets it; at a corner it must reach ε past both edges;
+//! - a shape that reaches at least ε into a cell across one edge, away from the cell's corners,
+//!   sets it; at a corner it must reach ε past both edges;
 //! - the test is exact, not sampled: a disc is tested by distance, a box by its exact slice of
 //!   each row, a capsule as a box plus its two end discs;
 //! - zero-size shapes (a point, a zero-width segment) still mark the cells they lie in.
@@ -63,5 +64,6 @@ pub use shape::Shape;
 
 /// Inset of the cell square in the touch rule, as a fraction of one cell width (10⁻³).
 ///
-/// A shape must reach more than this far into a cell to set its bit; see the crate docs.
+/// A shape sets a cell's bit only when it contains a point of the cell at least this far (in
+/// cell widths) from all four of the cell's edges; see the crate docs.
 pub const TOUCH_EPSILON: f32 = 1e-3;

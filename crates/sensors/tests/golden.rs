@@ -228,20 +228,19 @@ fn ninety_degree_turn_rotates_grid() {
         Category::StaticObstacle,
     );
     scene.push_dynamic(disc([0.4, -1.7], 0.7), Category::Catcher);
-    let spec = GridSpec { size: 8, cell: 0.9 };
-    for k in 0..12 {
-        let pose = GridPose::new(0.7, 1.3, 0.37 * k as f32);
-        let turned = GridPose {
-            theta: pose.theta + std::f32::consts::FRAC_PI_2,
-            ..pose
-        };
-        let before = render(&scene, spec, pose, None);
-        assert!(before.iter().any(|&b| b != 0));
-        assert_grid(
-            &render(&scene, spec, turned, None),
-            &rotate_cw(&before, 8),
-            8,
-        );
+    for (size, cell) in [(8, 0.9), (7, 1.1)] {
+        let spec = GridSpec { size, cell };
+        for k in 0..12 {
+            let pose = GridPose::new(0.7, 1.3, 0.37 * k as f32);
+            let turned = GridPose {
+                theta: pose.theta + std::f32::consts::FRAC_PI_2,
+                ..pose
+            };
+            let before = render(&scene, spec, pose, None);
+            assert!(before.iter().any(|&b| b != 0));
+            let after = render(&scene, spec, turned, None);
+            assert_grid(&after, &rotate_cw(&before, size), size);
+        }
     }
 }
 

@@ -1,9 +1,6 @@
 //! `corral-server bench`: seeded random actions through a `VecArena`, throughput as JSON.
 
-use std::time::Instant;
-
-use corral_sim::{RobotKind, VecArena, VecArenaOptions};
-use rand::{RngExt, SeedableRng};
+use corral_sim::bench::{self, BenchConfig};
 
 use crate::ScenarioArgs;
 
@@ -44,71 +41,35 @@ pub enum Switch {
     Off,
 }
 
-fn view(b: &[Vec<f32>; 4]) -> [&[f32]; 4] {
-    [&b[0], &b[1], &b[2], &b[3]]
-}
-
-/// Distinct random action batches cycled through during the run.
-const ACTION_BATCHES: usize = 16;
-
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let cfg = args.scenario.load()?;
-    if args.steps == 0 {
-        anyhow::bail!("--steps must be >= 1");
-    }
-    let opts = VecArenaOptions {
+    let run = BenchConfig {
+        envs: args.envs,
+        steps: args.steps,
+        warmup: args.warmup,
         threads: args.threads,
-        skip_observations: args.sensors == Switch::Off,
-        ..Default::default()
+        seed: args.seed,
+        observations: args.sensors == Switch::On,
     };
-    let mut envs = VecArena::new(cfg.clone(), args.envs, args.seed, opts)?;
-    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(args.seed ^ 0xBE9C);
-    let batches: Vec<[Vec<f32>; 4]> = (0..ACTION_BATCHES)
-        .map(|_| {
-            RobotKind::ALL.map(|k| {
-                (0..args.envs * cfg.robots.count(k) * k.act_dim()).map(|_| rng.random_range(-1.0..1.0)).collect()
-            })
-        })
-        .collect();
-    for i in 0..args.warmup {
-        envs.step(view(&batches[i % ACTION_BATCHES]))?;
+    if !args.json {
+        eprintln!("stepping {} envs of {} for {} + {} steps...", args.envs, cfg.id, args.warmup, args.steps);
     }
-    let mut episodes = 0usize;
-    let start = Instant::now();
-    for i in 0..args.steps {
-        let out = envs.step(view(&batches[i % ACTION_BATCHES]))?;
-        episodes += out.episode_done.iter().filter(|d| **d).count();
-    }
-    let wall = start.elapsed().as_secs_f64();
-    let env_steps = (args.steps * args.envs) as f64;
-    let robots = cfg.robots.total();
-    let report = serde_json::json!({
-        "scenario": cfg.id,
-        "file": args.scenario.scenario.display().to_string(),
-        "envs": args.envs,
-        "threads": envs.threads(),
-        "sensors": args.sensors == Switch::On,
-        "steps": args.steps,
-        "robots_per_env": robots,
-        "wall_s": wall,
-        "env_steps_per_s": env_steps / wall,
-        "agent_steps_per_s": env_steps * robots as f64 / wall,
-        "us_per_env_step": wall * 1e6 / env_steps,
-        "episodes_finished": episodes,
-    });
+    let r = bench::run(&cfg, &run)?;
     if args.json {
-        println!("{report}");
+        let mut v = serde_json::to_value(&r)?;
+        v["file"] = serde_json::Value::String(args.scenario.scenario.display().to_string());
+        println!("{v}");
     } else {
         println!(
             "{} (sensors {}): {} envs x {} steps on {} threads: {:.0} env-steps/s, {:.0} agent-steps/s ({:.2} us per env-step)",
-            cfg.id,
-            if args.sensors == Switch::On { "on" } else { "off" },
-            args.envs,
-            args.steps,
-            envs.threads(),
-            env_steps / wall,
-            env_steps * robots as f64 / wall,
-            wall * 1e6 / env_steps
+            r.scenario,
+            if r.sensors { "on" } else { "off" },
+            r.envs,
+            r.steps,
+            r.threads,
+            r.env_steps_per_s,
+            r.agent_steps_per_s,
+            r.us_per_env_step
         );
     }
     Ok(())

@@ -12,6 +12,7 @@
 //! ```
 
 pub mod arena;
+pub mod bench;
 pub mod error;
 pub mod geometry;
 pub mod kind;
