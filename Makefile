@@ -4,29 +4,49 @@
 
 export CARGO_TARGET_DIR ?= $(HOME)/.cache/corral/target
 CARGO ?= cargo
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
 SCENARIO ?= scenarios/paper-sim.toml
 
-.PHONY: all build test test-rust bench bench-criterion clean-target help
+.PHONY: all build install test test-rust test-python bench bench-python bench-criterion clean-target help
 
 all: build
 
 help:
 	@echo "make build            build the simulator and corral-server (release profile)"
-	@echo "make test             run the whole test suite"
+	@echo "make install          build the wheel and install it (+ test extras) into $(VENV)"
+	@echo "make test             run the whole test suite (Rust, then Python in $(VENV))"
+	@echo "make bench-python     corral bench: the Python loop vs the Rust loop in one process"
 	@echo "make bench            corral-server bench on SCENARIO=$(SCENARIO), 1 and 2 threads"
 	@echo "make bench-criterion  criterion benches of the simulator and the sensors"
 
 build:
 	$(CARGO) build --release --locked
 
-test: test-rust
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+
+# `pip install .` builds the wheel with maturin (same profile and target dir as the tests).
+install: $(PY)
+	$(PY) -m pip install --quiet ".[test]"
+
+test: test-rust test-python
 
 test-rust:
 	$(CARGO) test --release --locked
 
+test-python: install
+	$(PY) -m pytest tests/python
+
 bench: build
 	$(CARGO_TARGET_DIR)/release/corral-server bench --scenario $(SCENARIO) --envs 64 --threads 1 --json
 	$(CARGO_TARGET_DIR)/release/corral-server bench --scenario $(SCENARIO) --envs 64 --threads 2 --json
+
+bench-python: install
+	$(VENV)/bin/corral bench --scenario $(SCENARIO) --envs 64 --threads 1
+	$(VENV)/bin/corral bench --scenario $(SCENARIO) --envs 64 --threads 2
 
 bench-criterion:
 	$(CARGO) bench --locked -p corral-sim -p corral-sensors

@@ -161,6 +161,11 @@ impl ObsSpec {
         }
     }
 
+    /// Grid category names in bit order.
+    pub fn categories_in_bit_order() -> Vec<&'static str> {
+        Category::ALL.iter().map(|c| c.name()).collect()
+    }
+
     /// The spec as pretty JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default()

@@ -1,0 +1,310 @@
+//! The `VecArena` class: batched stepping with the GIL released and zero-copy numpy views.
+//!
+//! The output buffers live inside the Rust `VecArena` and are allocated once. `buffers()`
+//! hands out numpy arrays that *view* them (read-only, base = this object), so they stay
+//! valid for the object's lifetime and are overwritten in place by every `reset`/`step`.
+
+use corral_sim::bench::BenchConfig;
+use corral_sim::output::StepOutput;
+use corral_sim::{AutoReset, RobotKind, VecArena, VecArenaOptions};
+use numpy::ndarray::{ArrayViewD, IxDyn};
+use numpy::{Element, PyArray, PyArrayMethods, PyReadonlyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethods};
+use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::convert::{sim_err, PyScenario};
+
+/// `envs` arenas of one scenario, stepped in parallel in Rust.
+#[pyclass(module = "corral._core", name = "VecArena")]
+pub struct PyVecArena {
+    inner: VecArena,
+    closed: bool,
+    views: Option<Py<PyDict>>,
+}
+
+/// A read-only numpy view of `data` shaped `shape`, kept alive by `owner`.
+fn view<'py, T: Element>(owner: &Bound<'py, PyAny>, data: &[T], shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+    debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+    // SAFETY: `data` is a buffer of the `VecArena` owned by `owner`; it is allocated once and
+    // never reallocated, and `owner` (the array's base) outlives the array.
+    let array = unsafe {
+        let v = ArrayViewD::from_shape_ptr(IxDyn(shape), data.as_ptr());
+        PyArray::borrow_from_array(&v, owner.clone())
+    };
+    let array = array.into_any();
+    array.getattr("flags")?.setattr("writeable", false)?;
+    Ok(array)
+}
+
+fn kind_views<'py>(owner: &Bound<'py, PyAny>, out: &StepOutput, envs: usize) -> PyResult<Bound<'py, PyDict>> {
+    let py = owner.py();
+    let kinds = PyDict::new(py);
+    for k in &out.kinds {
+        let n = k.robots;
+        let d = PyDict::new(py);
+        let g = k.grid_size;
+        d.set_item("state", view(owner, &k.state, &[envs, n, corral_sim::STATE_DIM])?)?;
+        d.set_item("reward", view(owner, &k.reward, &[envs, n])?)?;
+        d.set_item("reward_terms", view(owner, &k.reward_terms, &[envs, n, corral_sim::RewardTerm::COUNT])?)?;
+        d.set_item("alive", view(owner, &k.alive, &[envs, n])?)?;
+        d.set_item("grid", view(owner, &k.grid, &[envs, n, g, g])?)?;
+        d.set_item("vec", view(owner, &k.vec, &[envs, n, corral_sim::obs::VEC_DIM])?)?;
+        d.set_item("runners", view(owner, &k.runners, &[envs, n, k.runner_cap, corral_sim::obs::RUNNER_DIM])?)?;
+        d.set_item("runners_mask", view(owner, &k.runners_mask, &[envs, n, k.runner_cap])?)?;
+        d.set_item("team", view(owner, &k.team, &[envs, n, k.team_cap, corral_sim::obs::TEAM_DIM])?)?;
+        d.set_item("team_mask", view(owner, &k.team_mask, &[envs, n, k.team_cap])?)?;
+        kinds.set_item(k.kind.name(), d)?;
+    }
+    Ok(kinds)
+}
+
+#[pymethods]
+impl PyVecArena {
+    /// `num_envs` arenas of `scenario` reset with `seed`, stepped on `threads` workers
+    /// (default one per core); `autoreset` is `"next_step"` or `"disabled"`.
+    #[new]
+    #[pyo3(signature = (scenario, num_envs, seed = 0, threads = None, autoreset = "next_step", observations = true))]
+    fn new(
+        py: Python<'_>,
+        scenario: &PyScenario,
+        num_envs: usize,
+        seed: u64,
+        threads: Option<usize>,
+        autoreset: &str,
+        observations: bool,
+    ) -> PyResult<Self> {
+        let autoreset = match autoreset {
+            "next_step" => AutoReset::NextStep,
+            "disabled" => AutoReset::Disabled,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "autoreset must be \"next_step\" or \"disabled\", got {other:?}"
+                )))
+            }
+        };
+        let opts = VecArenaOptions { threads, autoreset, skip_observations: !observations };
+        let cfg = scenario.cfg.clone();
+        let inner = py.detach(|| VecArena::new(cfg, num_envs, seed, opts)).map_err(|e| sim_err(py, e))?;
+        Ok(Self { inner, closed: false, views: None })
+    }
+
+    /// Zero-copy read-only numpy views of every output buffer (created once, then cached):
+    /// `{"kinds": {kind: {...}}, "team_reward", "terminated", "truncated", "episode_step",
+    /// "reset", "episode_done", "metrics", "global_state"}`.
+    fn buffers<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
+        let py = slf.py();
+        if let Some(v) = &slf.borrow().views {
+            return Ok(v.bind(py).clone());
+        }
+        let owner = slf.as_any();
+        let d = PyDict::new(py);
+        {
+            let this = slf.borrow();
+            let out = this.inner.output();
+            let e = out.envs;
+            d.set_item("kinds", kind_views(owner, out, e)?)?;
+            d.set_item("team_reward", view(owner, &out.team_reward, &[e, 2])?)?;
+            d.set_item("terminated", view(owner, &out.terminated, &[e])?)?;
+            d.set_item("truncated", view(owner, &out.truncated, &[e])?)?;
+            d.set_item("episode_step", view(owner, &out.episode_step, &[e])?)?;
+            d.set_item("reset", view(owner, &out.reset, &[e])?)?;
+            d.set_item("episode_done", view(owner, &out.episode_done, &[e])?)?;
+            d.set_item("metrics", view(owner, &out.metrics, &[e, corral_sim::Metric::COUNT])?)?;
+            d.set_item("global_state", view(owner, &out.global_state, &[e, out.state_dim])?)?;
+        }
+        slf.borrow_mut().views = Some(d.clone().unbind());
+        Ok(d)
+    }
+
+    /// Resets the envs selected by `mask` (`bool (envs,)`, all when `None`); a `seed`
+    /// replaces the base seed. Releases the GIL while resetting.
+    #[pyo3(signature = (seed = None, mask = None))]
+    fn reset(&mut self, py: Python<'_>, seed: Option<u64>, mask: Option<PyReadonlyArray1<'_, bool>>) -> PyResult<()> {
+        self.check_open()?;
+        let mask = match &mask {
+            Some(m) => Some(m.as_slice().map_err(|_| PyValueError::new_err("reset mask must be a contiguous bool array"))?),
+            None => None,
+        };
+        let inner = &mut self.inner;
+        py.detach(|| inner.reset(seed, mask).map(|_| ())).map_err(|e| sim_err(py, e))
+    }
+
+    /// Steps every env with `float32 (envs, robots, act_dim)` C-contiguous actions per kind
+    /// (`None` for a kind with no robots). Releases the GIL while stepping.
+    #[pyo3(signature = (catcher = None, observer = None, communication = None, runner = None))]
+    fn step(
+        &mut self,
+        py: Python<'_>,
+        catcher: Option<PyReadonlyArrayDyn<'_, f32>>,
+        observer: Option<PyReadonlyArrayDyn<'_, f32>>,
+        communication: Option<PyReadonlyArrayDyn<'_, f32>>,
+        runner: Option<PyReadonlyArrayDyn<'_, f32>>,
+    ) -> PyResult<()> {
+        self.check_open()?;
+        let envs = self.inner.num_envs();
+        let cfg = self.inner.config().clone();
+        let arrays = [catcher, observer, communication, runner];
+        let mut slices: [&[f32]; RobotKind::COUNT] = [&[]; RobotKind::COUNT];
+        for kind in RobotKind::ALL {
+            let n = cfg.robots.count(kind);
+            let want = [envs, n, kind.act_dim()];
+            match &arrays[kind as usize] {
+                Some(a) => {
+                    if a.shape() != want {
+                        return Err(PyValueError::new_err(format!(
+                            "actions[{:?}]: expected shape {:?} (envs, robots, act_dim), got {:?}",
+                            kind.name(),
+                            want,
+                            a.shape()
+                        )));
+                    }
+                    slices[kind as usize] = a.as_slice().map_err(|_| {
+                        PyValueError::new_err(format!("actions[{:?}] must be C-contiguous", kind.name()))
+                    })?;
+                }
+                None if n > 0 => {
+                    return Err(PyValueError::new_err(format!(
+                        "actions[{:?}] missing: expected float32 of shape {:?}",
+                        kind.name(),
+                        want
+                    )))
+                }
+                None => {}
+            }
+        }
+        let inner = &mut self.inner;
+        py.detach(|| inner.step(slices).map(|_| ())).map_err(|e| sim_err(py, e))
+    }
+
+    /// The observation/action spec as JSON text.
+    fn spec_json(&self) -> String {
+        self.inner.spec().to_json()
+    }
+
+    /// Marks the arena closed: later `reset`/`step` calls raise. The buffers stay readable
+    /// (numpy views keep them alive) and are freed with the object.
+    fn close(&mut self) {
+        self.closed = true;
+    }
+
+    /// Whether `close()` was called.
+    #[getter]
+    fn closed(&self) -> bool {
+        self.closed
+    }
+
+    /// Number of envs.
+    #[getter]
+    fn num_envs(&self) -> usize {
+        self.inner.num_envs()
+    }
+
+    /// Worker threads.
+    #[getter]
+    fn threads(&self) -> usize {
+        self.inner.threads()
+    }
+
+    /// The base seed.
+    #[getter]
+    fn seed(&self) -> u64 {
+        self.inner.seed()
+    }
+
+    /// The scenario.
+    #[getter]
+    fn scenario(&self) -> PyScenario {
+        PyScenario { cfg: (**self.inner.config()).clone(), source: "<VecArena>".into() }
+    }
+}
+
+impl PyVecArena {
+    fn check_open(&self) -> PyResult<()> {
+        if self.closed {
+            Err(PyRuntimeError::new_err("this VecArena is closed"))
+        } else {
+            Ok(())
+        }
+    }
+}
+
+/// Times the Rust-only step loop (seeded random actions, GIL released); returns JSON text.
+#[pyfunction]
+#[pyo3(signature = (scenario, envs = 64, steps = 1000, warmup = 50, threads = None, seed = 0, observations = true))]
+pub fn bench(
+    py: Python<'_>,
+    scenario: &PyScenario,
+    envs: usize,
+    steps: usize,
+    warmup: usize,
+    threads: Option<usize>,
+    seed: u64,
+    observations: bool,
+) -> PyResult<String> {
+    let cfg = scenario.cfg.clone();
+    let run = BenchConfig { envs, steps, warmup, threads, seed, observations };
+    let report = py.detach(|| corral_sim::bench::run(&cfg, &run)).map_err(|e| sim_err(py, e))?;
+    serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
+}
+
+/// Copies of every buffer of `out` as fresh numpy arrays (`kind/field` and top-level names).
+fn snapshot<'py>(py: Python<'py>, out: &StepOutput) -> PyResult<Bound<'py, PyDict>> {
+    fn arr<'py, T: Element + Copy>(py: Python<'py>, data: &[T], shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+        Ok(PyArray::from_slice(py, data).reshape(shape.to_vec())?.into_any())
+    }
+    let e = out.envs;
+    let d = PyDict::new(py);
+    for k in &out.kinds {
+        let (n, g, name) = (k.robots, k.grid_size, k.kind.name());
+        d.set_item(format!("{name}/state"), arr(py, &k.state, &[e, n, corral_sim::STATE_DIM])?)?;
+        d.set_item(format!("{name}/reward"), arr(py, &k.reward, &[e, n])?)?;
+        d.set_item(format!("{name}/reward_terms"), arr(py, &k.reward_terms, &[e, n, corral_sim::RewardTerm::COUNT])?)?;
+        d.set_item(format!("{name}/alive"), arr(py, &k.alive, &[e, n])?)?;
+        d.set_item(format!("{name}/grid"), arr(py, &k.grid, &[e, n, g, g])?)?;
+        d.set_item(format!("{name}/vec"), arr(py, &k.vec, &[e, n, corral_sim::obs::VEC_DIM])?)?;
+        d.set_item(format!("{name}/runners"), arr(py, &k.runners, &[e, n, k.runner_cap, corral_sim::obs::RUNNER_DIM])?)?;
+        d.set_item(format!("{name}/runners_mask"), arr(py, &k.runners_mask, &[e, n, k.runner_cap])?)?;
+        d.set_item(format!("{name}/team"), arr(py, &k.team, &[e, n, k.team_cap, corral_sim::obs::TEAM_DIM])?)?;
+        d.set_item(format!("{name}/team_mask"), arr(py, &k.team_mask, &[e, n, k.team_cap])?)?;
+    }
+    d.set_item("team_reward", arr(py, &out.team_reward, &[e, 2])?)?;
+    d.set_item("terminated", arr(py, &out.terminated, &[e])?)?;
+    d.set_item("truncated", arr(py, &out.truncated, &[e])?)?;
+    d.set_item("episode_step", arr(py, &out.episode_step, &[e])?)?;
+    d.set_item("reset", arr(py, &out.reset, &[e])?)?;
+    d.set_item("episode_done", arr(py, &out.episode_done, &[e])?)?;
+    d.set_item("metrics", arr(py, &out.metrics, &[e, corral_sim::Metric::COUNT])?)?;
+    d.set_item("global_state", arr(py, &out.global_state, &[e, out.state_dim])?)?;
+    Ok(d)
+}
+
+/// Runs `actions` (a list of per-step `{kind: float32 (envs, robots, act_dim)}`) through a
+/// Rust-owned `VecArena` and returns a copy of every output after the reset and after each
+/// step: the reference the Python-side parity tests compare `VecEnv` against.
+#[pyfunction]
+#[pyo3(signature = (scenario, num_envs, seed, actions, threads = None))]
+pub fn rust_rollout<'py>(
+    py: Python<'py>,
+    scenario: &PyScenario,
+    num_envs: usize,
+    seed: u64,
+    actions: Vec<Bound<'py, PyDict>>,
+    threads: Option<usize>,
+) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let opts = VecArenaOptions { threads, ..Default::default() };
+    let mut v = VecArena::new(scenario.cfg.clone(), num_envs, seed, opts).map_err(|e| sim_err(py, e))?;
+    let mut out = vec![snapshot(py, v.output())?];
+    for step in &actions {
+        let mut owned: [Vec<f32>; RobotKind::COUNT] = Default::default();
+        for kind in RobotKind::ALL {
+            if let Some(a) = step.get_item(kind.name())? {
+                let a: PyReadonlyArrayDyn<'_, f32> = a.extract()?;
+                owned[kind as usize] = a.as_array().iter().copied().collect();
+            }
+        }
+        v.step([&owned[0], &owned[1], &owned[2], &owned[3]]).map_err(|e| sim_err(py, e))?;
+        out.push(snapshot(py, v.output())?);
+    }
+    Ok(out)
+}

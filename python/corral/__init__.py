@@ -1,0 +1,36 @@
+"""Corral: heterogeneous robot teams catching intelligent runners.
+
+The simulator runs in Rust (``corral._core``); this package wraps it:
+
+- :class:`Scenario` -- the one scenario config type (defined in Rust), loaded from
+  ``scenarios/*.toml`` with dotted-key overrides.
+- :class:`VecEnv` -- many arenas stepped in parallel, zero-copy numpy outputs.
+- :class:`ParallelEnv` -- a PettingZoo ``ParallelEnv`` view of one arena
+  (needs the ``pettingzoo`` extra).
+
+Importing the package does no work: the PettingZoo view and the learner load on first use.
+"""
+
+from corral._core import LAYOUT_VERSION, Scenario, ScenarioError, categories
+from corral.env import KINDS, VecEnv, load_scenario
+
+__all__ = [
+    "KINDS",
+    "LAYOUT_VERSION",
+    "ParallelEnv",
+    "Scenario",
+    "ScenarioError",
+    "VecEnv",
+    "categories",
+    "load_scenario",
+]
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    if name == "ParallelEnv":
+        from corral.pettingzoo import ParallelEnv
+
+        return ParallelEnv
+    raise AttributeError(f"module 'corral' has no attribute {name!r}")

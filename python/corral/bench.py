@@ -1,0 +1,59 @@
+"""``corral bench``: the Python step loop against the Rust loop, measured in one process."""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any
+
+import numpy as np
+
+from corral import _core
+from corral.env import VecEnv, load_scenario
+
+#: Distinct random action batches cycled through (as in the Rust bench).
+ACTION_BATCHES = 16
+
+
+def python_loop(
+    scenario: _core.Scenario, envs: int, steps: int, warmup: int, threads: int | None, seed: int, copy: bool
+) -> float:
+    """Env-steps per second of ``VecEnv.step`` driven from Python with random actions."""
+    env = VecEnv(scenario, envs, seed=seed, threads=threads, copy=copy)
+    rng = np.random.default_rng(seed)
+    batches = [
+        {k: rng.uniform(-1, 1, (envs, env.counts[k], env.act_dims[k])).astype(np.float32) for k in env.kinds}
+        for _ in range(ACTION_BATCHES)
+    ]
+    for i in range(warmup):
+        env.step(batches[i % ACTION_BATCHES])
+    start = time.perf_counter()
+    for i in range(steps):
+        env.step(batches[i % ACTION_BATCHES])
+    wall = time.perf_counter() - start
+    env.close()
+    return steps * envs / wall
+
+
+def run(
+    scenario: Any, envs: int = 64, steps: int = 1000, warmup: int = 50, threads: int | None = None, seed: int = 0
+) -> dict[str, Any]:
+    """Measures the Rust loop, the Python loop (views) and the Python loop (copies)."""
+    sc = load_scenario(scenario)
+    rust = json.loads(_core.bench(sc, envs, steps, warmup, threads, seed, True))
+    py_views = python_loop(sc, envs, steps, warmup, threads, seed, copy=False)
+    py_copies = python_loop(sc, envs, steps, warmup, threads, seed, copy=True)
+    rust_sps = rust["env_steps_per_s"]
+    return {
+        "scenario": sc.id,
+        "envs": envs,
+        "steps": steps,
+        "threads": rust["threads"],
+        "env_steps_per_s": py_views,
+        "rust_env_steps_per_s": rust_sps,
+        "python_over_rust": py_views / rust_sps,
+        "binding_overhead_pct": 100.0 * (rust_sps / py_views - 1.0),
+        "copy_env_steps_per_s": py_copies,
+        "copy_over_rust": py_copies / rust_sps,
+        "agent_steps_per_s": py_views * rust["robots_per_env"],
+    }

@@ -1,0 +1,63 @@
+"""The ``corral`` command line: ``corral bench`` (more subcommands join as they land)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from corral import bench
+
+    if not args.json:
+        print(f"timing {args.envs} envs x {args.steps} steps of {args.scenario} (Rust, Python views, Python copies)...",
+              file=sys.stderr)
+    report = bench.run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed)
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(
+            f"{report['scenario']}: {report['envs']} envs on {report['threads']} threads: "
+            f"Python {report['env_steps_per_s']:.0f} env-steps/s, Rust {report['rust_env_steps_per_s']:.0f} "
+            f"env-steps/s (Python/Rust = {report['python_over_rust']:.3f}); "
+            f"with copies {report['copy_env_steps_per_s']:.0f} ({report['copy_over_rust']:.3f})"
+        )
+    return 0
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def parser() -> argparse.ArgumentParser:
+    """The argument parser of ``corral``."""
+    p = argparse.ArgumentParser(prog="corral", description="Corral: heterogeneous robot teams catching runners.")
+    sub = p.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("bench", help="Python step loop vs the Rust loop in the same process, as JSON or text")
+    b.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
+    b.add_argument("--envs", type=_positive, default=64, help="envs stepped together (default: %(default)s)")
+    b.add_argument("--steps", type=_positive, default=1000, help="timed steps (default: %(default)s)")
+    b.add_argument("--warmup", type=int, default=50, help="untimed steps first (default: %(default)s)")
+    b.add_argument("--threads", type=_positive, default=None, help="worker threads (default: one per core)")
+    b.add_argument("--seed", type=int, default=0, help="seed of arenas and actions (default: %(default)s)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    b.set_defaults(func=_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``corral`` console script."""
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, TypeError, RuntimeError, OSError) as e:
+        print(f"corral {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

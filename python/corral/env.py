@@ -1,0 +1,245 @@
+"""Batched environment: ``VecEnv`` over the Rust ``VecArena``.
+
+Robot kinds, in buffer order: ``catcher``, ``observer``, ``communication``, ``runner``.
+Only kinds with at least one robot in the scenario appear in the dicts below.
+``E`` = envs, ``n`` = robots of the kind, ``N`` = grid side, ``K`` = entity capacity.
+
+Observations ``obs[kind]``:
+
+=================  =====================  ============================================
+key                dtype, shape           meaning
+=================  =====================  ============================================
+``grid``           uint8 (E, n, N, N)     bit ``c`` set when category ``c`` touches the
+                                          cell (``corral.categories()`` gives the bit
+                                          order); heading-up for ground robots, north-up
+                                          for observers; row 0 = ahead / north
+``vec``            float32 (E, n, 9)      x, y, z (/ arena size), cos θ, sin θ,
+                                          vx, vy, vz (/ max speed), time (step/max)
+``runners``        float32 (E, n, K, 6)   known runners: x, y, forward, left, distance
+                                          (/ arena size), age of the report in s
+``runners_mask``   bool (E, n, K)         valid entries of ``runners``
+``team``           float32 (E, n, K, 11)  communication robots only: catching-team
+                                          poses/velocities + one-hot kind
+``team_mask``      bool (E, n, K)         communication robots only
+=================  =====================  ============================================
+
+Actions ``actions[kind]``: float32 ``(E, n, act_dim)`` in ``[-1, 1]`` (clamped); ground
+robots ``[v, ω]`` (differential drive), observers ``[vx, vy, vz]``. NaN/inf is an error.
+
+``step`` returns ``obs, rewards, terminated, truncated, info``: ``rewards[kind]`` float32
+``(E, n)``; ``terminated``/``truncated`` bool ``(E,)``; ``info`` holds ``team_reward``
+``(E, 2)`` (catching, runner), ``reward_terms[kind]`` ``(E, n, 6)``, ``alive[kind]``
+``(E, n)``, ``state[kind]`` ``(E, n, 7)`` (true x, y, z, θ, vx, vy, vz), ``episode_done``
+``(E,)``, ``metrics`` ``(E, 14)`` (the finished episode's metrics where ``episode_done``,
+NaN elsewhere), ``reset`` ``(E,)``, ``episode_step`` ``(E,)``, ``global_state`` ``(E, S)``.
+
+Auto-reset is Gymnasium's ``next_step`` mode (``metadata["autoreset_mode"]``): the step
+that ends an episode returns its final observation, rewards and metrics; the next
+``step`` resets those envs (ignoring their actions) and returns ``info["reset"] = True``
+with zero rewards.
+
+Lifetime: by default every returned array is a read-only *view* of a Rust buffer that the
+next ``reset``/``step`` overwrites in place (no copies; the same objects are returned
+every call). Copy what you keep, or build the env with ``copy=True`` to get fresh arrays
+from every call. The GIL is released while Rust steps; do not read the views from another
+thread during a step.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from types import MappingProxyType
+from typing import Any, Mapping
+
+import numpy as np
+
+from corral import _core
+
+#: Robot kinds in buffer order.
+KINDS = ("catcher", "observer", "communication", "runner")
+
+_OBS_KEYS = ("grid", "vec", "runners", "runners_mask")
+_TEAM_KEYS = ("team", "team_mask")
+
+
+def load_scenario(scenario: "str | os.PathLike[str] | _core.Scenario", **overrides: Any) -> _core.Scenario:
+    """A :class:`Scenario` from a path or a ``Scenario`` (overrides are dotted keys)."""
+    if isinstance(scenario, _core.Scenario):
+        return scenario.replace(**overrides) if overrides else scenario
+    if isinstance(scenario, (str, os.PathLike)):
+        return _core.Scenario.from_file(os.fspath(scenario), **overrides)
+    raise TypeError(f"scenario must be a path or a corral.Scenario, got {type(scenario).__name__}")
+
+
+class VecEnv:
+    """``num_envs`` arenas of one scenario, stepped in parallel in Rust (see module docs)."""
+
+    def __init__(
+        self,
+        scenario: "str | os.PathLike[str] | _core.Scenario",
+        num_envs: int,
+        seed: int = 0,
+        threads: int | None = None,
+        *,
+        copy: bool = False,
+        autoreset: str = "next_step",
+    ) -> None:
+        if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if threads is not None and (not isinstance(threads, (int, np.integer)) or threads < 1):
+            raise ValueError(f"threads must be a positive int or None, got {threads!r}")
+        self.scenario = load_scenario(scenario)
+        self.num_envs = int(num_envs)
+        self._copy = bool(copy)
+        self._arena = _core.VecArena(self.scenario, self.num_envs, int(seed), threads, autoreset)
+        self.spec: dict[str, Any] = json.loads(self._arena.spec_json())
+        self.metadata: Mapping[str, Any] = MappingProxyType({"autoreset_mode": autoreset})
+        counts = dict(self.scenario.counts)
+        #: Kinds present in the scenario, in buffer order.
+        self.kinds: tuple[str, ...] = tuple(k for k in KINDS if counts[k] > 0)
+        self.counts: dict[str, int] = {k: counts[k] for k in self.kinds}
+        self.act_dims: dict[str, int] = {k["kind"]: k["act_dim"] for k in self.spec["kinds"]}
+        buf = self._arena.buffers()
+        kinds = buf["kinds"]
+        self._obs = {
+            k: {key: kinds[k][key] for key in _OBS_KEYS + (_TEAM_KEYS if k == "communication" else ())}
+            for k in self.kinds
+        }
+        self._rewards = {k: kinds[k]["reward"] for k in self.kinds}
+        self._terminated = buf["terminated"]
+        self._truncated = buf["truncated"]
+        self._info = {
+            "team_reward": buf["team_reward"],
+            "reward_terms": {k: kinds[k]["reward_terms"] for k in self.kinds},
+            "alive": {k: kinds[k]["alive"] for k in self.kinds},
+            "state": {k: kinds[k]["state"] for k in self.kinds},
+            "episode_done": buf["episode_done"],
+            "metrics": buf["metrics"],
+            "reset": buf["reset"],
+            "episode_step": buf["episode_step"],
+            "global_state": buf["global_state"],
+        }
+        self._closed = False
+        # NOTE: the Rust arena is reset (episode 0 of `seed`) on construction; the first
+        # `reset()` without a seed returns that episode instead of starting the next one.
+        self._fresh = True
+
+    # ------------------------------------------------------------------ API
+
+    @property
+    def threads(self) -> int:
+        """Worker threads stepping the arenas."""
+        return self._arena.threads
+
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` was called."""
+        return self._closed
+
+    @property
+    def metric_names(self) -> list[str]:
+        """Names of the columns of ``info["metrics"]``."""
+        return list(self.spec["metrics"])
+
+    @property
+    def reward_terms(self) -> list[str]:
+        """Names of the last axis of ``info["reward_terms"][kind]``."""
+        return list(self.spec["reward_terms"])
+
+    def reset(self, seed: int | None = None, mask: Any = None) -> tuple[dict, dict]:
+        """Resets the envs selected by ``mask`` (bool ``(E,)``; all when ``None``).
+
+        A ``seed`` replaces the base seed: ``reset(seed=s)`` replays exactly the episodes of a
+        fresh ``VecEnv`` built with seed ``s``. The first ``reset()`` after construction
+        returns episode 0 of the constructor's seed. Returns ``obs, info``.
+        """
+        self._check_open()
+        if self._fresh and seed is None and mask is None:
+            self._fresh = False
+            return self._out(self._obs), self._out(self._info)
+        self._fresh = False
+        if seed is not None and (not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
+        m = None
+        if mask is not None:
+            m = np.asarray(mask)
+            if m.dtype != np.bool_:
+                raise TypeError(f"reset mask must be bool, got dtype {m.dtype}")
+            if m.shape != (self.num_envs,):
+                raise ValueError(f"reset mask: expected shape ({self.num_envs},), got {m.shape}")
+            m = np.ascontiguousarray(m)
+        self._arena.reset(None if seed is None else int(seed), m)
+        return self._out(self._obs), self._out(self._info)
+
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, np.ndarray, np.ndarray, dict]:
+        """Steps every env; returns ``obs, rewards, terminated, truncated, info``."""
+        self._check_open()
+        arrays = self._check_actions(actions)
+        self._arena.step(**arrays)
+        self._fresh = False
+        return (
+            self._out(self._obs),
+            self._out(self._rewards),
+            self._out(self._terminated),
+            self._out(self._truncated),
+            self._out(self._info),
+        )
+
+    def zero_actions(self) -> dict[str, np.ndarray]:
+        """All-zero actions of the right shapes (a convenient template)."""
+        return {k: np.zeros((self.num_envs, self.counts[k], self.act_dims[k]), np.float32) for k in self.kinds}
+
+    def close(self) -> None:
+        """Closes the env; later ``reset``/``step`` raise ``RuntimeError``."""
+        self._closed = True
+        self._arena.close()
+
+    def __enter__(self) -> "VecEnv":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"VecEnv({self.scenario.id!r}, num_envs={self.num_envs}, threads={self.threads})"
+
+    # ------------------------------------------------------------- helpers
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("this VecEnv is closed")
+
+    def _check_actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict kind -> array, got {type(actions).__name__}")
+        unknown = sorted(set(actions) - set(self.kinds))
+        if unknown:
+            raise ValueError(f"actions: unknown kind(s) {unknown}; this scenario has {list(self.kinds)}")
+        missing = [k for k in self.kinds if k not in actions]
+        if missing:
+            raise ValueError(f"actions: missing kind(s) {missing}; expected keys {list(self.kinds)}")
+        out = {}
+        for kind in self.kinds:
+            a = actions[kind]
+            if not isinstance(a, np.ndarray):
+                try:
+                    a = np.asarray(a)
+                except Exception as e:  # noqa: BLE001 - report what could not be read
+                    raise TypeError(f"actions[{kind!r}]: cannot be read as an array: {e}") from None
+            want = (self.num_envs, self.counts[kind], self.act_dims[kind])
+            if a.dtype.kind != "f":
+                raise TypeError(f"actions[{kind!r}]: expected float32 array of shape {want}, got dtype {a.dtype}")
+            if a.shape != want:
+                raise ValueError(f"actions[{kind!r}]: expected shape {want} (envs, robots, act_dim), got {a.shape}")
+            if a.dtype != np.float32 or not a.flags.c_contiguous:
+                a = np.ascontiguousarray(a, dtype=np.float32)
+            out[kind] = a
+        return out
+
+    def _out(self, x: Any) -> Any:
+        if not self._copy:
+            return x
+        if isinstance(x, dict):
+            return {k: self._out(v) for k, v in x.items()}
+        return x.copy()

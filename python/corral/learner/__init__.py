@@ -1,0 +1,49 @@
+"""MA-POCA learner for Corral (PyTorch): per-kind actors, per-team centralised critics with
+residual self-attention, λ-returns with posthumous credit, the PPO-style update, rollout
+collection from `corral.VecEnv`, policy sources for untrained kinds, and checkpoints.
+
+Typical loop::
+
+    learner = PocaLearner(env.spec, PocaConfig(), seed=0, teams=["catching"])
+    collector = Collector(env, learner, num_steps=128, sources={"runner": FleePolicy(env.spec)})
+    collector.reset(seed=0)
+    for _ in range(updates):
+        stats = learner.update(collector.collect())
+"""
+
+from .checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from .networks import Actor, ResidualSelfAttention, TeamCritic
+from .poca import PocaConfig, PocaLearner, RunningNorm, clipped_value_loss, policy_loss
+from .policies import ActorPolicy, FleePolicy, PolicySource, RandomPolicy
+from .returns import GroupFlags, agent_valid, group_flags, lambda_returns
+from .rollout import Collector, RolloutBuffer, RolloutStats
+from .spec import KindLayout, TeamLayout, kind_layouts, team_layouts
+
+__all__ = [
+    "Actor",
+    "ActorPolicy",
+    "Collector",
+    "FleePolicy",
+    "GroupFlags",
+    "KindLayout",
+    "PocaConfig",
+    "PocaLearner",
+    "PolicySource",
+    "RandomPolicy",
+    "ResidualSelfAttention",
+    "RolloutBuffer",
+    "RolloutStats",
+    "RunningNorm",
+    "TeamCritic",
+    "TeamLayout",
+    "agent_valid",
+    "clipped_value_loss",
+    "group_flags",
+    "kind_layouts",
+    "lambda_returns",
+    "load_checkpoint",
+    "policy_loss",
+    "read_checkpoint",
+    "save_checkpoint",
+    "team_layouts",
+]

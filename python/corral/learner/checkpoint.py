@@ -1,0 +1,65 @@
+"""Checkpoints: one `torch.save` file holding everything a run needs to continue exactly.
+
+Contents: the learner's weights, Adam state, value normalisers, torch generators (action
+sampling, minibatch order) and update counter; the collector's policy-source RNG states
+(numpy bit-generator states, torch generators); and a free-form `extra` dict for the
+trainer (step counters, curriculum position, config). Everything is plain tensors, numbers,
+strings, lists and dicts, so the file loads with `torch.load(weights_only=True)`.
+
+The env is not in the checkpoint: a trainer that wants bit-for-bit resume resets its envs
+with a seed derived from the step counter right after each checkpoint (the uninterrupted
+run does the same), which is what `corral train` does. Writes are atomic (temp file and
+rename): a run killed mid-write keeps its previous checkpoint.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+
+#: Checkpoint layout version; bump on incompatible changes.
+FORMAT = "corral-poca/v1"
+
+
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    learner: Any,
+    collector: Any | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Writes the learner (and collector sources, and `extra`) to `path` atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "learner": learner.state_dict(),
+        "collector": None if collector is None else collector.state_dict(),
+        "extra": dict(extra or {}),
+    }
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The raw checkpoint dict (CPU tensors), checked for its format tag."""
+    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise ValueError(f"{path}: not a {FORMAT} checkpoint (format {found!r})")
+    return payload
+
+
+def load_checkpoint(
+    path: str | os.PathLike[str], learner: Any, collector: Any | None = None
+) -> dict[str, Any]:
+    """Restores `learner` (and the collector's sources) from `path`; returns `extra`."""
+    payload = read_checkpoint(path)
+    learner.load_state_dict(payload["learner"])
+    if collector is not None and payload["collector"] is not None:
+        collector.load_state_dict(payload["collector"])
+    return payload["extra"]

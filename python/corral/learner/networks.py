@@ -1,0 +1,334 @@
+"""Networks of the MA-POCA learner: per-kind actors and the per-team centralised critic.
+
+Inputs are the env's observation arrays as torch tensors with one leading batch axis B
+(envs × robots flattened by the caller):
+
+| key            | dtype | shape          | meaning                                  |
+|----------------|-------|----------------|------------------------------------------|
+| `grid`         | u8    | (B, N, N)      | bit c = category c touches the cell      |
+| `vec`          | f32   | (B, D)         | own pose, velocity, time                 |
+| `<ent>`        | f32   | (B, K, F)      | entity list (`runners`, `team`)          |
+| `<ent>_mask`   | bool  | (B, K)         | valid entries                            |
+
+Grid encoder (PERF): the u8 bit masks are first OR-pooled in blocks of `p × p` cells so the
+pooled side is ≤ 32 (100 → 25, 40 → 20, 16 stays 16; a category present anywhere in a block
+stays present), then expanded to 7 float channels, then two stride-2 3×3 convolutions and an
+adaptive average pool to ≤ 4 × 4. The 100 × 100 observer grid costs ≈ 0.3 M multiply-adds.
+
+Actor: Gaussian over a pre-squash action `u` with a state-independent log σ; the env gets
+`a = tanh(u)` in [-1, 1]. Log-probabilities are those of `u` under the Gaussian: the tanh
+Jacobian term `−Σ log(1 − tanh(u)²)` does not depend on the parameters, so PPO ratios are
+the same with or without it; the entropy is the Gaussian's (closed form).
+
+Critic (MA-POCA, Cohen et al. 2021): a per-kind observation encoder gives each agent a
+feature; two per-kind entity embeddings turn it into an obs-only token `g(o_i)` and an
+obs-action token `h(o_i, a_i)`; one residual self-attention block (no positional encoding,
+explicit key mask) runs over the agents present, a masked mean pools them and an MLP head
+gives a scalar. The value `V(s)` uses every agent's obs-only token; agent i's baseline
+`b_i` uses its obs-only token and the teammates' obs-action tokens. Value and all N
+baselines are one batched call: a `(B, N+1, N, D)` token tensor whose row 0 is the value's
+token set and whose row 1 + i has agent i's obs-only token on the diagonal and obs-action
+tokens elsewhere, flattened to `(B·(N+1), N, D)` sequences for the attention.
+
+Parameters are created on the meta device and initialised from an explicit
+`torch.Generator` on the CPU (orthogonal weights), so nothing draws from torch's global RNG
+and the same seed gives the same weights on every device.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Callable, Mapping, TypeVar
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .spec import NUM_CATEGORIES, KindLayout, TeamLayout
+
+Obs = Mapping[str, Tensor]
+M = TypeVar("M", bound=nn.Module)
+
+#: Pooled grid side the OR-pool aims at (cells).
+GRID_TARGET = 32
+#: Logit given to masked keys: exp(-1e9 - max) is exactly 0 in f32, and a row with no
+#: valid key stays finite (uniform attention over junk that the caller masks out).
+MASKED_LOGIT = -1e9
+#: Bounds of the actors' log σ.
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+_HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def build(factory: Callable[[], M], generator: torch.Generator, device: torch.device | str = "cpu") -> M:
+    """Constructs `factory()` on the meta device, initialises it on the CPU from
+    `generator` (orthogonal weights, zero biases) and moves it to `device`."""
+    with torch.device("meta"):
+        module = factory()
+    module = module.to_empty(device="cpu")
+    init_parameters(module, generator)
+    return module.to(device)
+
+
+def init_parameters(module: nn.Module, generator: torch.Generator) -> None:
+    """Orthogonal init (gain √2) of every Linear/Conv2d, unit LayerNorms, then each
+    submodule's `reset_extra(generator)` hook (output heads with their own gains)."""
+    with torch.no_grad():
+        for m in module.modules():
+            if isinstance(m, (nn.Linear, nn.Conv2d)):
+                nn.init.orthogonal_(m.weight, math.sqrt(2.0), generator=generator)
+                if m.bias is not None:
+                    m.bias.zero_()
+            elif isinstance(m, nn.LayerNorm):
+                m.weight.fill_(1.0)
+                m.bias.zero_()
+        for m in module.modules():
+            hook = getattr(m, "reset_extra", None)
+            if hook is not None:
+                hook(generator)
+
+
+def or_pool(grid: Tensor, p: int) -> Tensor:
+    """OR of the bit masks over `p × p` blocks: `u8 (B, N, N) -> u8 (B, ⌈N/p⌉, ⌈N/p⌉)`."""
+    if p == 1:
+        return grid
+    b, n, _ = grid.shape
+    m = -(-n // p)
+    if m * p != n:
+        grid = F.pad(grid, (0, m * p - n, 0, m * p - n))
+    blocks = grid.reshape(b, m, p, m, p)
+    out = blocks[:, :, 0, :, 0].clone()
+    for i in range(p):
+        for j in range(p):
+            if i or j:
+                out |= blocks[:, :, i, :, j]
+    return out
+
+
+def expand_bits(grid: Tensor, channels: int = NUM_CATEGORIES) -> Tensor:
+    """Bit masks to float channels: `u8 (B, N, N) -> f32 (B, C, N, N)`, channel c = bit c."""
+    shifts = torch.arange(channels, device=grid.device, dtype=torch.uint8).view(1, channels, 1, 1)
+    return ((grid.unsqueeze(1) >> shifts) & 1).to(torch.float32)
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean over axis -2 of `x (..., K, D)` where `mask (..., K)`; zeros where none valid."""
+    m = mask.unsqueeze(-1).to(x.dtype)
+    return (x * m).sum(-2) / m.sum(-2).clamp(min=1.0)
+
+
+def masked_max(x: Tensor, mask: Tensor) -> Tensor:
+    """Max over axis -2 of `x (..., K, D)` where `mask (..., K)`; zeros where none valid."""
+    filled = x.masked_fill(~mask.unsqueeze(-1), MASKED_LOGIT)
+    return torch.where(mask.any(-1, keepdim=True), filled.amax(-2), torch.zeros((), dtype=x.dtype, device=x.device))
+
+
+class GridEncoder(nn.Module):
+    """`u8 (B, N, N)` bit masks → `f32 (B, out_dim)` (OR-pool, two stride-2 convs)."""
+
+    def __init__(self, grid_size: int, out_dim: int, channels: tuple[int, int] = (16, 32)) -> None:
+        super().__init__()
+        self.pool = max(1, -(-grid_size // GRID_TARGET))
+        n = -(-grid_size // self.pool)
+        self.conv1 = nn.Conv2d(NUM_CATEGORIES, channels[0], 3, stride=2, padding=1)
+        self.conv2 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
+        n = (n + 1) // 2
+        n = (n + 1) // 2
+        self.side = min(n, 4)
+        self.fc = nn.Linear(channels[1] * self.side * self.side, out_dim)
+
+    def forward(self, grid: Tensor) -> Tensor:
+        x = expand_bits(or_pool(grid, self.pool))  # (B, 7, n, n)
+        x = F.relu(self.conv1(x))
+        x = F.relu(self.conv2(x))
+        x = F.adaptive_avg_pool2d(x, self.side).flatten(1)
+        return F.relu(self.fc(x))
+
+
+class EntityPool(nn.Module):
+    """`(B, K, F)` entries + `(B, K)` mask → `(B, 2·dim)`: per-entry MLP, masked mean ‖ max
+    (permutation-invariant over entries; an all-masked list gives zeros)."""
+
+    def __init__(self, fields: int, dim: int) -> None:
+        super().__init__()
+        self.fc1 = nn.Linear(fields, dim)
+        self.fc2 = nn.Linear(dim, dim)
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        h = F.relu(self.fc2(F.relu(self.fc1(x))))  # (B, K, dim)
+        return torch.cat([masked_mean(h, mask), masked_max(h, mask)], dim=-1)
+
+
+class ObsEncoder(nn.Module):
+    """One kind's observation (grid, vec, entity lists) → `f32 (B, hidden)`."""
+
+    def __init__(self, layout: KindLayout, hidden: int, vec_dim: int = 64, entity_dim: int = 64) -> None:
+        super().__init__()
+        self.entity_names = tuple(e.name for e in layout.entities)
+        self.grid = GridEncoder(layout.grid_size, hidden)
+        self.vec = nn.Linear(layout.vec_dim, vec_dim)
+        self.entities = nn.ModuleDict({e.name: EntityPool(e.fields, entity_dim) for e in layout.entities})
+        total = hidden + vec_dim + 2 * entity_dim * len(layout.entities)
+        self.fc1 = nn.Linear(total, hidden)
+        self.fc2 = nn.Linear(hidden, hidden)
+
+    def forward(self, obs: Obs) -> Tensor:
+        parts = [self.grid(obs["grid"]), F.relu(self.vec(obs["vec"]))]
+        for name in self.entity_names:
+            parts.append(self.entities[name](obs[name], obs[f"{name}_mask"]))
+        return F.relu(self.fc2(F.relu(self.fc1(torch.cat(parts, dim=-1)))))
+
+
+class Actor(nn.Module):
+    """Policy of one robot kind (shared by all its robots): Gaussian over the pre-squash
+    action `u` with a state-independent log σ; env action `tanh(u)`."""
+
+    def __init__(self, layout: KindLayout, hidden: int = 128, log_std_init: float = 0.0) -> None:
+        super().__init__()
+        self.act_dim = layout.act_dim
+        self.log_std_init = log_std_init
+        self.encoder = ObsEncoder(layout, hidden)
+        self.mean = nn.Linear(hidden, layout.act_dim)
+        self.log_std = nn.Parameter(torch.empty(layout.act_dim))
+
+    def reset_extra(self, generator: torch.Generator) -> None:
+        nn.init.orthogonal_(self.mean.weight, 0.01, generator=generator)
+        self.mean.bias.zero_()
+        self.log_std.fill_(self.log_std_init)
+
+    def forward(self, obs: Obs) -> tuple[Tensor, Tensor]:
+        """Mean `(B, A)` and log σ `(A,)` of the pre-squash Gaussian."""
+        mean = self.mean(self.encoder(obs))
+        return mean, self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def act(
+        self, obs: Obs, generator: torch.Generator | None, deterministic: bool = False
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """Samples `u (B, A)`; returns `u`, its log-density `(B,)` and `tanh(u) (B, A)`."""
+        mean, log_std = self(obs)
+        if deterministic:
+            u = mean
+        else:
+            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            u = mean + log_std.exp() * noise
+        return u, gaussian_log_prob(u, mean, log_std), torch.tanh(u)
+
+    def evaluate(self, obs: Obs, u: Tensor) -> tuple[Tensor, Tensor]:
+        """Log-density `(B,)` of stored pre-squash actions `u (B, A)` and entropy `(B,)`."""
+        mean, log_std = self(obs)
+        entropy = (log_std + _HALF_LOG_2PI_E).sum().expand(mean.shape[0])
+        return gaussian_log_prob(u, mean, log_std), entropy
+
+
+def gaussian_log_prob(u: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:
+    """Log-density of a diagonal Gaussian, summed over the last axis: `(B, A) -> (B,)`."""
+    z = (u - mean) * torch.exp(-log_std)
+    return (-0.5 * z * z - log_std - _HALF_LOG_2PI).sum(-1)
+
+
+class ResidualSelfAttention(nn.Module):
+    """Pre-norm transformer block without positional encoding over a set of tokens:
+    `x (R, M, D)`, key mask `(R, M)` → `(R, M, D)`. Permutation-equivariant; masked tokens
+    never influence valid ones."""
+
+    def __init__(self, dim: int, heads: int) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"attention dim {dim} is not divisible by heads {heads}")
+        self.heads = heads
+        self.norm1 = nn.LayerNorm(dim)
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+        self.norm2 = nn.LayerNorm(dim)
+        self.ff1 = nn.Linear(dim, dim)
+        self.ff2 = nn.Linear(dim, dim)
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        r, m, d = x.shape
+        h, dh = self.heads, d // self.heads
+        q, k, v = self.qkv(self.norm1(x)).view(r, m, 3, h, dh).permute(2, 0, 3, 1, 4)  # (R, h, M, dh)
+        logits = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))  # (R, h, M, M)
+        logits = logits.masked_fill(~mask[:, None, None, :], MASKED_LOGIT)
+        y = (logits.softmax(-1) @ v).transpose(1, 2).reshape(r, m, d)  # (R, M, D)
+        x = x + self.proj(y)
+        return x + self.ff2(F.relu(self.ff1(self.norm2(x))))
+
+
+class TeamCritic(nn.Module):
+    """MA-POCA centralised critic of one team: value `V(s)` and counterfactual baselines
+    `b_i` over a variable set of agents (1..64, any mix of the team's kinds).
+
+    With `single_agent_groups` (the diff-beha ablation) every robot is its own team: the
+    value is per robot over its own obs-only token, and the baseline equals the value (a
+    one-agent team has no teammates and the agent's own action is excluded).
+    """
+
+    def __init__(
+        self, team: TeamLayout, hidden: int = 128, embed: int = 128, heads: int = 4, single_agent_groups: bool = False
+    ) -> None:
+        super().__init__()
+        self.kinds = tuple(k.kind for k in team.kinds)
+        self.single_agent_groups = single_agent_groups
+        self.encoders = nn.ModuleDict({k.kind: ObsEncoder(k, hidden) for k in team.kinds})
+        self.obs_embed = nn.ModuleDict({k.kind: nn.Linear(hidden, embed) for k in team.kinds})
+        self.obs_act_embed = nn.ModuleDict({k.kind: nn.Linear(hidden + k.act_dim, embed) for k in team.kinds})
+        self.attention = ResidualSelfAttention(embed, heads)
+        self.head_norm = nn.LayerNorm(embed)
+        self.head_fc = nn.Linear(embed, embed)
+        self.head_out = nn.Linear(embed, 1)
+
+    def reset_extra(self, generator: torch.Generator) -> None:
+        nn.init.orthogonal_(self.head_out.weight, 1.0, generator=generator)
+        self.head_out.bias.zero_()
+
+    def features(self, obs: Mapping[str, Obs]) -> dict[str, Tensor]:
+        """Per-kind agent features: `obs[kind][key] (B, n_k, ...)` → `{kind: (B, n_k, hidden)}`."""
+        out = {}
+        for kind in self.kinds:
+            o = obs[kind]
+            b, n = o["vec"].shape[:2]
+            flat = {key: t.flatten(0, 1) for key, t in o.items()}
+            out[kind] = self.encoders[kind](flat).view(b, n, -1)
+        return out
+
+    def tokens(self, feats: Mapping[str, Tensor], actions: Mapping[str, Tensor] | None) -> tuple[Tensor, Tensor | None]:
+        """Obs-only tokens `(B, N, D)` and, given squashed actions `{kind: (B, n_k, A_k)}`,
+        obs-action tokens `(B, N, D)`, agents in team order."""
+        obs_tok = torch.cat([self.obs_embed[k](feats[k]) for k in self.kinds], dim=1)
+        if actions is None:
+            return obs_tok, None
+        act_tok = torch.cat(
+            [self.obs_act_embed[k](torch.cat([feats[k], actions[k]], dim=-1)) for k in self.kinds], dim=1
+        )
+        return obs_tok, act_tok
+
+    def pooled(self, tokens: Tensor, mask: Tensor) -> Tensor:
+        """Attention, masked mean and head: `(R, M, D)`, `(R, M)` → `(R,)`."""
+        x = masked_mean(self.attention(tokens, mask), mask)
+        return self.head_out(F.relu(self.head_fc(self.head_norm(x)))).squeeze(-1)
+
+    def value(self, obs: Mapping[str, Obs], alive: Tensor) -> Tensor:
+        """`V(s)` per group: `alive (B, N)` → `(B, G)` (G = 1, or N for single-agent groups)."""
+        obs_tok, _ = self.tokens(self.features(obs), None)
+        b, n, d = obs_tok.shape
+        if self.single_agent_groups:
+            return self.pooled(obs_tok.reshape(b * n, 1, d), alive.reshape(b * n, 1)).view(b, n)
+        return self.pooled(obs_tok, alive).view(b, 1)
+
+    def value_and_baselines(
+        self, obs: Mapping[str, Obs], actions: Mapping[str, Tensor], alive: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Value `(B, G)` and baselines `(B, N)` in one batched attention call."""
+        feats = self.features(obs)
+        obs_tok, act_tok = self.tokens(feats, None if self.single_agent_groups else actions)
+        b, n, d = obs_tok.shape
+        if self.single_agent_groups:
+            v = self.pooled(obs_tok.reshape(b * n, 1, d), alive.reshape(b * n, 1)).view(b, n)
+            return v, v
+        assert act_tok is not None
+        eye = torch.eye(n, dtype=torch.bool, device=obs_tok.device).view(1, n, n, 1)
+        rows = torch.where(eye, obs_tok.unsqueeze(1), act_tok.unsqueeze(1))  # (B, N, N, D): row i, agent j
+        rows = torch.cat([obs_tok.unsqueeze(1), rows], dim=1)  # (B, N+1, N, D)
+        mask = alive.unsqueeze(1).expand(b, n + 1, n)  # (B, N+1, N)
+        out = self.pooled(rows.reshape(b * (n + 1), n, d), mask.reshape(b * (n + 1), n)).view(b, n + 1)
+        return out[:, :1], out[:, 1:]

@@ -1,0 +1,441 @@
+"""The MA-POCA update (Cohen et al. 2021, as in Unity ML-Agents; DESIGN §6).
+
+One shared actor per robot kind ("same-beha-POCA") and one centralised critic per team.
+Both teams (catching: catchers + observers + communication robots; runners) learn at the
+same time with one Adam over every parameter; a team that should not learn (scripted or
+frozen opponents, the self-play pool's seam) is left out of `teams` and driven by a
+`PolicySource` in the collector instead.
+
+Per rollout (`prepare`, no gradients, pre-update critic):
+
+    V_t  = V(s_t) over the team's agents in play          (B, G)
+    b_it = b_i(o_i, {(o_j, a_j)}_{j≠i})                    (B, N)
+    G_t  = λ-return of the group reward (see `returns`)    (B, G)
+    A_it = G_t − b_it, standardised per kind over the robots that acted
+
+Per minibatch of env-steps (`loss`):
+
+    L_π = −E[min(ρ A, clip(ρ, 1 − ε, 1 + ε) A)]          ρ = π(u|o) / π_old(u|o), per kind
+    L_V = E[max((V − Ĝ)², (V_old + clip(V − V_old, ±ε) − Ĝ)²)]
+    L_b = E[max((b − Ĝ)², (b_old + clip(b − b_old, ±ε) − Ĝ)²)]
+    L   = Σ_kinds L_π + 0.5 (L_V + 0.5 L_b) − β Σ_kinds H
+
+With `normalize_values` the critic predicts returns standardised by a running mean/std per
+team (updated with each rollout's returns before the epochs), and the value clip acts in
+that space; `V`, `b` are denormalised for the λ-returns and advantages. Signs: L_V, L_b ≥ 0;
+H is the Gaussian entropy (positive for σ > 0.242); minimising L_π raises the probability
+of actions with positive advantage.
+
+`diff_beha=True` is the paper's diff-beha-POCA ablation: every robot is its own one-agent
+team with its own reward (`rewards[kind]`), the critic sees only that robot, and the
+baseline equals the value (plain PPO with a learned value per robot).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Iterable, Mapping, Sequence
+
+import torch
+from torch import Tensor, nn
+
+from .networks import Actor, TeamCritic, build
+from .policies import ActorPolicy
+from .returns import agent_valid, group_flags, lambda_returns
+from .rollout import RolloutBuffer
+from .spec import TeamLayout, kind_layouts, team_layouts
+
+
+@dataclass
+class PocaConfig:
+    """Hyper-parameters of the MA-POCA learner (defaults from DESIGN §6)."""
+
+    #: Adam learning rate.
+    lr: float = 3e-4
+    #: Entropy bonus weight β.
+    beta: float = 0.005
+    #: PPO clip range ε (policy ratio, value and baseline clip).
+    epsilon: float = 0.2
+    #: λ of the λ-returns.
+    lambd: float = 0.95
+    #: Discount γ.
+    gamma: float = 0.99
+    #: Passes over each rollout.
+    epochs: int = 3
+    #: Minibatches per epoch (split over env-steps; every agent of an env-step stays together).
+    num_minibatches: int = 4
+    #: Gradient-norm clip per team (None: no clip).
+    max_grad_norm: float | None = 0.5
+    #: Width of the observation encoders and MLPs.
+    hidden: int = 128
+    #: Width of the critic's entity embeddings and attention.
+    embed: int = 128
+    #: Attention heads of the critic.
+    heads: int = 4
+    #: Initial log σ of the actors.
+    log_std_init: float = 0.0
+    #: diff-beha-POCA ablation: every robot its own single-agent team.
+    diff_beha: bool = False
+    #: Standardise the critic's targets by a running mean/std per team.
+    normalize_values: bool = True
+    #: Standardise advantages per kind over each rollout.
+    normalize_advantages: bool = True
+    #: Weight of the value and baseline losses (0.5 in `L_π + 0.5 (L_V + 0.5 L_b)`).
+    value_coef: float = 0.5
+    #: Weight of the baseline loss inside the critic term (the inner 0.5).
+    baseline_coef: float = 0.5
+    #: Env-steps per critic call in `prepare` (bounds memory; no effect on results).
+    critic_chunk: int = 2048
+
+    #: Fields that change the networks' shapes; a checkpoint must match them.
+    ARCH_FIELDS = ("hidden", "embed", "heads", "diff_beha")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "PocaConfig":
+        """A config from a mapping; an unknown key is an error that names it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown learner config keys {unknown}; known: {sorted(known)}")
+        return cls(**dict(values))
+
+
+class RunningNorm:
+    """Running mean and variance of a scalar stream (Chan et al. parallel update, f64)."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def update(self, x: Tensor) -> None:
+        if not self.enabled or x.numel() == 0:
+            return
+        x = x.detach().double()
+        n = float(x.numel())
+        mean, var = float(x.mean()), float(x.var(unbiased=False))
+        delta, total = mean - self.mean, self.count + n
+        self.mean += delta * n / total
+        self.var = (self.var * self.count + var * n + delta * delta * self.count * n / total) / total
+        self.count = total
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.var + 1e-8) if self.enabled else 1.0
+
+    def normalize(self, x: Tensor) -> Tensor:
+        return (x - self.mean) / self.std if self.enabled else x
+
+    def denormalize(self, x: Tensor) -> Tensor:
+        return x * self.std + self.mean if self.enabled else x
+
+    def state_dict(self) -> dict[str, float]:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state: Mapping[str, float]) -> None:
+        self.mean, self.var, self.count = float(state["mean"]), float(state["var"]), float(state["count"])
+
+
+@dataclass
+class TeamBatch:
+    """One team's training targets over the rollout's env-steps B = T·E (flattened)."""
+
+    returns: Tensor  # (B, G) λ-returns, normalised
+    old_values: Tensor  # (B, G) pre-update values, normalised
+    group_valid: Tensor  # (B, G)
+    agent_returns: Tensor  # (B, N) the return of each agent's group, normalised
+    old_baselines: Tensor  # (B, N) pre-update baselines, normalised
+    agent_valid: Tensor  # (B, N) the robot acted
+    advantages: Tensor  # (B, N) G − b, standardised per kind
+    stats: dict[str, float]
+
+
+def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
+    """Mean of `x` over entries where `mask`; 0 when none."""
+    m = mask.to(x.dtype)
+    return (x * m).sum() / m.sum().clamp(min=1.0)
+
+
+def policy_loss(
+    logp: Tensor, old_logp: Tensor, adv: Tensor, mask: Tensor, epsilon: float
+) -> tuple[Tensor, dict[str, Tensor]]:
+    """PPO clipped surrogate `−E[min(ρA, clip(ρ, 1±ε)A)]` over `mask`, with the approximate
+    KL `E[(ρ − 1) − log ρ]` and the clipped fraction."""
+    log_ratio = logp - old_logp
+    ratio = log_ratio.exp()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1.0 - epsilon, 1.0 + epsilon) * adv)
+    loss = -masked_mean(surrogate, mask)
+    with torch.no_grad():
+        kl = masked_mean((ratio - 1.0) - log_ratio, mask)
+        clipfrac = masked_mean(((ratio - 1.0).abs() > epsilon).float(), mask)
+    return loss, {"approx_kl": kl, "clipfrac": clipfrac}
+
+
+def clipped_value_loss(pred: Tensor, old: Tensor, target: Tensor, mask: Tensor, epsilon: float) -> Tensor:
+    """`E[max((p − G)², (old + clip(p − old, ±ε) − G)²)]` over `mask` (≥ 0)."""
+    clipped = old + (pred - old).clamp(-epsilon, epsilon)
+    return masked_mean(torch.max((pred - target) ** 2, (clipped - target) ** 2), mask)
+
+
+class PocaLearner:
+    """Actors, critics, optimiser and the update of MA-POCA for the teams it trains.
+
+    `spec` is `VecEnv.spec`; `teams` names the teams to train (default: every team present;
+    the others need a `PolicySource` in the collector). Randomness: weights from
+    `seed`, action sampling from `sample_generator`, minibatch order from
+    `update_generator`; all three live in the checkpoint.
+    """
+
+    def __init__(
+        self,
+        spec: Mapping[str, Any],
+        config: PocaConfig | None = None,
+        *,
+        seed: int = 0,
+        device: torch.device | str = "cpu",
+        teams: Sequence[str] | None = None,
+    ) -> None:
+        self.config = cfg = config or PocaConfig()
+        self.device = torch.device(device)
+        present = team_layouts(spec)
+        names = list(present) if teams is None else list(teams)
+        unknown = [t for t in names if t not in present]
+        if unknown:
+            raise ValueError(f"teams {unknown} have no robots in scenario {spec.get('scenario')!r}")
+        self.teams: dict[str, TeamLayout] = {t: present[t] for t in names}
+        self.kinds = {k.kind: k for t in self.teams.values() for k in t.kinds}
+        init = torch.Generator().manual_seed(seed)
+        self.actors = nn.ModuleDict(
+            {
+                k: build(lambda lay=lay: Actor(lay, cfg.hidden, cfg.log_std_init), init, self.device)
+                for k, lay in kind_layouts(spec).items()
+                if k in self.kinds
+            }
+        )
+        self.critics = nn.ModuleDict(
+            {
+                name: build(
+                    lambda team=team: TeamCritic(team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha), init, self.device
+                )
+                for name, team in self.teams.items()
+            }
+        )
+        self.param_groups = {
+            name: [p for k in team.kinds for p in self.actors[k.kind].parameters()]
+            + list(self.critics[name].parameters())
+            for name, team in self.teams.items()
+        }
+        self.optimizer = torch.optim.Adam(
+            [{"params": ps, "name": name} for name, ps in self.param_groups.items()], lr=cfg.lr, eps=1e-5
+        )
+        self.value_norm = {name: RunningNorm(cfg.normalize_values) for name in self.teams}
+        self.sample_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
+        self.update_generator = torch.Generator().manual_seed(seed + 2)
+        self.updates = 0
+
+    # ----------------------------------------------------------------------------- acting
+
+    @torch.no_grad()
+    def act(self, kind: str, obs: Mapping[str, Tensor], deterministic: bool = False) -> tuple[Tensor, Tensor, Tensor]:
+        """Batched action of a trained kind: obs `(B, ...)` → `u (B, A)`, `logp (B,)`,
+        `tanh(u) (B, A)`."""
+        return self.actors[kind].act(obs, self.sample_generator, deterministic)
+
+    def snapshot(self, kind: str, deterministic: bool = False, seed: int = 0) -> ActorPolicy:
+        """A frozen copy of a kind's actor as a `PolicySource` (for a self-play pool)."""
+        return ActorPolicy(copy.deepcopy(self.actors[kind]), self.device, deterministic, seed)
+
+    # ----------------------------------------------------------------------------- targets
+
+    def _team_obs(self, team: TeamLayout, buffer: RolloutBuffer, rows: Tensor | slice, last: bool = False):
+        """Team obs, squashed actions and alive mask of flat env-step rows `(R, n, ...)`.
+        Rows index the first T·E env-steps (or, with `last`, the bootstrap row's E)."""
+        t = buffer.num_steps
+        obs, actions, alive = {}, {}, []
+        for k in team.kinds:
+            src = buffer.obs[k.kind]
+            sel = (lambda x: x[t]) if last else (lambda x: x[:t].flatten(0, 1)[rows])
+            obs[k.kind] = {key: sel(v) for key, v in src.items()}
+            alive.append(sel(buffer.alive[k.kind]))
+            if not last:
+                actions[k.kind] = buffer.action[k.kind].flatten(0, 1)[rows]
+        return obs, actions, torch.cat(alive, dim=-1)
+
+    @torch.no_grad()
+    def prepare(self, buffer: RolloutBuffer) -> dict[str, TeamBatch]:
+        """Targets of every trained team from the pre-update critic."""
+        cfg = self.config
+        t_steps, e = buffer.num_steps, buffer.num_envs
+        out = {}
+        for name, team in self.teams.items():
+            critic, norm = self.critics[name], self.value_norm[name]
+            values, baselines = [], []
+            for start in range(0, t_steps * e, cfg.critic_chunk):
+                rows = slice(start, min(start + cfg.critic_chunk, t_steps * e))
+                obs, actions, alive = self._team_obs(team, buffer, rows)
+                v, b = critic.value_and_baselines(obs, actions, alive)
+                values.append(v)
+                baselines.append(b)
+            obs, _, alive_last = self._team_obs(team, buffer, slice(None), last=True)
+            values.append(critic.value(obs, alive_last))
+            v_all = norm.denormalize(torch.cat(values).view(t_steps + 1, e, -1))  # (T+1, E, G)
+            b_all = norm.denormalize(torch.cat(baselines).view(t_steps, e, -1))  # (T, E, N)
+            alive = torch.cat([buffer.alive[k.kind] for k in team.kinds], dim=-1)  # (T+1, E, N)
+            if cfg.diff_beha:
+                rewards = torch.cat([buffer.reward[k.kind] for k in team.kinds], dim=-1)  # (T, E, N)
+            else:
+                rewards = buffer.team_reward[..., team.index : team.index + 1]  # (T, E, 1)
+            flags = group_flags(buffer.reset, buffer.terminated, buffer.truncated, alive, cfg.diff_beha)
+            returns = lambda_returns(rewards, v_all, flags, cfg.gamma, cfg.lambd)  # (T, E, G)
+            agent_ret = returns.expand_as(b_all)  # (T, E, N)
+            acted = agent_valid(buffer.reset, alive)  # (T, E, N)
+            adv = agent_ret - b_all
+            if cfg.normalize_advantages:
+                for k, (s, stop) in team.offsets().items():
+                    m = acted[..., s:stop]
+                    a = adv[..., s:stop]
+                    if m.any():
+                        mean, std = a[m].mean(), a[m].std(unbiased=False)
+                        adv[..., s:stop] = (a - mean) / (std + 1e-8)
+            valid_ret = returns[flags.valid]
+            stats = {
+                "return_mean": float(valid_ret.mean()) if valid_ret.numel() else 0.0,
+                "value_mean": float(v_all[:-1][flags.valid].mean()) if valid_ret.numel() else 0.0,
+                "explained_variance": _explained_variance(v_all[:-1][flags.valid], valid_ret),
+            }
+            norm.update(valid_ret)
+            out[name] = TeamBatch(
+                returns=norm.normalize(returns).flatten(0, 1),
+                old_values=norm.normalize(v_all[:-1]).flatten(0, 1),
+                group_valid=flags.valid.flatten(0, 1),
+                agent_returns=norm.normalize(agent_ret).flatten(0, 1),
+                old_baselines=norm.normalize(b_all).flatten(0, 1),
+                agent_valid=acted.flatten(0, 1),
+                advantages=adv.flatten(0, 1),
+                stats=stats,
+            )
+        return out
+
+    # ----------------------------------------------------------------------------- losses
+
+    def loss(
+        self, buffer: RolloutBuffer, batch: Mapping[str, TeamBatch], idx: Tensor
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Total loss of the env-steps `idx (M,)` and its named terms (detached)."""
+        cfg = self.config
+        total = torch.zeros((), device=self.device)
+        terms: dict[str, Tensor] = {}
+        for name, team in self.teams.items():
+            tb = batch[name]
+            obs, actions, alive = self._team_obs(team, buffer, idx)
+            v, b = self.critics[name].value_and_baselines(obs, actions, alive)  # (M, G), (M, N)
+            l_v = clipped_value_loss(v, tb.old_values[idx], tb.returns[idx], tb.group_valid[idx], cfg.epsilon)
+            l_b = clipped_value_loss(
+                b, tb.old_baselines[idx], tb.agent_returns[idx], tb.agent_valid[idx], cfg.epsilon
+            )
+            total = total + cfg.value_coef * (l_v + cfg.baseline_coef * l_b)
+            terms[f"{name}/value_loss"] = l_v.detach()
+            terms[f"{name}/baseline_loss"] = l_b.detach()
+            for kind, (s, stop) in team.offsets().items():
+                m, n = idx.shape[0], stop - s
+                flat = {key: x.flatten(0, 1) for key, x in obs[kind].items()}
+                u = buffer.u[kind].flatten(0, 1)[idx].flatten(0, 1)  # (M·n, A)
+                logp, entropy = self.actors[kind].evaluate(flat, u)
+                old = buffer.logp[kind].flatten(0, 1)[idx]  # (M, n)
+                mask = tb.agent_valid[idx][:, s:stop]
+                l_pi, info = policy_loss(logp.view(m, n), old, tb.advantages[idx][:, s:stop], mask, cfg.epsilon)
+                h = masked_mean(entropy.view(m, n), mask)
+                total = total + l_pi - cfg.beta * h
+                terms[f"{kind}/policy_loss"] = l_pi.detach()
+                terms[f"{kind}/entropy"] = h.detach()
+                terms[f"{kind}/approx_kl"] = info["approx_kl"]
+                terms[f"{kind}/clipfrac"] = info["clipfrac"]
+        terms["loss"] = total.detach()
+        return total, terms
+
+    def update(self, buffer: RolloutBuffer) -> dict[str, float]:
+        """Prepares the targets and runs `epochs × num_minibatches` Adam steps; returns the
+        mean of every loss term and the rollout's target stats."""
+        cfg = self.config
+        batch = self.prepare(buffer)
+        any_valid = torch.zeros(buffer.num_steps * buffer.num_envs, dtype=torch.bool, device=self.device)
+        for tb in batch.values():
+            any_valid |= tb.agent_valid.any(-1)
+        rows = any_valid.nonzero().squeeze(-1).cpu()
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(cfg.epochs):
+            order = rows[torch.randperm(rows.numel(), generator=self.update_generator)]
+            for mb in order.tensor_split(cfg.num_minibatches):
+                if mb.numel() == 0:
+                    continue
+                loss, terms = self.loss(buffer, batch, mb.to(self.device))
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                for name, params in self.param_groups.items():
+                    if cfg.max_grad_norm is not None:
+                        gn = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                    else:
+                        gn = _grad_norm(params)
+                    terms[f"{name}/grad_norm"] = gn.detach()
+                self.optimizer.step()
+                for key, val in terms.items():
+                    sums[key] = sums.get(key, 0.0) + float(val)
+                count += 1
+        self.updates += 1
+        out = {key: val / max(count, 1) for key, val in sums.items()}
+        for name, tb in batch.items():
+            out.update({f"{name}/{k}": v for k, v in tb.stats.items()})
+        return out
+
+    # ----------------------------------------------------------------------------- state
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue training bit-for-bit (see `checkpoint`)."""
+        return {
+            "config": asdict(self.config),
+            "teams": list(self.teams),
+            "actors": self.actors.state_dict(),
+            "critics": self.critics.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "value_norm": {k: n.state_dict() for k, n in self.value_norm.items()},
+            "sample_generator": self.sample_generator.get_state(),
+            "update_generator": self.update_generator.get_state(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Restores `state_dict()`; the architecture fields and teams must match."""
+        saved = state["config"]
+        for key in PocaConfig.ARCH_FIELDS:
+            if saved.get(key) != getattr(self.config, key):
+                raise ValueError(f"checkpoint has {key}={saved.get(key)!r}, this learner {getattr(self.config, key)!r}")
+        if list(state["teams"]) != list(self.teams):
+            raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
+        self.actors.load_state_dict(state["actors"])
+        self.critics.load_state_dict(state["critics"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        for k, n in self.value_norm.items():
+            n.load_state_dict(state["value_norm"][k])
+        self.sample_generator.set_state(state["sample_generator"])
+        self.update_generator.set_state(state["update_generator"])
+        self.updates = int(state["updates"])
+
+    def parameters(self) -> Iterable[nn.Parameter]:
+        """Every trained parameter."""
+        for ps in self.param_groups.values():
+            yield from ps
+
+
+def _grad_norm(params: Iterable[nn.Parameter]) -> Tensor:
+    norms = [p.grad.detach().norm() for p in params if p.grad is not None]
+    return torch.stack(norms).norm() if norms else torch.zeros(())
+
+
+def _explained_variance(pred: Tensor, target: Tensor) -> float:
+    """1 − Var[G − V] / Var[G] (NaN when G is constant)."""
+    if target.numel() < 2:
+        return float("nan")
+    var = float(target.var(unbiased=False))
+    return float("nan") if var == 0.0 else 1.0 - float((target - pred).var(unbiased=False)) / var

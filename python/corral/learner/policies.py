@@ -1,0 +1,165 @@
+"""Policy sources: whatever acts for a robot kind that the learner does not train.
+
+A `PolicySource` acts for every robot of one kind in every env at once. The rollout
+collector asks the learner for the kinds it trains and a source for every other kind; this
+is the seam where the self-play pool plugs frozen runner snapshots (`ActorPolicy`), where
+scripted opponents live (`RandomPolicy`, `FleePolicy`), and what evaluation runs.
+
+Sources own their randomness (`np.random.default_rng` / `torch.Generator` seeded at
+construction) and expose it through `state_dict()` so a checkpoint restores it.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping, Protocol, runtime_checkable
+
+import numpy as np
+import torch
+
+from .networks import Actor
+from .spec import global_state_rows
+
+ObsArrays = Mapping[str, np.ndarray]
+
+#: Grid bits that a scripted runner steers around: wall, static and moving obstacles.
+_OBSTACLE_BITS = 0b0000_0111
+
+
+@runtime_checkable
+class PolicySource(Protocol):
+    """Acts for all robots of a kind: obs arrays `(E, n, ...)` and the global state
+    `f32 (E, S)` of the same step (None right after `env.reset`) → actions
+    `f32 (E, n, act_dim)` in [-1, 1]."""
+
+    def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
+
+
+class ActorPolicy:
+    """A frozen actor (a self-play snapshot, or a trained policy under evaluation).
+
+    `deterministic=True` plays `tanh(mean)`; otherwise it samples from its own generator.
+    """
+
+    def __init__(
+        self, actor: Actor, device: torch.device | str = "cpu", deterministic: bool = True, seed: int = 0
+    ) -> None:
+        self.actor = actor.to(device).eval()
+        self.device = torch.device(device)
+        self.deterministic = deterministic
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
+
+    @torch.no_grad()
+    def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
+        e, n = obs["vec"].shape[:2]
+        flat = {key: torch.as_tensor(np.asarray(a)).to(self.device).flatten(0, 1) for key, a in obs.items()}
+        _, _, action = self.actor.act(flat, self.generator, self.deterministic)
+        return action.view(e, n, -1).cpu().numpy().astype(np.float32, copy=False)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.generator.set_state(state["generator"])
+
+
+class RandomPolicy:
+    """Uniform random actions in [-1, 1], each held for `hold` steps (1: white noise,
+    larger: a random walk of piecewise-constant commands)."""
+
+    def __init__(self, act_dim: int, seed: int = 0, hold: int = 1) -> None:
+        if hold < 1:
+            raise ValueError(f"hold must be >= 1 step, got {hold}")
+        self.act_dim = act_dim
+        self.hold = hold
+        self.rng = np.random.default_rng(seed)
+        self._current: np.ndarray | None = None
+        self._age = 0
+
+    def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
+        e, n = obs["vec"].shape[:2]
+        if self._current is None or self._current.shape[:2] != (e, n) or self._age % self.hold == 0:
+            self._current = self.rng.uniform(-1.0, 1.0, size=(e, n, self.act_dim)).astype(np.float32)
+        self._age += 1
+        return self._current.copy()
+
+    def state_dict(self) -> dict[str, Any]:
+        current = None if self._current is None else torch.from_numpy(self._current.copy())
+        return {"rng": self.rng.bit_generator.state, "current": current, "age": self._age}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        current = state["current"]
+        self._current = None if current is None else np.asarray(current, dtype=np.float32).copy()
+        self._age = int(state["age"])
+
+
+class FleePolicy:
+    """Scripted runner for differential-drive kinds: flees from the catchers, steering
+    around what its own grid shows (walls, obstacles).
+
+    The flee direction is the sum over catchers in play of the unit vectors away from them
+    weighted by 1 / distance² (so the nearest catcher dominates), read from the global
+    state; obstacle cells in the runner's heading-up grid (row 0 = forward, col 0 = left)
+    push it away with weight `exp(−d / 1 m)`. The command turns towards the resulting
+    direction (driving backwards when it lies behind). Without a global state (right after
+    `env.reset`) or with no catcher in play it random-walks.
+    """
+
+    def __init__(self, spec: Mapping[str, Any], kind: str = "runner", seed: int = 0, noise: float = 0.1) -> None:
+        kinds = {str(k["kind"]): k for k in spec["kinds"]}
+        if kinds[kind]["act_dim"] != 2:
+            raise ValueError(f"FleePolicy drives differential-drive kinds; {kind!r} has act_dim {kinds[kind]['act_dim']}")
+        rows = global_state_rows(spec)
+        self.own_rows = rows[kind]
+        self.threat_rows = rows.get("catcher")
+        self.noise = noise
+        self.walk = RandomPolicy(2, seed=seed, hold=10)
+        self.rng = np.random.default_rng(seed + 1)
+        n = int(kinds[kind]["grid_size"])
+        cell = float(kinds[kind]["grid_cell"])
+        idx = np.arange(n, dtype=np.float32)
+        forward = (0.5 * n - idx - 0.5)[:, None] * cell  # (N, 1) metres, row 0 is ahead
+        left = (0.5 * n - idx - 0.5)[None, :] * cell  # (1, N) metres, col 0 is to the left
+        fwd, lft = np.broadcast_arrays(forward, left)
+        dist = np.maximum(np.hypot(fwd, lft), 1e-3)
+        weight = np.exp(-dist / 1.0) / dist
+        self._push = np.stack([-fwd * weight, -lft * weight], axis=-1)  # (N, N, 2) away from each cell
+
+    def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
+        walk = self.walk.act(kind, obs, state)
+        if state is None or self.threat_rows is None:
+            return walk
+        e, n = obs["vec"].shape[:2]
+        st = np.asarray(state)[:, : -1].reshape(e, -1, 9)  # (E, robots, 9) x y z cos sin vx vy vz alive
+        own = st[:, self.own_rows[0] : self.own_rows[1]]  # (E, n, 9)
+        cat = st[:, self.threat_rows[0] : self.threat_rows[1]]  # (E, n_c, 9)
+        d = own[:, :, None, 0:2] - cat[:, None, :, 0:2]  # (E, n, n_c, 2) away from each catcher
+        r2 = np.maximum((d * d).sum(-1, keepdims=True), 1e-6)
+        alive = cat[:, None, :, 8:9] > 0.5
+        away = np.where(alive, d / r2, 0.0).sum(2)  # (E, n, 2) world frame
+        c, s = own[..., 3], own[..., 4]
+        fwd = c * away[..., 0] + s * away[..., 1]
+        lft = -s * away[..., 0] + c * away[..., 1]
+        norm = np.maximum(np.hypot(fwd, lft), 1e-9)
+        occupied = (np.asarray(obs["grid"]) & _OBSTACLE_BITS) != 0  # (E, n, N, N)
+        push = np.einsum("enij,ijk->enk", occupied.astype(np.float32), self._push)  # (E, n, 2)
+        goal_f = fwd / norm + push[..., 0] + self.noise * self.rng.standard_normal((e, n))
+        goal_l = lft / norm + push[..., 1] + self.noise * self.rng.standard_normal((e, n))
+        err = np.arctan2(goal_l, goal_f)
+        backwards = np.abs(err) > 0.5 * math.pi
+        steer = np.where(backwards, np.angle(np.exp(1j * (err - math.pi))), err)
+        action = np.stack([np.cos(err), np.clip(2.0 * steer / (0.5 * math.pi), -1.0, 1.0)], axis=-1)
+        threatened = alive.any(2)  # (E, n, 1)
+        return np.where(threatened, action, walk).astype(np.float32)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"walk": self.walk.state_dict(), "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.walk.load_state_dict(state["walk"])
+        self.rng.bit_generator.state = state["rng"]

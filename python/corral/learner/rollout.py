@@ -1,0 +1,211 @@
+"""Rollout collection: steps a `corral.VecEnv` and stores what the learner trains on.
+
+`RolloutBuffer` holds T steps of E envs for the kinds the learner trains, allocated once on
+the learner's device: observations `o_0..o_T` (T + 1 rows: the last is the bootstrap obs and
+becomes row 0 of the next rollout), robots in play per obs, pre-squash and squashed actions,
+log-probabilities, per-robot rewards, team rewards and the env flags. The env may hand back
+views that its next step overwrites, so everything is copied into the buffer at once.
+
+`Collector` runs one batched policy forward per step per kind over all envs and robots
+(`(E·n, ...)`), asks a `PolicySource` for every kind the learner does not train, and keeps
+the finished episodes' metrics and the reward terms for logging.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .policies import PolicySource
+from .spec import KindLayout, kind_layouts
+
+_OBS_DTYPES = {"grid": torch.uint8}
+ObsDict = Mapping[str, np.ndarray]
+
+
+def _obs_shape(layout: KindLayout, key: str) -> tuple[int, ...]:
+    if key == "grid":
+        return (layout.grid_size, layout.grid_size)
+    if key == "vec":
+        return (layout.vec_dim,)
+    for ent in layout.entities:
+        if key == ent.name:
+            return (ent.capacity, ent.fields)
+        if key == f"{ent.name}_mask":
+            return (ent.capacity,)
+    raise KeyError(key)
+
+
+def _obs_dtype(key: str) -> torch.dtype:
+    if key.endswith("_mask"):
+        return torch.bool
+    return _OBS_DTYPES.get(key, torch.float32)
+
+
+class RolloutBuffer:
+    """T steps × E envs of the trained kinds, on one device (see module doc for the rows)."""
+
+    def __init__(self, kinds: Mapping[str, KindLayout], num_steps: int, num_envs: int, device: torch.device) -> None:
+        t, e = num_steps, num_envs
+        self.num_steps, self.num_envs, self.device = t, e, device
+        self.kinds = dict(kinds)
+        self.obs: dict[str, dict[str, Tensor]] = {}
+        self.alive: dict[str, Tensor] = {}  # (T+1, E, n)
+        self.u: dict[str, Tensor] = {}  # (T, E, n, A) pre-squash
+        self.action: dict[str, Tensor] = {}  # (T, E, n, A) in [-1, 1]
+        self.logp: dict[str, Tensor] = {}  # (T, E, n)
+        self.reward: dict[str, Tensor] = {}  # (T, E, n)
+        for name, lay in kinds.items():
+            n = lay.count
+            self.obs[name] = {
+                key: torch.zeros((t + 1, e, n, *_obs_shape(lay, key)), dtype=_obs_dtype(key), device=device)
+                for key in lay.obs_keys
+            }
+            self.alive[name] = torch.zeros((t + 1, e, n), dtype=torch.bool, device=device)
+            self.u[name] = torch.zeros((t, e, n, lay.act_dim), device=device)
+            self.action[name] = torch.zeros((t, e, n, lay.act_dim), device=device)
+            self.logp[name] = torch.zeros((t, e, n), device=device)
+            self.reward[name] = torch.zeros((t, e, n), device=device)
+        self.team_reward = torch.zeros((t, e, 2), device=device)  # (T, E, 2) catching, runner
+        self.terminated = torch.zeros((t, e), dtype=torch.bool, device=device)
+        self.truncated = torch.zeros((t, e), dtype=torch.bool, device=device)
+        self.reset = torch.zeros((t, e), dtype=torch.bool, device=device)
+
+    def store_obs(self, t: int, obs: Mapping[str, ObsDict], alive: Mapping[str, np.ndarray] | None) -> None:
+        """Copies obs row t (and who is in play; everyone when `alive` is None)."""
+        for name in self.kinds:
+            for key, dst in self.obs[name].items():
+                dst[t].copy_(torch.from_numpy(np.ascontiguousarray(obs[name][key])))
+            if alive is None:
+                self.alive[name][t].fill_(True)
+            else:
+                self.alive[name][t].copy_(torch.from_numpy(np.ascontiguousarray(alive[name])))
+
+    def obs_at(self, name: str, t: int) -> dict[str, Tensor]:
+        """Obs row t of a kind flattened to `(E·n, ...)` (views)."""
+        return {key: v[t].flatten(0, 1) for key, v in self.obs[name].items()}
+
+    def roll(self) -> None:
+        """Moves the bootstrap row T to row 0 for the next rollout."""
+        for name in self.kinds:
+            for v in self.obs[name].values():
+                v[0].copy_(v[-1])
+            self.alive[name][0].copy_(self.alive[name][-1])
+
+
+@dataclass
+class RolloutStats:
+    """What finished during the rollouts since the last `pop_stats()`."""
+
+    #: Metrics rows of finished episodes, `f32 (episodes, num_metrics)`.
+    episode_metrics: list[np.ndarray] = field(default_factory=list)
+    #: Sum of every reward term per kind, `f64 (num_terms,)`.
+    reward_terms: dict[str, np.ndarray] = field(default_factory=dict)
+    #: Robot-steps summed into `reward_terms` per kind.
+    robot_steps: dict[str, int] = field(default_factory=dict)
+    #: Env steps collected.
+    env_steps: int = 0
+
+
+class Collector:
+    """Steps `env` for the learner: trained kinds act through `learner`, every other kind
+    through `sources[kind]`.
+
+    `learner` needs `kinds` (the trained kinds' layouts), `device` and
+    `act(kind, obs, deterministic) -> (u, logp, action)`; see `corral.learner.PocaLearner`.
+    """
+
+    def __init__(self, env: Any, learner: Any, num_steps: int, sources: Mapping[str, PolicySource] | None = None) -> None:
+        self.env = env
+        self.learner = learner
+        self.sources = dict(sources or {})
+        self.all_kinds = kind_layouts(env.spec)
+        self.trained = [k for k in self.all_kinds if k in learner.kinds]
+        missing = [k for k in self.all_kinds if k not in learner.kinds and k not in self.sources]
+        if missing:
+            raise ValueError(f"no policy for kinds {missing}: train them or pass a PolicySource for each")
+        self.num_envs = int(env.num_envs)
+        self.buffer = RolloutBuffer(
+            {k: self.all_kinds[k] for k in self.trained}, num_steps, self.num_envs, learner.device
+        )
+        self._obs: dict[str, ObsDict] | None = None  # latest obs of the source-driven kinds
+        self._state: np.ndarray | None = None
+        self.stats = RolloutStats()
+        self._carry = False  # row T of the buffer holds the obs the next rollout starts from
+
+    def reset(self, seed: int | None = None) -> None:
+        """Resets every env (`env.reset(seed)`); the next rollout starts from there."""
+        obs = self.env.reset(seed=seed)
+        self.buffer.store_obs(0, obs, None)
+        self._obs = self._copy_source_obs(obs)
+        self._state = None
+        self._carry = False
+
+    def _copy_source_obs(self, obs: Mapping[str, ObsDict]) -> dict[str, ObsDict]:
+        return {k: {key: np.array(v) for key, v in obs[k].items()} for k in self.sources if k in obs}
+
+    @torch.no_grad()
+    def collect(self) -> RolloutBuffer:
+        """Runs `num_steps` env steps and returns the filled buffer (owned by the collector:
+        it is overwritten by the next call)."""
+        if self._obs is None:
+            raise RuntimeError("call Collector.reset(seed) before collect()")
+        buf = self.buffer
+        if self._carry:
+            buf.roll()
+        self._carry = True
+        for t in range(buf.num_steps):
+            actions: dict[str, np.ndarray] = {}
+            for kind in self.trained:
+                e, n = self.num_envs, self.all_kinds[kind].count
+                u, logp, action = self.learner.act(kind, buf.obs_at(kind, t))
+                buf.u[kind][t] = u.view(e, n, -1)
+                buf.logp[kind][t] = logp.view(e, n)
+                buf.action[kind][t] = action.view(e, n, -1)
+                actions[kind] = action.view(e, n, -1).cpu().numpy()
+            for kind, source in self.sources.items():
+                if kind in self.all_kinds:
+                    actions[kind] = np.asarray(source.act(kind, self._obs[kind], self._state), dtype=np.float32)
+            obs, rewards, terminated, truncated, info = self.env.step(actions)
+            buf.store_obs(t + 1, obs, info["alive"])
+            for kind in self.trained:
+                buf.reward[kind][t].copy_(torch.from_numpy(np.ascontiguousarray(rewards[kind])))
+            buf.team_reward[t].copy_(torch.from_numpy(np.ascontiguousarray(info["team_reward"])))
+            buf.terminated[t].copy_(torch.from_numpy(np.ascontiguousarray(terminated)))
+            buf.truncated[t].copy_(torch.from_numpy(np.ascontiguousarray(truncated)))
+            buf.reset[t].copy_(torch.from_numpy(np.ascontiguousarray(info["reset"])))
+            self._obs = self._copy_source_obs(obs)
+            self._state = np.array(info["global_state"])
+            self._record(info)
+        self.stats.env_steps += buf.num_steps * self.num_envs
+        return buf
+
+    def _record(self, info: Mapping[str, Any]) -> None:
+        done = np.asarray(info["episode_done"])
+        if done.any():
+            self.stats.episode_metrics.extend(np.array(info["metrics"])[done])
+        real = ~np.asarray(info["reset"])
+        for kind, terms in info["reward_terms"].items():
+            rows = np.asarray(terms)[real]  # (E', n, terms)
+            acc = self.stats.reward_terms.get(kind)
+            total = rows.sum(axis=(0, 1), dtype=np.float64)
+            self.stats.reward_terms[kind] = total if acc is None else acc + total
+            self.stats.robot_steps[kind] = self.stats.robot_steps.get(kind, 0) + rows.shape[0] * rows.shape[1]
+
+    def pop_stats(self) -> RolloutStats:
+        """Stats since the last call, and a fresh accumulator."""
+        out, self.stats = self.stats, RolloutStats()
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        """RNG states of the policy sources."""
+        return {"sources": {k: s.state_dict() for k, s in self.sources.items()}}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        for k, s in state["sources"].items():
+            if k in self.sources:
+                self.sources[k].load_state_dict(s)
