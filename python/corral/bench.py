@@ -36,18 +36,33 @@ def python_loop(
 
 
 def run(
-    scenario: Any, envs: int = 64, steps: int = 1000, warmup: int = 50, threads: int | None = None, seed: int = 0
+    scenario: Any,
+    envs: int = 64,
+    steps: int = 1000,
+    warmup: int = 50,
+    threads: int | None = None,
+    seed: int = 0,
+    repeats: int = 3,
 ) -> dict[str, Any]:
-    """Measures the Rust loop, the Python loop (views) and the Python loop (copies)."""
+    """Measures the Rust loop, the Python loop (views) and the Python loop (copies).
+
+    The three loops run interleaved ``repeats`` times and each figure is the median, so a
+    noisy neighbour or a frequency change hits all of them alike.
+    """
     sc = load_scenario(scenario)
-    rust = json.loads(_core.bench(sc, envs, steps, warmup, threads, seed, True))
-    py_views = python_loop(sc, envs, steps, warmup, threads, seed, copy=False)
-    py_copies = python_loop(sc, envs, steps, warmup, threads, seed, copy=True)
-    rust_sps = rust["env_steps_per_s"]
+    rust_runs, view_runs, copy_runs = [], [], []
+    rust: dict[str, Any] = {}
+    for _ in range(max(1, repeats)):
+        rust = json.loads(_core.bench(sc, envs, steps, warmup, threads, seed, True))
+        rust_runs.append(rust["env_steps_per_s"])
+        view_runs.append(python_loop(sc, envs, steps, warmup, threads, seed, copy=False))
+        copy_runs.append(python_loop(sc, envs, steps, warmup, threads, seed, copy=True))
+    rust_sps, py_views, py_copies = (float(np.median(r)) for r in (rust_runs, view_runs, copy_runs))
     return {
         "scenario": sc.id,
         "envs": envs,
         "steps": steps,
+        "repeats": max(1, repeats),
         "threads": rust["threads"],
         "env_steps_per_s": py_views,
         "rust_env_steps_per_s": rust_sps,

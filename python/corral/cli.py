@@ -13,7 +13,7 @@ def _bench(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"timing {args.envs} envs x {args.steps} steps of {args.scenario} (Rust, Python views, Python copies)...",
               file=sys.stderr)
-    report = bench.run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed)
+    report = bench.run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed, args.repeats)
     if args.json:
         print(json.dumps(report))
     else:
@@ -44,6 +44,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--warmup", type=int, default=50, help="untimed steps first (default: %(default)s)")
     b.add_argument("--threads", type=_positive, default=None, help="worker threads (default: one per core)")
     b.add_argument("--seed", type=int, default=0, help="seed of arenas and actions (default: %(default)s)")
+    b.add_argument("--repeats", type=_positive, default=3, help="interleaved runs, medians reported (default: %(default)s)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=_bench)
     return p

@@ -10,7 +10,7 @@ from conftest import SCENARIOS
 def test_bench_prints_one_json_object_with_both_figures():
     out = subprocess.run(
         [sys.executable, "-m", "corral.cli", "bench", "--scenario", str(SCENARIOS / "smoke-all.toml"),
-         "--envs", "4", "--steps", "20", "--threads", "1", "--json"],
+         "--envs", "4", "--steps", "20", "--threads", "1", "--repeats", "1", "--json"],
         capture_output=True, text=True, check=True,
     )
     report = json.loads(out.stdout)

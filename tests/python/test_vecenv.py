@@ -255,11 +255,9 @@ def test_same_seed_same_episode_any_thread_count():
 
 
 def test_bench_reports_both_figures():
-    report = corral.bench.run(SMOKE, envs=4, steps=20, warmup=2, threads=1) if hasattr(corral, "bench") else None
-    if report is None:
-        from corral import bench
+    from corral import bench
 
-        report = bench.run(SMOKE, envs=4, steps=20, warmup=2, threads=1)
+    report = bench.run(SMOKE, envs=4, steps=20, warmup=2, threads=1, repeats=1)
     assert report["envs"] == 4 and report["threads"] == 1
     assert report["env_steps_per_s"] > 0 and report["rust_env_steps_per_s"] > 0
     assert report["python_over_rust"] == pytest.approx(report["env_steps_per_s"] / report["rust_env_steps_per_s"])
