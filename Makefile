@@ -37,7 +37,7 @@ test: test-rust test-python
 test-rust:
 	$(CARGO) test --release --locked
 
-test-python: install
+test-python: install build
 	$(PY) -m pytest tests/python
 
 bench: build

@@ -7,6 +7,8 @@ The simulator runs in Rust (``corral._core``); this package wraps it:
 - :class:`VecEnv` -- many arenas stepped in parallel, zero-copy numpy outputs.
 - :class:`ParallelEnv` -- a PettingZoo ``ParallelEnv`` view of one arena
   (needs the ``pettingzoo`` extra).
+- :class:`RemoteVecEnv` -- the ``VecEnv`` interface over ``corral-server`` instances on
+  other hosts, through Eclipse Zenoh (needs the ``remote`` extra).
 
 Importing the package does no work: the PettingZoo view and the learner load on first use.
 """
@@ -18,6 +20,7 @@ __all__ = [
     "KINDS",
     "LAYOUT_VERSION",
     "ParallelEnv",
+    "RemoteVecEnv",
     "Scenario",
     "ScenarioError",
     "VecEnv",
@@ -33,4 +36,8 @@ def __getattr__(name: str):
         from corral.pettingzoo import ParallelEnv
 
         return ParallelEnv
+    if name == "RemoteVecEnv":
+        from corral.remote import RemoteVecEnv
+
+        return RemoteVecEnv
     raise AttributeError(f"module 'corral' has no attribute {name!r}")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 from typing import Any
 
@@ -71,4 +72,71 @@ def run(
         "copy_env_steps_per_s": py_copies,
         "copy_over_rust": py_copies / rust_sps,
         "agent_steps_per_s": py_views * rust["robots_per_env"],
+    }
+
+
+def remote_run(
+    scenario: Any,
+    envs: int = 64,
+    steps: int = 300,
+    warmup: int = 20,
+    threads: int | None = None,
+    seed: int = 0,
+    server: str | None = None,
+    mode: str = "request",
+) -> dict[str, Any]:
+    """Starts a ``corral-server`` on a free loopback port and times ``RemoteVecEnv`` stepping
+    against an in-process ``VecEnv`` of the same scenario, envs and threads."""
+    import shutil
+    import socket
+    import subprocess
+    from pathlib import Path
+
+    from corral.remote import RemoteVecEnv
+
+    binary = server or shutil.which("corral-server")
+    if binary is None:
+        default = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target")) / "release/corral-server"
+        binary = str(default) if default.exists() else None
+    if binary is None:
+        raise RuntimeError("corral-server not found: build it (make build) or pass --server PATH")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    sc = load_scenario(scenario)
+    cmd = [binary, "serve", "--scenario", sc.source, "--envs", str(envs), "--id", "bench", "--seed", str(seed),
+           "--listen", endpoint]
+    if threads:
+        cmd += ["--threads", str(threads)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        remote = RemoteVecEnv("bench", connect=[endpoint], mode=mode, timeout=60)
+        remote.reset(seed=seed)
+        rng = np.random.default_rng(seed)
+        batches = [
+            {k: rng.uniform(-1, 1, (envs, remote.counts[k], remote.act_dims[k])).astype(np.float32) for k in remote.kinds}
+            for _ in range(ACTION_BATCHES)
+        ]
+        for i in range(warmup):
+            remote.step(batches[i % ACTION_BATCHES])
+        start = time.perf_counter()
+        for i in range(steps):
+            remote.step(batches[i % ACTION_BATCHES])
+        wall = time.perf_counter() - start
+        remote.close()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    local = python_loop(sc, envs, steps, warmup, threads, seed, copy=False)
+    remote_sps = steps * envs / wall
+    return {
+        "scenario": sc.id,
+        "envs": envs,
+        "steps": steps,
+        "mode": mode,
+        "remote_env_steps_per_s": remote_sps,
+        "in_process_env_steps_per_s": local,
+        "remote_over_in_process": remote_sps / local,
+        "step_latency_ms": 1e3 * wall / steps,
     }

@@ -1,4 +1,4 @@
-"""The ``corral`` command line: ``corral bench`` (more subcommands join as they land)."""
+"""The ``corral`` command line: ``corral bench``, ``corral bench-remote``."""
 
 from __future__ import annotations
 
@@ -26,6 +26,23 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_remote(args: argparse.Namespace) -> int:
+    from corral import bench
+
+    if not args.json:
+        print(f"timing RemoteVecEnv ({args.mode}) vs in-process on {args.envs} envs of {args.scenario}...", file=sys.stderr)
+    r = bench.remote_run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed, args.server, args.mode)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(
+            f"{r['scenario']}: remote {r['remote_env_steps_per_s']:.0f} env-steps/s, in-process "
+            f"{r['in_process_env_steps_per_s']:.0f} (ratio {r['remote_over_in_process']:.3f}), "
+            f"{r['step_latency_ms']:.2f} ms per batched step"
+        )
+    return 0
+
+
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -47,6 +64,17 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=_positive, default=3, help="interleaved runs, medians reported (default: %(default)s)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=_bench)
+    r = sub.add_parser("bench-remote", help="RemoteVecEnv through a local corral-server vs in-process, as JSON or text")
+    r.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
+    r.add_argument("--envs", type=_positive, default=64, help="envs per request (default: %(default)s)")
+    r.add_argument("--steps", type=_positive, default=300, help="timed steps (default: %(default)s)")
+    r.add_argument("--warmup", type=int, default=20, help="untimed steps first (default: %(default)s)")
+    r.add_argument("--threads", type=_positive, default=None, help="simulation threads on both sides")
+    r.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
+    r.add_argument("--mode", choices=["request", "stream"], default="request", help="driving mode (default: %(default)s)")
+    r.add_argument("--server", default=None, help="corral-server binary (default: PATH, then the cargo target dir)")
+    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.set_defaults(func=_bench_remote)
     return p
 
 

@@ -72,6 +72,53 @@ def load_scenario(scenario: "str | os.PathLike[str] | _core.Scenario", **overrid
     raise TypeError(f"scenario must be a path or a corral.Scenario, got {type(scenario).__name__}")
 
 
+def check_actions(
+    actions: Mapping[str, Any],
+    kinds: tuple[str, ...],
+    counts: Mapping[str, int],
+    act_dims: Mapping[str, int],
+    num_envs: int,
+    *,
+    finite: bool = False,
+) -> dict[str, np.ndarray]:
+    """Validates an action dict; returns C-contiguous float32 arrays per kind.
+
+    Raises ``TypeError`` (not a dict, not numeric, non-float dtype) or ``ValueError``
+    (unknown or missing kind, wrong shape, and with ``finite`` a NaN/inf value), naming the
+    kind and the expected and received shape or value.
+    """
+    if not isinstance(actions, Mapping):
+        raise TypeError(f"actions must be a dict kind -> array, got {type(actions).__name__}")
+    unknown = sorted(set(actions) - set(kinds))
+    if unknown:
+        raise ValueError(f"actions: unknown kind(s) {unknown}; this scenario has {list(kinds)}")
+    missing = [k for k in kinds if k not in actions]
+    if missing:
+        raise ValueError(f"actions: missing kind(s) {missing}; expected keys {list(kinds)}")
+    out = {}
+    for kind in kinds:
+        a = actions[kind]
+        if not isinstance(a, np.ndarray):
+            try:
+                a = np.asarray(a)
+            except Exception as e:  # noqa: BLE001 - report what could not be read
+                raise TypeError(f"actions[{kind!r}]: cannot be read as an array: {e}") from None
+        want = (num_envs, counts[kind], act_dims[kind])
+        if a.dtype.kind != "f":
+            raise TypeError(f"actions[{kind!r}]: expected float32 array of shape {want}, got dtype {a.dtype}")
+        if a.shape != want:
+            raise ValueError(f"actions[{kind!r}]: expected shape {want} (envs, robots, act_dim), got {a.shape}")
+        if a.dtype != np.float32 or not a.flags.c_contiguous:
+            a = np.ascontiguousarray(a, dtype=np.float32)
+        if finite and not np.isfinite(a).all():
+            env, robot, comp = (int(i) for i in np.argwhere(~np.isfinite(a))[0])
+            raise ValueError(
+                f"actions for `{kind}`: non-finite value {a[env, robot, comp]} at env {env}, robot {robot}, component {comp}"
+            )
+        out[kind] = a
+    return out
+
+
 class VecEnv:
     """``num_envs`` arenas of one scenario, stepped in parallel in Rust (see module docs)."""
 
@@ -211,31 +258,7 @@ class VecEnv:
             raise RuntimeError("this VecEnv is closed")
 
     def _check_actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
-        if not isinstance(actions, Mapping):
-            raise TypeError(f"actions must be a dict kind -> array, got {type(actions).__name__}")
-        unknown = sorted(set(actions) - set(self.kinds))
-        if unknown:
-            raise ValueError(f"actions: unknown kind(s) {unknown}; this scenario has {list(self.kinds)}")
-        missing = [k for k in self.kinds if k not in actions]
-        if missing:
-            raise ValueError(f"actions: missing kind(s) {missing}; expected keys {list(self.kinds)}")
-        out = {}
-        for kind in self.kinds:
-            a = actions[kind]
-            if not isinstance(a, np.ndarray):
-                try:
-                    a = np.asarray(a)
-                except Exception as e:  # noqa: BLE001 - report what could not be read
-                    raise TypeError(f"actions[{kind!r}]: cannot be read as an array: {e}") from None
-            want = (self.num_envs, self.counts[kind], self.act_dims[kind])
-            if a.dtype.kind != "f":
-                raise TypeError(f"actions[{kind!r}]: expected float32 array of shape {want}, got dtype {a.dtype}")
-            if a.shape != want:
-                raise ValueError(f"actions[{kind!r}]: expected shape {want} (envs, robots, act_dim), got {a.shape}")
-            if a.dtype != np.float32 or not a.flags.c_contiguous:
-                a = np.ascontiguousarray(a, dtype=np.float32)
-            out[kind] = a
-        return out
+        return check_actions(actions, self.kinds, self.counts, self.act_dims, self.num_envs)
 
     def _out(self, x: Any) -> Any:
         if not self._copy:

@@ -41,6 +41,7 @@ pub enum Switch {
     Off,
 }
 
+/// Runs the benchmark and prints its report.
 pub fn run(args: &BenchArgs) -> anyhow::Result<()> {
     let cfg = args.scenario.load()?;
     let run = BenchConfig {

@@ -1,70 +1,50 @@
-//! `corral-server`: validate scenarios and benchmark the simulator from the command line.
+//! `corral-server`: serve arenas over zenoh, validate scenarios, benchmark the simulator.
 
-mod bench;
-mod validate;
-
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use corral_server::{bench, serve, validate};
 
-/// Corral env server and tools.
+/// Corral env server and tools. Without a subcommand it serves `scenarios/paper-sim.toml`
+/// with the defaults of `serve`.
 #[derive(Parser, Debug)]
 #[command(name = "corral-server", version, about, long_about = None)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+}
+
+/// `serve` with every default (what a bare `corral-server` / `cargo run` does).
+#[derive(Parser, Debug)]
+struct ServeDefaults {
+    #[command(flatten)]
+    args: serve::ServeArgs,
 }
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Serve a batch of arenas over Eclipse Zenoh (loopback only unless configured).
+    Serve(serve::ServeArgs),
     /// Check a scenario file and print a one-screen summary (or the error).
     Validate(validate::ValidateArgs),
     /// Step many arenas with seeded random actions and report throughput as JSON or text.
     Bench(bench::BenchArgs),
 }
 
-/// Scenario selection shared by the subcommands.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ScenarioArgs {
-    /// Scenario file (`scenarios/*.toml`).
-    #[arg(long, short = 's', default_value = "scenarios/paper-sim.toml")]
-    pub scenario: PathBuf,
-    /// Override a scenario value, e.g. `--set arena.obstacles.count=5` (repeatable; TOML values).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub overrides: Vec<String>,
-}
-
-impl ScenarioArgs {
-    /// Loads the scenario with its overrides.
-    pub fn load(&self) -> anyhow::Result<corral_sim::ScenarioConfig> {
-        let overrides = self
-            .overrides
-            .iter()
-            .map(|s| parse_override(s))
-            .collect::<anyhow::Result<Vec<_>>>()?;
-        Ok(corral_sim::ScenarioConfig::from_file_with_overrides(&self.scenario, &overrides)?)
-    }
-}
-
-/// Parses `key=value` where value is a TOML value (bare words are taken as strings).
-fn parse_override(s: &str) -> anyhow::Result<(String, toml::Value)> {
-    let (key, value) = s
-        .split_once('=')
-        .ok_or_else(|| anyhow::anyhow!("override `{s}` must look like KEY=VALUE"))?;
-    let doc = format!("v = {value}");
-    let value = match doc.parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.to_string())),
-        Err(_) => toml::Value::String(value.trim().to_string()),
-    };
-    Ok((key.trim().to_string(), value))
-}
-
 fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("CORRAL_LOG")
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Validate(args) => validate::run(&args),
-        Command::Bench(args) => bench::run(&args),
+        None => serve::run(&ServeDefaults::parse_from(["corral-server"]).args),
+        Some(Command::Serve(args)) => serve::run(&args),
+        Some(Command::Validate(args)) => validate::run(&args),
+        Some(Command::Bench(args)) => bench::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

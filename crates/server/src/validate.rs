@@ -22,6 +22,7 @@ pub struct ValidateArgs {
     pub spec_json: bool,
 }
 
+/// Validates and prints the summary.
 pub fn run(args: &ValidateArgs) -> anyhow::Result<()> {
     let cfg = ScenarioArgs { scenario: args.file.clone(), overrides: args.overrides.clone() }.load()?;
     if args.full {

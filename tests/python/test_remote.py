@@ -1,0 +1,147 @@
+"""corral.RemoteVecEnv against real corral-server processes on loopback."""
+
+import os
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import corral
+import corral.remote
+from conftest import ROOT, SCENARIOS
+
+zenoh = pytest.importorskip("zenoh", reason="the eclipse-zenoh package is not installed")
+
+from corral.remote import RemoteVecEnv  # noqa: E402
+
+
+def server_binary() -> Path | None:
+    if os.environ.get("CORRAL_SERVER"):
+        return Path(os.environ["CORRAL_SERVER"])
+    target = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target"))
+    for p in (target / "release/corral-server", ROOT / "target/release/corral-server"):
+        if p.exists():
+            return p
+    found = shutil.which("corral-server")
+    return Path(found) if found else None
+
+
+BINARY = server_binary()
+pytestmark = pytest.mark.skipif(BINARY is None, reason="corral-server is not built (make build builds it)")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def start_server():
+    procs = []
+
+    def start(sid, scenario="smoke-all", envs=3, seed=7):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        cmd = [str(BINARY), "serve", "--scenario", str(SCENARIOS / f"{scenario}.toml"), "--envs", str(envs),
+               "--id", sid, "--seed", str(seed), "--listen", endpoint, "--threads", "1"]
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        return endpoint
+
+    yield start
+    for p in procs:
+        p.terminate()
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+def random_actions(env, rng):
+    return {k: rng.uniform(-1, 1, (env.num_envs, env.counts[k], env.act_dims[k])).astype(np.float32) for k in env.kinds}
+
+
+def flat(obs, rewards, term, trunc, info):
+    out = {"terminated": term, "truncated": trunc, "metrics": info["metrics"], "global_state": info["global_state"],
+           "reset": info["reset"], "team_reward": info["team_reward"]}
+    for k, o in obs.items():
+        out.update({f"{k}/{key}": v for key, v in o.items()})
+        out[f"{k}/reward"] = rewards[k]
+        out[f"{k}/alive"] = info["alive"][k]
+    return out
+
+
+def same_bits(a, b):
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype.kind == "f":
+        return a.shape == b.shape and np.array_equal(a.view(np.uint32), b.view(np.uint32))
+    return a.shape == b.shape and np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("mode", ["request", "stream"])
+def test_remote_matches_in_process_bitwise(start_server, mode):
+    endpoint = start_server("parity")
+    remote = RemoteVecEnv("parity", connect=[endpoint], mode=mode, timeout=20)
+    local = corral.VecEnv(corral.Scenario.from_toml(remote.scenario_toml), 3, seed=7, threads=1)
+    assert remote.num_envs == 3 and remote.kinds == local.kinds
+    r_obs, r_info = remote.reset(seed=7)
+    l_obs, l_info = local.reset(seed=7)
+    assert same_bits(r_obs["observer"]["grid"], l_obs["observer"]["grid"])
+    rng = np.random.default_rng(2)
+    for t in range(20):
+        a = random_actions(local, rng)
+        r = flat(*remote.step(a))
+        l = flat(*local.step(a))
+        for key in l:
+            assert same_bits(r[key], l[key]), f"step {t}: {key} differs"
+    remote.close()
+
+
+def test_two_servers_behind_one_remote_env(start_server):
+    ea = start_server("alpha", envs=2, seed=1)
+    eb = start_server("beta", envs=3, seed=1)
+    remote = RemoteVecEnv(["alpha", "beta"], connect=[ea, eb], timeout=20)
+    assert remote.num_envs == 5 and remote.envs_per_server == [2, 3]
+    obs, info = remote.reset(seed=10)
+    assert obs["catcher"]["grid"].shape[0] == 5
+    sc = corral.Scenario.from_toml(remote.scenario_toml)
+    a_local = corral.VecEnv(sc, 2, seed=10)  # server 0 is reset with seed + 0
+    b_local = corral.VecEnv(sc, 3, seed=11)  # server 1 with seed + 1
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        act = random_actions(remote, rng)
+        r = flat(*remote.step(act))
+        la = flat(*a_local.step({k: v[:2] for k, v in act.items()}))
+        lb = flat(*b_local.step({k: v[2:] for k, v in act.items()}))
+        for key in la:
+            assert same_bits(r[key], np.concatenate([la[key], lb[key]])), key
+    remote.close()
+
+
+def test_remote_bad_input_errors_and_keeps_working(start_server):
+    endpoint = start_server("bad")
+    remote = RemoteVecEnv("bad", connect=[endpoint], timeout=20)
+    remote.reset()
+    a = remote.zero_actions()
+    a["catcher"][0, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        remote.step(a)
+    with pytest.raises(ValueError, match="expected shape"):
+        remote.step({**remote.zero_actions(), "catcher": np.zeros((3, 2, 5), np.float32)})
+    with pytest.raises(ValueError, match="unknown kind"):
+        remote.step({**remote.zero_actions(), "ghost": np.zeros(1)})
+    with pytest.raises(ValueError, match="mask"):
+        remote.reset(mask=np.ones(2, bool))
+    obs, rewards, term, trunc, info = remote.step(remote.zero_actions())
+    assert rewards["catcher"].shape == (3, 2)
+    remote.close()
+    with pytest.raises(RuntimeError, match="closed"):
+        remote.step(remote.zero_actions())
+
+
+def test_unreachable_server_is_a_clear_error():
+    with pytest.raises(corral.remote.RemoteError, match="did not answer"):
+        RemoteVecEnv("nobody", connect=[f"tcp/127.0.0.1:{free_port()}"], timeout=1.5)
