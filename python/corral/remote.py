@@ -81,6 +81,8 @@ def _zenoh_config(zenoh_config: Any, connect: Sequence[str] | None):
     conf.insert_json5("connect/endpoints", json.dumps(list(connect or [DEFAULT_ENDPOINT])))
     conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
+    # PERF: step outputs are megabytes; a large receive buffer cuts the syscalls per message.
+    conf.insert_json5("transport/link/rx/buffer_size", str(16 << 20))
     return conf
 
 
@@ -130,6 +132,13 @@ class RemoteVecEnv:
             self._pubs = [self._session.declare_publisher(f"corral/v1/{s}/act") for s in self.server_ids]
             self._subs = [self._session.declare_subscriber(f"corral/v1/{s}/obs") for s in self.server_ids]
             self._errs = [self._session.declare_subscriber(f"corral/v1/{s}/errors") for s in self.server_ids]
+            # NOTE: a put before the server's act subscriber is known here would be lost.
+            deadline = time.monotonic() + self.timeout
+            for sid, pub in zip(self.server_ids, self._pubs):
+                while not pub.matching_status.matching:
+                    if time.monotonic() > deadline:
+                        raise RemoteError(f"server {sid!r} does not subscribe to corral/v1/{sid}/act")
+                    time.sleep(0.01)
 
     # ------------------------------------------------------------------ API
 

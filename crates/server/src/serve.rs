@@ -3,7 +3,8 @@
 //! Key space (`<id>` = server id): queryables `corral/v1/<id>/spec`, `…/reset`, `…/step`
 //! (one queryable on `corral/v1/<id>/**` dispatching on the last segment, so unknown keys
 //! get an error reply), publishers `…/obs` (every step's output; congestion control
-//! `Drop`, so slow monitors never stall stepping), `…/stats` (throughput every 2 s) and
+//! `Drop`, so slow monitors never stall query-driven stepping; streamed steps publish with
+//! `Block`, as the streaming learner waits for them), `…/stats` (throughput every 2 s) and
 //! `…/errors` (errors of streamed requests), subscriber `…/act` (streaming mode: each
 //! complete action batch is stepped and its output published on `…/obs`), and the
 //! liveliness token `corral/v1/<id>`.
@@ -20,6 +21,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use corral_sim::{ScenarioConfig, VecArena, VecArenaOptions};
+use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::sample::Sample;
@@ -31,6 +33,8 @@ use crate::wire::{self, WireError};
 pub const MAX_REQUEST_BYTES: usize = 64 << 20;
 /// Zenoh endpoint the server listens on by default (loopback only).
 pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7450";
+/// Receive buffer per zenoh link in the default config, in bytes.
+pub const RX_BUFFER_BYTES: usize = 16 << 20;
 /// Seconds between two `…/stats` messages.
 const STATS_PERIOD: Duration = Duration::from_secs(2);
 
@@ -65,6 +69,8 @@ impl ZenohArgs {
         set(&mut c, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
         set(&mut c, "scouting/multicast/enabled", "false".into())?;
         set(&mut c, "scouting/gossip/enabled", "true".into())?;
+        // PERF: step outputs are megabytes; a large receive buffer cuts the syscalls per message.
+        set(&mut c, "transport/link/rx/buffer_size", RX_BUFFER_BYTES.to_string())?;
         Ok(c)
     }
 }
@@ -104,7 +110,10 @@ struct Server {
     reset_done: bool,
     steps: u64,
     env_steps_since_stats: u64,
+    /// `…/obs` for query-driven steps: congestion control `Drop` (monitors never stall stepping).
     obs: zenoh::pubsub::Publisher<'static>,
+    /// `…/obs` for streamed steps: congestion control `Block` (the learner waits for them).
+    obs_stream: zenoh::pubsub::Publisher<'static>,
     errors: zenoh::pubsub::Publisher<'static>,
 }
 
@@ -121,7 +130,7 @@ impl Server {
         .to_string()
     }
 
-    fn reset(&mut self, payload: &[u8]) -> Result<Vec<u8>, WireError> {
+    fn reset(&mut self, payload: &[u8]) -> Result<ZBytes, WireError> {
         #[derive(serde::Deserialize)]
         #[serde(deny_unknown_fields)]
         struct Reset {
@@ -135,27 +144,37 @@ impl Server {
         };
         self.envs.reset(req.seed, req.mask.as_deref()).map_err(|e| WireError(e.to_string()))?;
         self.reset_done = true;
-        self.finish_step()
+        self.finish_step(false)
     }
 
-    fn step(&mut self, payload: &[u8]) -> Result<Vec<u8>, WireError> {
+    fn step(&mut self, payload: &[u8], streamed: bool) -> Result<ZBytes, WireError> {
         if !self.reset_done {
             return Err(WireError("step before reset: send a reset request first".into()));
         }
         let actions = wire::decode_actions(payload, &self.cfg, self.envs.num_envs())?;
+        let t = Instant::now();
         self.envs
             .step([&actions[0], &actions[1], &actions[2], &actions[3]])
             .map_err(|e| WireError(e.to_string()))?;
+        tracing::debug!("stepped {} envs in {:?}", self.envs.num_envs(), t.elapsed());
         self.env_steps_since_stats += self.envs.num_envs() as u64;
-        self.finish_step()
+        self.finish_step(streamed)
     }
 
-    /// Encodes the current output, publishes it on `…/obs` and returns it.
-    fn finish_step(&mut self) -> Result<Vec<u8>, WireError> {
+    /// Encodes the current output, publishes it on `…/obs` and returns it. Query-driven
+    /// steps (`always = false`) skip the publication when no subscriber matches.
+    fn finish_step(&mut self, always: bool) -> Result<ZBytes, WireError> {
         self.steps += 1;
-        let bytes = wire::encode_output(self.envs.output(), &self.id, self.steps)?;
-        if let Err(e) = self.obs.put(bytes.clone()).wait() {
-            tracing::warn!("publishing on obs failed: {e}");
+        let bytes = ZBytes::from(wire::encode_output(self.envs.output(), &self.id, self.steps)?);
+        // PERF: skip the publication when nobody listens; ZBytes clones share the buffer.
+        // NOTE: streamed steps always publish, so a subscriber that the server has not yet
+        // seen cannot miss the output it is waiting for.
+        let publisher = if always { &self.obs_stream } else { &self.obs };
+        let listening = always || publisher.matching_status().wait().map(|m| m.matching()).unwrap_or(true);
+        if listening {
+            if let Err(e) = publisher.put(bytes.clone()).wait() {
+                tracing::warn!("publishing on obs failed: {e}");
+            }
         }
         Ok(bytes)
     }
@@ -163,6 +182,7 @@ impl Server {
     fn handle_query(&mut self, q: Query) {
         let key = q.key_expr().as_str().to_string();
         let op = key.rsplit('/').next().unwrap_or("").to_string();
+        let started = Instant::now();
         let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
         let result = if payload.len() > MAX_REQUEST_BYTES {
             Err(WireError(format!(
@@ -171,14 +191,19 @@ impl Server {
             )))
         } else {
             match op.as_str() {
-                "spec" => Ok(self.spec_json().into_bytes()),
+                "spec" => Ok(ZBytes::from(self.spec_json())),
                 "reset" => self.reset(&payload),
-                "step" => self.step(&payload),
+                "step" => self.step(&payload, false),
                 _ => Err(WireError(format!("unknown key `{key}`: this server answers spec, reset and step"))),
             }
         };
+        let handled = started.elapsed();
         let sent = match result {
-            Ok(bytes) => q.reply(q.key_expr().clone(), bytes).wait(),
+            Ok(bytes) => {
+                let sent = q.reply(q.key_expr().clone(), bytes).wait();
+                tracing::debug!("{key}: handled in {handled:?}, replied after {:?}", started.elapsed());
+                sent
+            }
             Err(e) => {
                 tracing::info!("{key}: {e}");
                 q.reply_err(serde_json::json!({ "error": e.0 }).to_string()).wait()
@@ -194,7 +219,7 @@ impl Server {
         let result = if payload.len() > MAX_REQUEST_BYTES {
             Err(WireError(format!("action batch of {} bytes exceeds the limit", payload.len())))
         } else {
-            self.step(&payload).map(|_| ())
+            self.step(&payload, true).map(|_| ())
         };
         if let Err(e) = result {
             tracing::info!("act: {e}");
@@ -229,16 +254,17 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the act subscriber: {e}"))?;
-    let publisher = |suffix: &str| {
+    let publisher = |suffix: &str, cc: CongestionControl| {
         session
             .declare_publisher(format!("{base}/{suffix}"))
-            .congestion_control(CongestionControl::Drop)
+            .congestion_control(cc)
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring the {suffix} publisher: {e}"))
     };
-    let obs = publisher("obs")?;
-    let errors = publisher("errors")?;
-    let stats = publisher("stats")?;
+    let obs = publisher("obs", CongestionControl::Drop)?;
+    let obs_stream = publisher("obs", CongestionControl::Block)?;
+    let errors = publisher("errors", CongestionControl::Block)?;
+    let stats = publisher("stats", CongestionControl::Drop)?;
     let _token = session
         .liveliness()
         .declare_token(base.clone())
@@ -256,6 +282,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         steps: 0,
         env_steps_since_stats: 0,
         obs,
+        obs_stream,
         errors,
     };
     let endpoints = match &args.zenoh.zenoh_config {
