@@ -264,3 +264,17 @@ fn default_server_opens_no_socket_outside_loopback() {
         assert!(loopback, "socket outside loopback: {a}");
     }
 }
+
+#[test]
+fn shipped_zenoh_configs_parse() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/zenoh");
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).expect("deploy/zenoh exists").flatten() {
+        let path = entry.path();
+        if path.extension().is_some_and(|e| e == "json5") {
+            zenoh::Config::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            n += 1;
+        }
+    }
+    assert!(n >= 4, "found {n} configs");
+}
