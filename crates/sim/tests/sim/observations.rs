@@ -136,3 +136,28 @@ fn walls_show_up_in_the_grid() {
     assert!((0..8).all(|c| g[c] & Category::Wall.bit() != 0), "front row is wall");
     assert!((0..8).all(|c| g[7 * 8 + c] & Category::Wall.bit() == 0), "rear row is floor");
 }
+
+#[test]
+fn localisation_and_sensor_noise_perturb_observations_only() {
+    let noisy = "[randomization]\nlocalisation_noise = 0.5\nsensor_noise = 0.5\n";
+    let build = |extra: &str| {
+        let cfg = config([1, 0, 0, 1], &format!("[robots.catcher]\ngrid = {{ size = 16, cell = 0.5 }}\n{extra}"));
+        let arena = Scene::new().with(Catcher, at(3.0, 3.0, 0.0)).with(Runner, at(6.0, 3.0, 0.0)).build(&cfg);
+        (arena, StepOutput::new(&cfg, 1))
+    };
+    let (mut clean, mut out_clean) = build("");
+    let (mut noisy_arena, mut out_noisy) = build(noisy);
+    out_clean.write_env(0, &mut clean);
+    out_noisy.write_env(0, &mut noisy_arena);
+    let (c, n) = (out_clean.kind(Catcher), out_noisy.kind(Catcher));
+    assert_eq!(c.vec[0], 3.0 / 20.0, "clean x is exact");
+    assert_ne!(c.vec[0], n.vec[0], "localisation noise moves the observed position");
+    assert_eq!(c.state, n.state, "the true state is untouched");
+    let bits = |g: &[u8]| g.iter().filter(|b| **b != 0).count();
+    assert!(bits(&n.grid) < bits(&c.grid), "sensor noise drops cells: {} vs {}", bits(&n.grid), bits(&c.grid));
+    // Same seed, same noise.
+    let (mut again, mut out_again) = build(noisy);
+    out_again.write_env(0, &mut again);
+    assert_eq!(out_again.kind(Catcher).vec, n.vec);
+    assert_eq!(out_again.kind(Catcher).grid, n.grid);
+}
