@@ -9,11 +9,12 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 SCENARIO ?= scenarios/paper-sim.toml
 
-.PHONY: all build install test test-rust test-python bench bench-python bench-criterion clean-target help
+.PHONY: all build install demo test test-rust test-python bench bench-python bench-criterion clean-target help
 
 all: build
 
 help:
+	@echo "make demo             install, then train 2 catchers for a few minutes on CPU -> runs/demo/"
 	@echo "make build            build the simulator and corral-server (release profile)"
 	@echo "make install          build the wheel and install it (+ test extras) into $(VENV)"
 	@echo "make test             run the whole test suite (Rust, then Python in $(VENV))"
@@ -28,9 +29,14 @@ $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 
-# `pip install .` builds the wheel with maturin (same profile and target dir as the tests).
+# `pip install .` builds the wheel with maturin (same profile and target dir as the tests);
+# the extras bring the test tools, the PyTorch learner stack and the zenoh client.
 install: $(PY)
-	$(PY) -m pip install --quiet ".[test]"
+	$(PY) -m pip install --quiet ".[test,learn]"
+
+demo: install
+	$(VENV)/bin/corral train configs/demo.toml --output runs/demo
+	@echo "wrote runs/demo/summary.json, runs/demo/learning_curve.png, runs/demo/trajectories.png"
 
 test: test-rust test-python
 

@@ -1,4 +1,4 @@
-"""The ``corral`` command line: ``corral bench``, ``corral bench-remote``."""
+"""The ``corral`` command line: ``train``, ``eval``, ``bench``, ``bench-remote``."""
 
 from __future__ import annotations
 
@@ -50,10 +50,19 @@ def _positive(text: str) -> int:
     return value
 
 
+#: Subcommands implemented by their own module's ``main(argv)`` (they parse their own flags).
+DELEGATED = {
+    "train": ("corral.train", "train robot teams with MA-POCA from a training config (TOML)"),
+    "eval": ("corral.evaluate", "deterministic evaluation of a checkpoint with the paper's metrics (JSON)"),
+}
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser of ``corral``."""
     p = argparse.ArgumentParser(prog="corral", description="Corral: heterogeneous robot teams catching runners.")
     sub = p.add_subparsers(dest="command", required=True)
+    for name, (_, help_text) in DELEGATED.items():
+        sub.add_parser(name, help=help_text, add_help=False)
     b = sub.add_parser("bench", help="Python step loop vs the Rust loop in the same process, as JSON or text")
     b.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
     b.add_argument("--envs", type=_positive, default=64, help="envs stepped together (default: %(default)s)")
@@ -80,6 +89,16 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``corral`` console script."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in DELEGATED:
+        import importlib
+
+        module = importlib.import_module(DELEGATED[argv[0]][0])
+        try:
+            return module.main(argv[1:])
+        except (ValueError, TypeError, RuntimeError, OSError) as e:
+            print(f"corral {argv[0]}: error: {e}", file=sys.stderr)
+            return 2
     args = parser().parse_args(argv)
     try:
         return args.func(args)

@@ -233,6 +233,11 @@ class VecEnv:
             self._out(self._info),
         )
 
+    def obstacles(self, env: int) -> list[dict[str, Any]]:
+        """Static obstacles of env ``env``'s current episode: dicts with ``shape`` (``"box"``
+        with ``center``, ``half_extents``, ``angle``; ``"disc"`` with ``center``, ``radius``)."""
+        return self._arena.obstacles(int(env))
+
     def zero_actions(self) -> dict[str, np.ndarray]:
         """All-zero actions of the right shapes (a convenient template)."""
         return {k: np.zeros((self.num_envs, self.counts[k], self.act_dims[k]), np.float32) for k in self.kinds}

@@ -99,7 +99,7 @@ class FakeVecEnv:
             start += self.counts[k]
         return out
 
-    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> dict[str, dict[str, np.ndarray]]:
+    def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> tuple[dict, dict]:
         if seed is not None:
             self.seed = seed
             self._episode[:] = 0
@@ -113,7 +113,22 @@ class FakeVecEnv:
         for i in range(e):
             self._reset_env(i)
         self._pending[:] = False
-        return self._obs()
+        info = {
+            "alive": {k: self.alive[:, sl].copy() for k, sl in self._slices().items() if k in self.present},
+            "reset": np.ones(e, dtype=bool),
+            "global_state": self._state(),
+        }
+        return self._obs(), info
+
+    def _state(self) -> np.ndarray:
+        e = self.num_envs
+        state = np.zeros((e, self.total * 9 + 1), dtype=np.float32)
+        st = state[:, :-1].reshape(e, self.total, 9)
+        st[..., 0:2] = self.pos
+        st[..., 3] = 1.0
+        st[..., 8] = self.alive
+        state[:, -1] = self.step_count / self.max_steps
+        return state
 
     def _obs(self) -> dict[str, dict[str, np.ndarray]]:
         sl = self._slices()
@@ -198,11 +213,7 @@ class FakeVecEnv:
         metrics[done, 11] = self.returns[done, 0]
         metrics[done, 12] = self.returns[done, 1]
         self._pending = done.copy()
-        state = np.zeros((e, self.total * 9 + 1), dtype=np.float32)
-        st = state[:, :-1].reshape(e, self.total, 9)
-        st[..., 0:2] = self.pos
-        st[..., 3] = 1.0
-        st[..., 8] = self.alive
+        state = self._state()
         info = {
             "team_reward": team_reward,
             "reward_terms": {k: terms[:, sl[k]] for k in self.present},

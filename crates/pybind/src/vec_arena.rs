@@ -182,6 +182,36 @@ impl PyVecArena {
         self.inner.spec().to_json()
     }
 
+    /// Static obstacles of env `env`'s episode as dicts: `{"shape": "box", "center",
+    /// "half_extents", "angle"}` or `{"shape": "disc", "center", "radius"}` (m, rad).
+    fn obstacles<'py>(&self, py: Python<'py>, env: usize) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        if env >= self.inner.num_envs() {
+            return Err(PyValueError::new_err(format!("env {env} out of range for {} envs", self.inner.num_envs())));
+        }
+        self.inner
+            .arena(env)
+            .obstacles()
+            .iter()
+            .map(|o| {
+                let d = PyDict::new(py);
+                match *o {
+                    corral_sim::geometry::Obstacle::Box { center, half, angle } => {
+                        d.set_item("shape", "box")?;
+                        d.set_item("center", center.to_vec())?;
+                        d.set_item("half_extents", half.to_vec())?;
+                        d.set_item("angle", angle)?;
+                    }
+                    corral_sim::geometry::Obstacle::Disc { center, radius } => {
+                        d.set_item("shape", "disc")?;
+                        d.set_item("center", center.to_vec())?;
+                        d.set_item("radius", radius)?;
+                    }
+                }
+                Ok(d)
+            })
+            .collect()
+    }
+
     /// Marks the arena closed: later `reset`/`step` calls raise. The buffers stay readable
     /// (numpy views keep them alive) and are freed with the object.
     fn close(&mut self) {

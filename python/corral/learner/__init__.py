@@ -11,7 +11,14 @@ Typical loop::
         stats = learner.update(collector.collect())
 """
 
-from .checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from .checkpoint import (
+    learner_from_checkpoint,
+    load_checkpoint,
+    policy_from_checkpoint,
+    read_checkpoint,
+    save_checkpoint,
+)
+from .evaluation import run_episodes, summarize
 from .networks import Actor, ResidualSelfAttention, TeamCritic
 from .poca import PocaConfig, PocaLearner, RunningNorm, clipped_value_loss, policy_loss
 from .policies import ActorPolicy, FleePolicy, PolicySource, RandomPolicy
@@ -41,9 +48,13 @@ __all__ = [
     "group_flags",
     "kind_layouts",
     "lambda_returns",
+    "learner_from_checkpoint",
     "load_checkpoint",
+    "policy_from_checkpoint",
     "policy_loss",
     "read_checkpoint",
+    "run_episodes",
     "save_checkpoint",
+    "summarize",
     "team_layouts",
 ]

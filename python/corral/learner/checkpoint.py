@@ -63,3 +63,25 @@ def load_checkpoint(
     if collector is not None and payload["collector"] is not None:
         collector.load_state_dict(payload["collector"])
     return payload["extra"]
+
+
+def learner_from_checkpoint(path: str | os.PathLike[str], spec: Mapping[str, Any], device: Any = "cpu") -> Any:
+    """A `PocaLearner` for `spec` with the weights, config and teams of a checkpoint."""
+    from .poca import PocaConfig, PocaLearner
+
+    payload = read_checkpoint(path)
+    state = payload["learner"]
+    learner = PocaLearner(spec, PocaConfig.from_dict(state["config"]), device=device, teams=state["teams"])
+    learner.load_state_dict(state)
+    return learner
+
+
+def policy_from_checkpoint(
+    path: str | os.PathLike[str], spec: Mapping[str, Any], kind: str, device: Any = "cpu",
+    deterministic: bool = True, seed: int = 0,
+) -> Any:
+    """The frozen actor of `kind` from a checkpoint, as a `PolicySource`."""
+    learner = learner_from_checkpoint(path, spec, device)
+    if kind not in learner.actors:
+        raise ValueError(f"{path}: the checkpoint trains no {kind!r} policy (it has {sorted(learner.actors)})")
+    return learner.snapshot(kind, deterministic=deterministic, seed=seed)

@@ -12,8 +12,9 @@ Inputs are the env's observation arrays as torch tensors with one leading batch 
 
 Grid encoder (PERF): the u8 bit masks are first OR-pooled in blocks of `p × p` cells so the
 pooled side is ≤ 32 (100 → 25, 40 → 20, 16 stays 16; a category present anywhere in a block
-stays present), then expanded to 7 float channels, then two stride-2 3×3 convolutions and an
-adaptive average pool to ≤ 4 × 4. The 100 × 100 observer grid costs ≈ 0.3 M multiply-adds.
+stays present), then expanded to 7 float channels, then two stride-2 3×3 convolutions, flattened into a linear layer. With the default (8, 16)
+channels the 100 × 100 observer grid costs ≈ 0.25 M multiply-adds (25 → 13 → 7 cells
+per side).
 
 Actor: Gaussian over a pre-squash action `u` with a state-independent log σ; the env gets
 `a = tanh(u)` in [-1, 1]. Log-probabilities are those of `u` under the Gaussian: the tanh
@@ -38,7 +39,7 @@ and the same seed gives the same weights on every device.
 from __future__ import annotations
 
 import math
-from typing import Callable, Mapping, TypeVar
+from typing import Any, Callable, Mapping, TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -126,23 +127,23 @@ def masked_max(x: Tensor, mask: Tensor) -> Tensor:
 class GridEncoder(nn.Module):
     """`u8 (B, N, N)` bit masks → `f32 (B, out_dim)` (OR-pool, two stride-2 convs)."""
 
-    def __init__(self, grid_size: int, out_dim: int, channels: tuple[int, int] = (16, 32)) -> None:
+    def __init__(
+        self, grid_size: int, out_dim: int, channels: tuple[int, int] = (16, 32), target: int = GRID_TARGET
+    ) -> None:
         super().__init__()
-        self.pool = max(1, -(-grid_size // GRID_TARGET))
+        self.pool = max(1, -(-grid_size // target))
         n = -(-grid_size // self.pool)
         self.conv1 = nn.Conv2d(NUM_CATEGORIES, channels[0], 3, stride=2, padding=1)
         self.conv2 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
         n = (n + 1) // 2
         n = (n + 1) // 2
-        self.side = min(n, 4)
-        self.fc = nn.Linear(channels[1] * self.side * self.side, out_dim)
+        self.fc = nn.Linear(channels[1] * n * n, out_dim)
 
     def forward(self, grid: Tensor) -> Tensor:
         x = expand_bits(or_pool(grid, self.pool))  # (B, 7, n, n)
-        x = F.relu(self.conv1(x))
-        x = F.relu(self.conv2(x))
-        x = F.adaptive_avg_pool2d(x, self.side).flatten(1)
-        return F.relu(self.fc(x))
+        x = F.relu(self.conv1(x))  # (B, c1, ⌈n/2⌉, ⌈n/2⌉)
+        x = F.relu(self.conv2(x))  # (B, c2, ⌈n/4⌉, ⌈n/4⌉)
+        return F.relu(self.fc(x.flatten(1)))
 
 
 class EntityPool(nn.Module):
@@ -162,10 +163,18 @@ class EntityPool(nn.Module):
 class ObsEncoder(nn.Module):
     """One kind's observation (grid, vec, entity lists) → `f32 (B, hidden)`."""
 
-    def __init__(self, layout: KindLayout, hidden: int, vec_dim: int = 64, entity_dim: int = 64) -> None:
+    def __init__(
+        self,
+        layout: KindLayout,
+        hidden: int,
+        vec_dim: int = 64,
+        entity_dim: int = 64,
+        grid_channels: tuple[int, int] = (16, 32),
+        grid_target: int = GRID_TARGET,
+    ) -> None:
         super().__init__()
         self.entity_names = tuple(e.name for e in layout.entities)
-        self.grid = GridEncoder(layout.grid_size, hidden)
+        self.grid = GridEncoder(layout.grid_size, hidden, grid_channels, grid_target)
         self.vec = nn.Linear(layout.vec_dim, vec_dim)
         self.entities = nn.ModuleDict({e.name: EntityPool(e.fields, entity_dim) for e in layout.entities})
         total = hidden + vec_dim + 2 * entity_dim * len(layout.entities)
@@ -183,11 +192,13 @@ class Actor(nn.Module):
     """Policy of one robot kind (shared by all its robots): Gaussian over the pre-squash
     action `u` with a state-independent log σ; env action `tanh(u)`."""
 
-    def __init__(self, layout: KindLayout, hidden: int = 128, log_std_init: float = 0.0) -> None:
+    def __init__(
+        self, layout: KindLayout, hidden: int = 128, log_std_init: float = 0.0, **encoder: Any
+    ) -> None:
         super().__init__()
         self.act_dim = layout.act_dim
         self.log_std_init = log_std_init
-        self.encoder = ObsEncoder(layout, hidden)
+        self.encoder = ObsEncoder(layout, hidden, **encoder)
         self.mean = nn.Linear(hidden, layout.act_dim)
         self.log_std = nn.Parameter(torch.empty(layout.act_dim))
 
@@ -247,9 +258,11 @@ class ResidualSelfAttention(nn.Module):
         r, m, d = x.shape
         h, dh = self.heads, d // self.heads
         q, k, v = self.qkv(self.norm1(x)).view(r, m, 3, h, dh).permute(2, 0, 3, 1, 4)  # (R, h, M, dh)
-        logits = (q @ k.transpose(-1, -2)) * (1.0 / math.sqrt(dh))  # (R, h, M, M)
-        logits = logits.masked_fill(~mask[:, None, None, :], MASKED_LOGIT)
-        y = (logits.softmax(-1) @ v).transpose(1, 2).reshape(r, m, d)  # (R, M, D)
+        bias = torch.zeros((r, 1, 1, m), dtype=x.dtype, device=x.device).masked_fill(
+            ~mask[:, None, None, :], MASKED_LOGIT
+        )  # (R, 1, 1, M) additive key mask
+        # PERF: SDPA is 2-3x faster than explicit matmuls on CPU for 7..64 agents.
+        y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias).transpose(1, 2).reshape(r, m, d)  # (R, M, D)
         x = x + self.proj(y)
         return x + self.ff2(F.relu(self.ff1(self.norm2(x))))
 
@@ -264,12 +277,18 @@ class TeamCritic(nn.Module):
     """
 
     def __init__(
-        self, team: TeamLayout, hidden: int = 128, embed: int = 128, heads: int = 4, single_agent_groups: bool = False
+        self,
+        team: TeamLayout,
+        hidden: int = 128,
+        embed: int = 128,
+        heads: int = 4,
+        single_agent_groups: bool = False,
+        **encoder: Any,
     ) -> None:
         super().__init__()
         self.kinds = tuple(k.kind for k in team.kinds)
         self.single_agent_groups = single_agent_groups
-        self.encoders = nn.ModuleDict({k.kind: ObsEncoder(k, hidden) for k in team.kinds})
+        self.encoders = nn.ModuleDict({k.kind: ObsEncoder(k, hidden, **encoder) for k in team.kinds})
         self.obs_embed = nn.ModuleDict({k.kind: nn.Linear(hidden, embed) for k in team.kinds})
         self.obs_act_embed = nn.ModuleDict({k.kind: nn.Linear(hidden + k.act_dim, embed) for k in team.kinds})
         self.attention = ResidualSelfAttention(embed, heads)

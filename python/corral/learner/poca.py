@@ -70,10 +70,15 @@ class PocaConfig:
     max_grad_norm: float | None = 0.5
     #: Width of the observation encoders and MLPs.
     hidden: int = 128
-    #: Width of the critic's entity embeddings and attention.
-    embed: int = 128
+    #: Width of the critic's entity embeddings and attention (PERF: 64 halves the update
+    #: time of `paper-sim` on CPU against 128).
+    embed: int = 64
     #: Attention heads of the critic.
     heads: int = 4
+    #: Channels of the two grid convolutions (7 binary input channels).
+    grid_channels: tuple[int, int] = (8, 16)
+    #: Largest grid side after the OR-pool (cells); a smaller value pools large grids more.
+    grid_target: int = 32
     #: Initial log σ of the actors.
     log_std_init: float = 0.0
     #: diff-beha-POCA ablation: every robot its own single-agent team.
@@ -90,7 +95,16 @@ class PocaConfig:
     critic_chunk: int = 2048
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
-    ARCH_FIELDS = ("hidden", "embed", "heads", "diff_beha")
+    ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha")
+
+    def __post_init__(self) -> None:
+        self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
+        if len(self.grid_channels) != 2:
+            raise ValueError(f"grid_channels needs 2 entries, got {list(self.grid_channels)}")
+
+    def encoder_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of the observation encoders."""
+        return {"grid_channels": self.grid_channels, "grid_target": self.grid_target}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "PocaConfig":
@@ -208,7 +222,7 @@ class PocaLearner:
         init = torch.Generator().manual_seed(seed)
         self.actors = nn.ModuleDict(
             {
-                k: build(lambda lay=lay: Actor(lay, cfg.hidden, cfg.log_std_init), init, self.device)
+                k: build(lambda lay=lay: Actor(lay, cfg.hidden, cfg.log_std_init, **cfg.encoder_kwargs()), init, self.device)
                 for k, lay in kind_layouts(spec).items()
                 if k in self.kinds
             }
@@ -216,7 +230,11 @@ class PocaLearner:
         self.critics = nn.ModuleDict(
             {
                 name: build(
-                    lambda team=team: TeamCritic(team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha), init, self.device
+                    lambda team=team: TeamCritic(
+                        team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha, **cfg.encoder_kwargs()
+                    ),
+                    init,
+                    self.device,
                 )
                 for name, team in self.teams.items()
             }
@@ -227,7 +245,7 @@ class PocaLearner:
             for name, team in self.teams.items()
         }
         self.optimizer = torch.optim.Adam(
-            [{"params": ps, "name": name} for name, ps in self.param_groups.items()], lr=cfg.lr, eps=1e-5
+            [{"params": ps, "name": name} for name, ps in self.param_groups.items()], lr=cfg.lr, eps=1e-5, foreach=True
         )
         self.value_norm = {name: RunningNorm(cfg.normalize_values) for name in self.teams}
         self.sample_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
@@ -375,7 +393,7 @@ class PocaLearner:
                 loss.backward()
                 for name, params in self.param_groups.items():
                     if cfg.max_grad_norm is not None:
-                        gn = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+                        gn = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
                     else:
                         gn = _grad_norm(params)
                     terms[f"{name}/grad_norm"] = gn.detach()
@@ -405,14 +423,31 @@ class PocaLearner:
             "updates": self.updates,
         }
 
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        """Restores `state_dict()`; the architecture fields and teams must match."""
+    def load_state_dict(self, state: Mapping[str, Any], strict_teams: bool = True) -> None:
+        """Restores `state_dict()`; the architecture fields must match, and so must the
+        teams unless `strict_teams=False`, which loads the weights and normalisers of the
+        teams both sides train and leaves the optimiser, generators and counter alone (e.g.
+        to keep training the catching team alone against a frozen runner snapshot)."""
         saved = state["config"]
         for key in PocaConfig.ARCH_FIELDS:
-            if saved.get(key) != getattr(self.config, key):
+            mine, theirs = getattr(self.config, key), saved.get(key)
+            if isinstance(mine, tuple):
+                theirs = tuple(theirs) if theirs is not None else None
+            if theirs != mine:
                 raise ValueError(f"checkpoint has {key}={saved.get(key)!r}, this learner {getattr(self.config, key)!r}")
         if list(state["teams"]) != list(self.teams):
-            raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
+            if strict_teams:
+                raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
+            for group, modules in (("actors", self.actors), ("critics", self.critics)):
+                for name, module in modules.items():
+                    prefix = f"{name}."
+                    sub = {k[len(prefix) :]: v for k, v in state[group].items() if k.startswith(prefix)}
+                    if sub:
+                        module.load_state_dict(sub)
+            for k, n in self.value_norm.items():
+                if k in state["value_norm"]:
+                    n.load_state_dict(state["value_norm"][k])
+            return
         self.actors.load_state_dict(state["actors"])
         self.critics.load_state_dict(state["critics"])
         self.optimizer.load_state_dict(state["optimizer"])

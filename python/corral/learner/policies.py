@@ -24,6 +24,8 @@ ObsArrays = Mapping[str, np.ndarray]
 
 #: Grid bits that a scripted runner steers around: wall, static and moving obstacles.
 _OBSTACLE_BITS = 0b0000_0111
+#: Grid bit of catchers.
+_CATCHER_BIT = 3
 
 
 @runtime_checkable
@@ -56,7 +58,7 @@ class ActorPolicy:
     @torch.no_grad()
     def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
         e, n = obs["vec"].shape[:2]
-        flat = {key: torch.as_tensor(np.asarray(a)).to(self.device).flatten(0, 1) for key, a in obs.items()}
+        flat = {key: torch.from_numpy(np.array(a)).to(self.device).flatten(0, 1) for key, a in obs.items()}
         _, _, action = self.actor.act(flat, self.generator, self.deterministic)
         return action.view(e, n, -1).cpu().numpy().astype(np.float32, copy=False)
 
@@ -102,15 +104,30 @@ class FleePolicy:
     """Scripted runner for differential-drive kinds: flees from the catchers, steering
     around what its own grid shows (walls, obstacles).
 
-    The flee direction is the sum over catchers in play of the unit vectors away from them
-    weighted by 1 / distance² (so the nearest catcher dominates), read from the global
-    state; obstacle cells in the runner's heading-up grid (row 0 = forward, col 0 = left)
-    push it away with weight `exp(−d / 1 m)`. The command turns towards the resulting
-    direction (driving backwards when it lies behind). Without a global state (right after
-    `env.reset`) or with no catcher in play it random-walks.
+    The flee direction is the sum of the unit vectors away from the catchers weighted by
+    1 / distance² (so the nearest catcher dominates). With `sense="state"` (omniscient) the
+    catchers in play come from the global state; with `sense="grid"` only the catcher
+    cells of the runner's own heading-up grid count (row 0 = forward, col 0 = left), so it
+    flees what it sees. Obstacle cells of the grid push it away with weight `exp(−d / 1 m)`.
+    The command turns towards the resulting direction (driving backwards when it lies
+    behind) with the linear command scaled by `speed` (a fraction of the max speed). With
+    no catcher sensed, or no global state under `sense="state"`, it random-walks.
     """
 
-    def __init__(self, spec: Mapping[str, Any], kind: str = "runner", seed: int = 0, noise: float = 0.1) -> None:
+    def __init__(
+        self,
+        spec: Mapping[str, Any],
+        kind: str = "runner",
+        seed: int = 0,
+        noise: float = 0.1,
+        sense: str = "state",
+        speed: float = 1.0,
+    ) -> None:
+        if sense not in ("state", "grid"):
+            raise ValueError(f"sense must be 'state' or 'grid', got {sense!r}")
+        if not 0.0 < speed <= 1.0:
+            raise ValueError(f"speed must be in (0, 1], got {speed}")
+        self.sense, self.speed = sense, speed
         kinds = {str(k["kind"]): k for k in spec["kinds"]}
         if kinds[kind]["act_dim"] != 2:
             raise ValueError(f"FleePolicy drives differential-drive kinds; {kind!r} has act_dim {kinds[kind]['act_dim']}")
@@ -129,32 +146,41 @@ class FleePolicy:
         dist = np.maximum(np.hypot(fwd, lft), 1e-3)
         weight = np.exp(-dist / 1.0) / dist
         self._push = np.stack([-fwd * weight, -lft * weight], axis=-1)  # (N, N, 2) away from each cell
+        inv2 = 1.0 / (dist * dist)
+        self._flee = np.stack([-fwd * inv2, -lft * inv2], axis=-1)  # (N, N, 2) unit away / d
 
     def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
         walk = self.walk.act(kind, obs, state)
-        if state is None or self.threat_rows is None:
-            return walk
-        e, n = obs["vec"].shape[:2]
-        st = np.asarray(state)[:, : -1].reshape(e, -1, 9)  # (E, robots, 9) x y z cos sin vx vy vz alive
-        own = st[:, self.own_rows[0] : self.own_rows[1]]  # (E, n, 9)
-        cat = st[:, self.threat_rows[0] : self.threat_rows[1]]  # (E, n_c, 9)
-        d = own[:, :, None, 0:2] - cat[:, None, :, 0:2]  # (E, n, n_c, 2) away from each catcher
-        r2 = np.maximum((d * d).sum(-1, keepdims=True), 1e-6)
-        alive = cat[:, None, :, 8:9] > 0.5
-        away = np.where(alive, d / r2, 0.0).sum(2)  # (E, n, 2) world frame
-        c, s = own[..., 3], own[..., 4]
-        fwd = c * away[..., 0] + s * away[..., 1]
-        lft = -s * away[..., 0] + c * away[..., 1]
+        grid = np.asarray(obs["grid"])  # (E, n, N, N)
+        e, n = grid.shape[:2]
+        if self.sense == "grid":
+            seen = ((grid >> _CATCHER_BIT) & 1).astype(np.float32)
+            away = np.einsum("enij,ijk->enk", seen, self._flee)  # (E, n, 2) forward, left
+            fwd, lft = away[..., 0], away[..., 1]
+            threatened = seen.any((2, 3))[..., None]  # (E, n, 1)
+        else:
+            if state is None or self.threat_rows is None:
+                return walk
+            st = np.asarray(state)[:, :-1].reshape(e, -1, 9)  # (E, robots, 9) x y z cos sin vx vy vz alive
+            own = st[:, self.own_rows[0] : self.own_rows[1]]  # (E, n, 9)
+            cat = st[:, self.threat_rows[0] : self.threat_rows[1]]  # (E, n_c, 9)
+            d = own[:, :, None, 0:2] - cat[:, None, :, 0:2]  # (E, n, n_c, 2) away from each catcher
+            r2 = np.maximum((d * d).sum(-1, keepdims=True), 1e-6)
+            alive = cat[:, None, :, 8:9] > 0.5
+            away = np.where(alive, d / r2, 0.0).sum(2)  # (E, n, 2) world frame
+            c, s = own[..., 3], own[..., 4]
+            fwd = c * away[..., 0] + s * away[..., 1]
+            lft = -s * away[..., 0] + c * away[..., 1]
+            threatened = alive.any(2)  # (E, n, 1)
         norm = np.maximum(np.hypot(fwd, lft), 1e-9)
-        occupied = (np.asarray(obs["grid"]) & _OBSTACLE_BITS) != 0  # (E, n, N, N)
-        push = np.einsum("enij,ijk->enk", occupied.astype(np.float32), self._push)  # (E, n, 2)
+        occupied = ((grid & _OBSTACLE_BITS) != 0).astype(np.float32)  # (E, n, N, N)
+        push = np.einsum("enij,ijk->enk", occupied, self._push)  # (E, n, 2)
         goal_f = fwd / norm + push[..., 0] + self.noise * self.rng.standard_normal((e, n))
         goal_l = lft / norm + push[..., 1] + self.noise * self.rng.standard_normal((e, n))
         err = np.arctan2(goal_l, goal_f)
         backwards = np.abs(err) > 0.5 * math.pi
         steer = np.where(backwards, np.angle(np.exp(1j * (err - math.pi))), err)
-        action = np.stack([np.cos(err), np.clip(2.0 * steer / (0.5 * math.pi), -1.0, 1.0)], axis=-1)
-        threatened = alive.any(2)  # (E, n, 1)
+        action = np.stack([self.speed * np.cos(err), np.clip(2.0 * steer / (0.5 * math.pi), -1.0, 1.0)], axis=-1)
         return np.where(threatened, action, walk).astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:

@@ -27,6 +27,13 @@ _OBS_DTYPES = {"grid": torch.uint8}
 ObsDict = Mapping[str, np.ndarray]
 
 
+def _tensor(a: np.ndarray) -> Tensor:
+    """A CPU tensor over `a` (over a copy when `a` is a read-only env view, which torch
+    refuses to wrap without a warning)."""
+    a = np.ascontiguousarray(a)
+    return torch.from_numpy(a if a.flags.writeable else a.copy())
+
+
 def _obs_shape(layout: KindLayout, key: str) -> tuple[int, ...]:
     if key == "grid":
         return (layout.grid_size, layout.grid_size)
@@ -79,11 +86,11 @@ class RolloutBuffer:
         """Copies obs row t (and who is in play; everyone when `alive` is None)."""
         for name in self.kinds:
             for key, dst in self.obs[name].items():
-                dst[t].copy_(torch.from_numpy(np.ascontiguousarray(obs[name][key])))
+                dst[t].copy_(_tensor(obs[name][key]))
             if alive is None:
                 self.alive[name][t].fill_(True)
             else:
-                self.alive[name][t].copy_(torch.from_numpy(np.ascontiguousarray(alive[name])))
+                self.alive[name][t].copy_(_tensor(alive[name]))
 
     def obs_at(self, name: str, t: int) -> dict[str, Tensor]:
         """Obs row t of a kind flattened to `(E·n, ...)` (views)."""
@@ -138,11 +145,14 @@ class Collector:
         self._carry = False  # row T of the buffer holds the obs the next rollout starts from
 
     def reset(self, seed: int | None = None) -> None:
-        """Resets every env (`env.reset(seed)`); the next rollout starts from there."""
-        obs = self.env.reset(seed=seed)
-        self.buffer.store_obs(0, obs, None)
+        """Resets every env (`env.reset(seed)`, which returns `obs, info` or just `obs`);
+        the next rollout starts from there."""
+        out = self.env.reset(seed=seed)
+        obs, info = out if isinstance(out, tuple) else (out, None)
+        self.buffer.store_obs(0, obs, None if info is None else info.get("alive"))
         self._obs = self._copy_source_obs(obs)
-        self._state = None
+        state = None if info is None else info.get("global_state")
+        self._state = None if state is None else np.array(state)
         self._carry = False
 
     def _copy_source_obs(self, obs: Mapping[str, ObsDict]) -> dict[str, ObsDict]:
@@ -173,11 +183,11 @@ class Collector:
             obs, rewards, terminated, truncated, info = self.env.step(actions)
             buf.store_obs(t + 1, obs, info["alive"])
             for kind in self.trained:
-                buf.reward[kind][t].copy_(torch.from_numpy(np.ascontiguousarray(rewards[kind])))
-            buf.team_reward[t].copy_(torch.from_numpy(np.ascontiguousarray(info["team_reward"])))
-            buf.terminated[t].copy_(torch.from_numpy(np.ascontiguousarray(terminated)))
-            buf.truncated[t].copy_(torch.from_numpy(np.ascontiguousarray(truncated)))
-            buf.reset[t].copy_(torch.from_numpy(np.ascontiguousarray(info["reset"])))
+                buf.reward[kind][t].copy_(_tensor(rewards[kind]))
+            buf.team_reward[t].copy_(_tensor(info["team_reward"]))
+            buf.terminated[t].copy_(_tensor(terminated))
+            buf.truncated[t].copy_(_tensor(truncated))
+            buf.reset[t].copy_(_tensor(info["reset"]))
             self._obs = self._copy_source_obs(obs)
             self._state = np.array(info["global_state"])
             self._record(info)

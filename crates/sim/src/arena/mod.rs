@@ -42,6 +42,9 @@ pub struct Robot {
     pub alive: bool,
 }
 
+/// Whole-layout draws tried before a reset gives up on a crowded scenario.
+pub const LAYOUT_RETRIES: u32 = 20;
+
 /// Robots of each kind sit in one vector in [`RobotKind::ALL`] order; `offsets[k]..offsets[k+1]`.
 pub type KindOffsets = [usize; RobotKind::COUNT + 1];
 
@@ -104,8 +107,18 @@ impl Arena {
     }
 
     /// Starts a new episode with a layout sampled from `rng` (which then drives the episode).
+    ///
+    /// A crowded scenario can make one draw fail to place everything; the layout is then
+    /// drawn again from the same stream (deterministically), up to [`LAYOUT_RETRIES`] times.
     pub fn reset(&mut self, mut rng: SimRng, env: usize) -> Result<(), SimError> {
-        let layout = Layout::sample(&self.cfg, &mut rng, env)?;
+        let mut attempt = 0;
+        let layout = loop {
+            match Layout::sample(&self.cfg, &mut rng, env) {
+                Ok(layout) => break layout,
+                Err(SimError::Placement { .. }) if attempt + 1 < LAYOUT_RETRIES => attempt += 1,
+                Err(e) => return Err(e),
+            }
+        };
         self.reset_with_layout(&layout, rng)
     }
 

@@ -1,0 +1,98 @@
+"""`corral eval <checkpoint> --episodes N --steps S`: deterministic-action evaluation of a
+trained checkpoint with the DESIGN §5 metrics (mean, SD) as JSON.
+
+The scenario and overrides come from the training config stored in the checkpoint
+(`--scenario` replaces the file); `--steps` sets `episode.max_steps`. Learned kinds play
+`tanh(mean)`. Runners: the checkpoint's own runner policy when it trained one, else the
+training config's scripted runner; `--runner walk|random|flee` picks a scripted one and
+`--runner PATH` the runner policy of another checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+
+def evaluate(
+    checkpoint: str,
+    episodes: int,
+    steps: int | None = None,
+    runner: str | None = None,
+    scenario: str | None = None,
+    seed: int = 12345,
+    num_envs: int = 16,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Runs the evaluation; returns the JSON-ready report."""
+    import corral
+    from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
+    from corral.learner.evaluation import run_episodes, summarize
+    from corral.learner.run_config import build_sources
+
+    extra = read_checkpoint(checkpoint)["extra"]
+    cfg = extra.get("config")
+    if cfg is None and scenario is None:
+        raise ValueError(f"{checkpoint}: no training config inside; pass --scenario")
+    overrides = dict(cfg.get("overrides", {})) if cfg else {}
+    if steps is not None:
+        overrides["episode.max_steps"] = int(steps)
+    sc = corral.load_scenario(scenario or cfg["scenario"], **overrides)
+    env = corral.VecEnv(sc, min(num_envs, episodes), seed=seed)
+    spec = env.spec
+    learner = learner_from_checkpoint(checkpoint, spec, device)
+    policies = dict(cfg.get("policies", {})) if cfg else {}
+    sources = build_sources(spec, {k: v for k, v in policies.items() if k not in learner.actors}, seed, device)
+    for kind in learner.actors:
+        sources[kind] = learner.snapshot(kind, deterministic=True)
+    if runner is not None and "runner" in env.kinds:
+        if runner in ("walk", "random", "flee"):
+            opts = policies.get("runner", {}) if runner == "flee" and policies.get("runner", {}).get("policy") == "flee" else {}
+            opts = {k: v for k, v in opts.items() if k != "policy"}
+            sources.update(build_sources(spec, {"runner": {"policy": runner, **opts}}, seed, device))
+        else:
+            sources["runner"] = policy_from_checkpoint(runner, spec, "runner", device, deterministic=True, seed=seed)
+    missing = [k for k in env.kinds if k not in sources]
+    if missing:
+        raise ValueError(f"no policy for kinds {missing}: the checkpoint does not train them; pass --runner")
+    result = run_episodes(env, sources, episodes, seed=seed)
+    return {
+        "checkpoint": str(checkpoint),
+        "scenario": sc.id,
+        "episodes": int(result["metrics"].shape[0]),
+        "max_steps": int(sc.to_dict()["episode"]["max_steps"]),
+        "runner": runner or policies.get("runner", {}).get("policy", "learned"),
+        "metrics": summarize(result["metrics"], result["metric_names"]),
+    }
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="corral eval", description="Deterministic evaluation of a checkpoint.")
+    p.add_argument("checkpoint", help="checkpoint.pt of a corral train run")
+    p.add_argument("--episodes", type=int, default=100, help="episodes to play (default: %(default)s)")
+    p.add_argument("--steps", type=int, help="episode length (episode.max_steps; default: the scenario's)")
+    p.add_argument("--runner", help="walk | random | flee | PATH of a checkpoint with a runner policy")
+    p.add_argument("--scenario", help="scenario file (default: the training config's)")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation episodes (default: %(default)s)")
+    p.add_argument("--envs", type=int, default=16, help="envs stepped together (default: %(default)s)")
+    p.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `corral eval`; prints one JSON object."""
+    args = parser().parse_args(argv)
+    if args.episodes < 1:
+        raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    report = evaluate(args.checkpoint, args.episodes, args.steps, args.runner, args.scenario, args.seed, args.envs,
+                      args.device)
+    from corral.learner.evaluation import json_safe
+
+    print(json.dumps(json_safe(report), indent=2, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,75 @@
+"""Learner throughput: env-steps/s of rollout collection and samples/s of the MA-POCA update
+on one scenario (every kind learned, both teams training), as a JSON-ready dict.
+
+`update_env_steps_per_s` is rollout data consumed per second of update (T·E env-steps of a
+rollout over its update time; each passes `epochs` times); `update_samples_per_s` counts
+robot-samples (one robot's observation-action pair) per pass, i.e. T·E·robots·epochs / s.
+`hours_for(steps)` extrapolates the wall time of a budget of env steps from the measured
+loop rate.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+
+def run(
+    scenario: str,
+    num_envs: int = 32,
+    num_steps: int = 64,
+    iters: int = 3,
+    seed: int = 0,
+    device: str = "cpu",
+    threads: int | None = None,
+    env_threads: int | None = None,
+    budget_steps: float = 1.054e7,
+    **config: Any,
+) -> dict[str, Any]:
+    """Times `iters` collect + update rounds after one warm-up round."""
+    import torch
+
+    import corral
+
+    from .poca import PocaConfig, PocaLearner
+    from .rollout import Collector
+
+    if threads:
+        torch.set_num_threads(threads)
+    env = corral.VecEnv(scenario, num_envs, seed=seed, threads=env_threads)
+    learner = PocaLearner(env.spec, PocaConfig(**config), seed=seed, device=device)
+    collector = Collector(env, learner, num_steps)
+    collector.reset(seed=seed)
+    learner.update(collector.collect())
+    t_roll = t_upd = 0.0
+    for _ in range(iters):
+        t0 = time.perf_counter()
+        buf = collector.collect()
+        if learner.device.type == "cuda":
+            torch.cuda.synchronize()
+        t1 = time.perf_counter()
+        learner.update(buf)
+        if learner.device.type == "cuda":
+            torch.cuda.synchronize()
+        t2 = time.perf_counter()
+        t_roll += t1 - t0
+        t_upd += t2 - t1
+    steps = iters * num_envs * num_steps
+    robots = sum(lay.count for lay in learner.kinds.values())
+    epochs = learner.config.epochs
+    loop_sps = steps / (t_roll + t_upd)
+    return {
+        "scenario": env.spec["scenario"],
+        "device": str(learner.device),
+        "torch_threads": torch.get_num_threads(),
+        "num_envs": num_envs,
+        "num_steps": num_steps,
+        "robots_per_env": robots,
+        "epochs": epochs,
+        "rollout_env_steps_per_s": steps / t_roll,
+        "update_env_steps_per_s": steps / t_upd,
+        "update_samples_per_s": steps * robots * epochs / t_upd,
+        "loop_env_steps_per_s": loop_sps,
+        "budget_env_steps": budget_steps,
+        "budget_hours": budget_steps / loop_sps / 3600.0,
+    }

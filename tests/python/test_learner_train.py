@@ -1,0 +1,92 @@
+"""End-to-end tests of `corral train` on the real env: the catchers learn to catch on a
+smoke scenario, and a resumed run continues bit-for-bit."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import corral
+from corral.learner import PocaLearner, RandomPolicy, read_checkpoint
+from corral.learner.run_config import TrainConfig, load_train_config
+from corral.train import final_evaluation, main, train
+
+# The learning smoke setup (scenarios/smoke-learn.toml: 2 catchers, 1 runner, 10 m arena),
+# the runner fleeing at half speed from the catchers it sees (its own grid).
+SMOKE = {
+    "policies": {"runner": {"policy": "flee", "sense": "grid", "speed": 0.5}},
+}
+
+
+def _config(scenarios, out, **kw) -> TrainConfig:
+    values = {"scenario": str(scenarios / "smoke-learn.toml"), "output": str(out), "env_threads": 1, **SMOKE, **kw}
+    return TrainConfig.from_dict(values)
+
+
+def test_trained_catchers_catch_3x_more_than_untrained_and_beat_random(scenarios, tmp_path):
+    cfg = _config(scenarios, tmp_path / "run", seed=0, num_envs=16, num_steps=64, total_steps=80_000,
+                  checkpoint_every=1000, eval_episodes=16)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    scenario = corral.load_scenario(cfg.scenario, **cfg.overrides)
+    spec = corral.VecEnv(scenario, 1).spec
+    untrained = PocaLearner(spec, cfg.learner, seed=cfg.seed, teams=["catching"])
+    catch = "catch_steps"
+
+    def mean_catch(sources) -> float:
+        result = final_evaluation(cfg, scenario, sources)
+        return float(np.mean(result["metrics"][:, result["metric_names"].index(catch)]))
+
+    trained = summary["final_metrics"][catch]["mean"]
+    # The untrained policy played deterministically (tanh of its mean) and sampling.
+    before = mean_catch({"catcher": untrained.snapshot("catcher", deterministic=True)})
+    before_sampled = mean_catch({"catcher": untrained.snapshot("catcher", deterministic=False, seed=1)})
+    random = mean_catch({"catcher": RandomPolicy(2, seed=1)})
+    print(f"\ncatch steps per episode (16 episodes of 200 steps): trained {trained:.1f}, "
+          f"untrained {before:.1f} (sampling {before_sampled:.1f}), random {random:.1f}; "
+          f"{summary['env_steps']} env steps in {summary['wall_time_s']:.0f} s ({summary['sps']:.0f} env-steps/s)")
+    assert trained >= 3.0 * max(before, before_sampled)
+    assert trained > random
+    assert trained >= 30.0
+    for name in ("summary.json", "learning_curve.png", "trajectories.png", "checkpoint.pt", "config.json"):
+        assert (tmp_path / "run" / name).stat().st_size > 0
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["env_steps"] == summary["env_steps"]
+
+
+def test_resumed_run_continues_bit_for_bit(scenarios, tmp_path, monkeypatch):
+    small = {"hidden": 16, "embed": 16, "heads": 2, "epochs": 1, "num_minibatches": 2}
+    common = dict(seed=3, num_envs=2, num_steps=8, checkpoint_every=2, eval_episodes=1, learner=small,
+                  overrides={"episode.max_steps": 10})
+    full = _config(scenarios, tmp_path / "full", total_steps=64, **common)
+    train(full, tmp_path / "full", progress=False)
+
+    # The same run stopped after 2 updates (a "kill" after a checkpoint), then resumed.
+    part = _config(scenarios, tmp_path / "part", total_steps=32, **common)
+    train(part, tmp_path / "part", progress=False)
+    saved = json.loads((tmp_path / "part" / "config.json").read_text())
+    saved["total_steps"] = 64
+    (tmp_path / "part" / "config.json").write_text(json.dumps(saved))
+    assert main(["--resume", str(tmp_path / "part"), "--quiet"]) == 0
+
+    a = read_checkpoint(tmp_path / "full" / "checkpoint.pt")
+    b = read_checkpoint(tmp_path / "part" / "checkpoint.pt")
+    assert a["extra"]["env_steps"] == b["extra"]["env_steps"] == 64
+    for group in ("actors", "critics"):
+        for key, value in a["learner"][group].items():
+            assert torch.equal(value, b["learner"][group][key]), key
+    assert torch.equal(a["learner"]["sample_generator"], b["learner"]["sample_generator"])
+
+
+def test_training_config_errors_name_the_key(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text('scenario = "x.toml"\nnum_envz = 4\n')
+    with pytest.raises(ValueError, match="num_envz"):
+        load_train_config(path)
+    path.write_text('scenario = "x.toml"\n[learner]\nlrr = 1.0\n')
+    with pytest.raises(ValueError, match="lrr"):
+        load_train_config(path)
+    path.write_text('scenario = "x.toml"\n[policies.runner]\npolicy = "chase"\n')
+    with pytest.raises(ValueError, match="chase"):
+        load_train_config(path)
