@@ -38,7 +38,10 @@ demo: install
 	$(VENV)/bin/corral train configs/demo.toml --output runs/demo
 	@echo "wrote runs/demo/summary.json, runs/demo/learning_curve.png, runs/demo/trajectories.png"
 
-test: test-rust test-python
+# NOTE: `cargo test` also builds target/release/corral-server, which the Python tests of the
+# zenoh server start; `test` reuses it rather than building it again with other features.
+test: test-rust install
+	$(PY) -m pytest tests/python
 
 test-rust:
 	$(CARGO) test --release --locked
