@@ -134,20 +134,9 @@ impl Sensors {
                     own[0] += noise * standard_normal(rng);
                     own[1] += noise * standard_normal(rng);
                 }
-                let vmax = r.max_speed.max(1e-6);
-                let (s, c) = r.theta.sin_cos();
                 let v = &mut rows.vec[k][j * VEC_DIM..(j + 1) * VEC_DIM];
-                v.copy_from_slice(&[
-                    own[0] / size,
-                    own[1] / size,
-                    r.z / size,
-                    c,
-                    s,
-                    r.vel[0] / vmax,
-                    r.vel[1] / vmax,
-                    r.vel[2] / vmax,
-                    time,
-                ]);
+                v[..POSE_DIM].copy_from_slice(&pose_row(r, own, size));
+                v[POSE_DIM] = time;
                 self.write_runners(cfg, robots, offsets, i, own, theta, step, size, noise, rng, rows, k, j);
             }
         }
@@ -212,6 +201,16 @@ impl Sensors {
     }
 }
 
+/// Length of a pose row: `x, y, z, cos θ, sin θ, vx, vy, vz`.
+const POSE_DIM: usize = 8;
+
+/// A robot's pose row at position `pos`: positions over `size`, velocities over its max speed.
+fn pose_row(r: &Robot, pos: P2, size: f32) -> [f32; POSE_DIM] {
+    let vmax = r.max_speed.max(1e-6);
+    let (s, c) = r.theta.sin_cos();
+    [pos[0] / size, pos[1] / size, r.z / size, c, s, r.vel[0] / vmax, r.vel[1] / vmax, r.vel[2] / vmax]
+}
+
 /// Team entries of the communication robots: every catching-team robot, in buffer order.
 fn write_team(cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, size: f32, rows: &mut ObsRows<'_>) {
     let k = RobotKind::Communication as usize;
@@ -220,22 +219,11 @@ fn write_team(cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, siz
         let out = &mut rows.team[k][j * cap * TEAM_DIM..(j + 1) * cap * TEAM_DIM];
         let mask = &mut rows.team_mask[k][j * cap..(j + 1) * cap];
         for (slot, r) in robots[offsets[0]..offsets[3]].iter().enumerate() {
-            let vmax = r.max_speed.max(1e-6);
-            let (s, c) = r.theta.sin_cos();
-            let kind = [r.kind == RobotKind::Catcher, r.kind == RobotKind::Observer, r.kind == RobotKind::Communication];
-            out[slot * TEAM_DIM..(slot + 1) * TEAM_DIM].copy_from_slice(&[
-                r.pos[0] / size,
-                r.pos[1] / size,
-                r.z / size,
-                c,
-                s,
-                r.vel[0] / vmax,
-                r.vel[1] / vmax,
-                r.vel[2] / vmax,
-                kind[0] as u8 as f32,
-                kind[1] as u8 as f32,
-                kind[2] as u8 as f32,
-            ]);
+            let row = &mut out[slot * TEAM_DIM..(slot + 1) * TEAM_DIM];
+            row[..POSE_DIM].copy_from_slice(&pose_row(r, r.pos, size));
+            for (x, kind) in row[POSE_DIM..].iter_mut().zip([RobotKind::Catcher, RobotKind::Observer, RobotKind::Communication]) {
+                *x = (r.kind == kind) as u8 as f32;
+            }
             mask[slot] = r.alive;
         }
     }
@@ -245,19 +233,8 @@ fn write_team(cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, siz
 fn write_state(robots: &[Robot], size: f32, time: f32, out: &mut [f32]) {
     const F: usize = STATE_ROBOT_FIELDS.len();
     for (i, r) in robots.iter().enumerate() {
-        let vmax = r.max_speed.max(1e-6);
-        let (s, c) = r.theta.sin_cos();
-        out[i * F..(i + 1) * F].copy_from_slice(&[
-            r.pos[0] / size,
-            r.pos[1] / size,
-            r.z / size,
-            c,
-            s,
-            r.vel[0] / vmax,
-            r.vel[1] / vmax,
-            r.vel[2] / vmax,
-            r.alive as u8 as f32,
-        ]);
+        out[i * F..i * F + POSE_DIM].copy_from_slice(&pose_row(r, r.pos, size));
+        out[i * F + POSE_DIM] = r.alive as u8 as f32;
     }
     out[robots.len() * F] = time;
 }
