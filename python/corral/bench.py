@@ -16,16 +16,21 @@ from corral.env import VecEnv, load_scenario
 ACTION_BATCHES = 16
 
 
+def random_batches(env: Any, envs: int, seed: int) -> list[dict[str, np.ndarray]]:
+    """``ACTION_BATCHES`` seeded random action dicts in ``[-1, 1]`` for ``env``'s kinds."""
+    rng = np.random.default_rng(seed)
+    return [
+        {k: rng.uniform(-1, 1, (envs, env.counts[k], env.act_dims[k])).astype(np.float32) for k in env.kinds}
+        for _ in range(ACTION_BATCHES)
+    ]
+
+
 def python_loop(
     scenario: _core.Scenario, envs: int, steps: int, warmup: int, threads: int | None, seed: int, copy: bool
 ) -> float:
     """Env-steps per second of ``VecEnv.step`` driven from Python with random actions."""
     env = VecEnv(scenario, envs, seed=seed, threads=threads, copy=copy)
-    rng = np.random.default_rng(seed)
-    batches = [
-        {k: rng.uniform(-1, 1, (envs, env.counts[k], env.act_dims[k])).astype(np.float32) for k in env.kinds}
-        for _ in range(ACTION_BATCHES)
-    ]
+    batches = random_batches(env, envs, seed)
     for i in range(warmup):
         env.step(batches[i % ACTION_BATCHES])
     start = time.perf_counter()
@@ -113,11 +118,7 @@ def remote_run(
     try:
         remote = RemoteVecEnv("bench", connect=[endpoint], mode=mode, timeout=60)
         remote.reset(seed=seed)
-        rng = np.random.default_rng(seed)
-        batches = [
-            {k: rng.uniform(-1, 1, (envs, remote.counts[k], remote.act_dims[k])).astype(np.float32) for k in remote.kinds}
-            for _ in range(ACTION_BATCHES)
-        ]
+        batches = random_batches(remote, envs, seed)
         for i in range(warmup):
             remote.step(batches[i % ACTION_BATCHES])
         start = time.perf_counter()

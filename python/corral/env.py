@@ -119,6 +119,21 @@ def check_actions(
     return out
 
 
+def nest_outputs(flat: Mapping[str, np.ndarray], kinds: tuple[str, ...]) -> tuple[dict, dict, Any, Any, dict]:
+    """``obs, rewards, terminated, truncated, info`` (the layout of the module docs) from flat
+    arrays named ``<kind>/<field>`` and the batch-level names (``team_reward``, ...)."""
+    obs = {k: {key: flat[f"{k}/{key}"] for key in _OBS_KEYS + (_TEAM_KEYS if k == "communication" else ())} for k in kinds}
+    rewards = {k: flat[f"{k}/reward"] for k in kinds}
+    info = {
+        "team_reward": flat["team_reward"],
+        "reward_terms": {k: flat[f"{k}/reward_terms"] for k in kinds},
+        "alive": {k: flat[f"{k}/alive"] for k in kinds},
+        "state": {k: flat[f"{k}/state"] for k in kinds},
+        **{key: flat[key] for key in ("episode_done", "metrics", "reset", "episode_step", "global_state")},
+    }
+    return obs, rewards, flat["terminated"], flat["truncated"], info
+
+
 class VecEnv:
     """``num_envs`` arenas of one scenario, stepped in parallel in Rust (see module docs)."""
 
@@ -147,26 +162,10 @@ class VecEnv:
         self.kinds: tuple[str, ...] = tuple(k for k in KINDS if counts[k] > 0)
         self.counts: dict[str, int] = {k: counts[k] for k in self.kinds}
         self.act_dims: dict[str, int] = {k["kind"]: k["act_dim"] for k in self.spec["kinds"]}
-        buf = self._arena.buffers()
-        kinds = buf["kinds"]
-        self._obs = {
-            k: {key: kinds[k][key] for key in _OBS_KEYS + (_TEAM_KEYS if k == "communication" else ())}
-            for k in self.kinds
-        }
-        self._rewards = {k: kinds[k]["reward"] for k in self.kinds}
-        self._terminated = buf["terminated"]
-        self._truncated = buf["truncated"]
-        self._info = {
-            "team_reward": buf["team_reward"],
-            "reward_terms": {k: kinds[k]["reward_terms"] for k in self.kinds},
-            "alive": {k: kinds[k]["alive"] for k in self.kinds},
-            "state": {k: kinds[k]["state"] for k in self.kinds},
-            "episode_done": buf["episode_done"],
-            "metrics": buf["metrics"],
-            "reset": buf["reset"],
-            "episode_step": buf["episode_step"],
-            "global_state": buf["global_state"],
-        }
+        buf = dict(self._arena.buffers())
+        flat = {f"{k}/{field}": a for k, fields in buf.pop("kinds").items() for field, a in fields.items()}
+        flat.update(buf)
+        self._obs, self._rewards, self._terminated, self._truncated, self._info = nest_outputs(flat, self.kinds)
         self._closed = False
         # NOTE: the Rust arena is reset (episode 0 of `seed`) on construction; the first
         # `reset()` without a seed returns that episode instead of starting the next one.

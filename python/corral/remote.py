@@ -24,13 +24,12 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.env import KINDS, check_actions
+from corral.env import KINDS, check_actions, nest_outputs
 
 #: Endpoint ``corral-server serve`` listens on by default.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7450"
 
 _DTYPES = {"F32": np.float32, "U8": np.uint8, "BOOL": np.bool_, "U32": np.uint32, "I64": np.int64}
-_OBS_KEYS = ("grid", "vec", "runners", "runners_mask")
 
 
 class RemoteError(RuntimeError):
@@ -267,23 +266,7 @@ class RemoteVecEnv:
             t = {name: np.concatenate([p[name] for p in parts], axis=0) for name in parts[0]}
         if self._copy:
             t = {k: v.copy() for k, v in t.items()}
-        obs = {}
-        for k in self.kinds:
-            keys = _OBS_KEYS + (("team", "team_mask") if k == "communication" else ())
-            obs[k] = {key: t[f"{k}/{key}"] for key in keys}
-        rewards = {k: t[f"{k}/reward"] for k in self.kinds}
-        info = {
-            "team_reward": t["team_reward"],
-            "reward_terms": {k: t[f"{k}/reward_terms"] for k in self.kinds},
-            "alive": {k: t[f"{k}/alive"] for k in self.kinds},
-            "state": {k: t[f"{k}/state"] for k in self.kinds},
-            "episode_done": t["episode_done"],
-            "metrics": t["metrics"],
-            "reset": t["reset"],
-            "episode_step": t["episode_step"],
-            "global_state": t["global_state"],
-        }
-        return obs, rewards, t["terminated"], t["truncated"], info
+        return nest_outputs(t, self.kinds)
 
 
 def _server_error(sid: str, text: str) -> Exception:
