@@ -145,3 +145,20 @@ def test_remote_bad_input_errors_and_keeps_working(start_server):
 def test_unreachable_server_is_a_clear_error():
     with pytest.raises(corral.remote.RemoteError, match="did not answer"):
         RemoteVecEnv("nobody", connect=[f"tcp/127.0.0.1:{free_port()}"], timeout=1.5)
+
+
+def test_train_runs_through_remote_servers(start_server, tmp_path):
+    pytest.importorskip("torch", reason="torch (the learn extra) is not installed")
+    from corral.learner.run_config import TrainConfig
+    from corral.train import train
+
+    endpoint = start_server("trainer", scenario="smoke-learn", envs=4, seed=0)
+    cfg = TrainConfig.from_dict({
+        "scenario": str(SCENARIOS / "smoke-learn.toml"), "output": str(tmp_path), "seed": 0,
+        "num_steps": 8, "total_steps": 64, "eval_episodes": 1, "checkpoint_every": 1,
+        "learner": {"hidden": 16, "embed": 16, "heads": 2, "epochs": 1, "num_minibatches": 1},
+        "policies": {"runner": {"policy": "flee", "sense": "grid", "speed": 0.5}},
+    })
+    summary = train(cfg, tmp_path, progress=False, remote=["trainer"], connect=[endpoint])
+    assert summary["env_steps"] >= 64
+    assert (tmp_path / "summary.json").exists() and (tmp_path / "checkpoint.pt").exists()
