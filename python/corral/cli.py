@@ -1,4 +1,4 @@
-"""The ``corral`` command line: ``train``, ``eval``, ``bench``, ``bench-remote``."""
+"""The ``corral`` command line: ``train``, ``eval``, ``bench``, ``bench-remote``, ``bench-learner``."""
 
 from __future__ import annotations
 
@@ -43,6 +43,18 @@ def _bench_remote(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_learner(args: argparse.Namespace) -> int:
+    from corral.learner import bench as learner_bench
+
+    if not args.json:
+        print(f"timing MA-POCA rollouts and updates on {args.envs} envs x {args.steps} steps of {args.scenario}...",
+              file=sys.stderr)
+    r = learner_bench.run(args.scenario, num_envs=args.envs, num_steps=args.steps, iters=args.iters,
+                          seed=args.seed, device=args.device, threads=args.threads, env_threads=args.env_threads)
+    print(json.dumps(r) if args.json else json.dumps(r, indent=2))
+    return 0
+
+
 def _positive(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -84,6 +96,17 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--server", default=None, help="corral-server binary (default: PATH, then the cargo target dir)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=_bench_remote)
+    lb = sub.add_parser("bench-learner", help="MA-POCA rollout env-steps/s and update samples/s, as JSON")
+    lb.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
+    lb.add_argument("--envs", type=_positive, default=32, help="envs per rollout (default: %(default)s)")
+    lb.add_argument("--steps", type=_positive, default=64, help="rollout length (default: %(default)s)")
+    lb.add_argument("--iters", type=_positive, default=3, help="timed collect+update rounds (default: %(default)s)")
+    lb.add_argument("--threads", type=_positive, default=None, help="torch threads (default: torch's)")
+    lb.add_argument("--env-threads", type=_positive, default=None, help="simulation threads (default: one per core)")
+    lb.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    lb.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
+    lb.add_argument("--json", action="store_true", help="print one JSON line")
+    lb.set_defaults(func=_bench_learner)
     return p
 
 
