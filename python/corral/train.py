@@ -117,6 +117,12 @@ def train(
     :class:`corral.remote.RemoteVecEnv` (their envs replace `num_envs`); the final
     evaluation still runs in process on the config's scenario.
     """
+    if getattr(cfg, "curriculum", None) or getattr(cfg, "selfplay", None) is not None:
+        if remote:
+            raise ValueError("--remote does not drive curriculum or self-play runs yet")
+        from corral.curriculum import train_pipeline
+
+        return train_pipeline(cfg, out, resume=resume, progress=progress)
     import torch
 
     import corral

@@ -24,6 +24,12 @@ scenario's fields. Example::
 
 Every kind without a `[policies.<kind>]` table (or with `policy = "learn"`) is trained; a
 team is trained when all its kinds are.
+
+`[[curriculum]]` stages and a `[selfplay]` table (see `corral.curriculum` and
+`corral.selfplay`) switch `corral train` to the staged self-play loop. A file may start
+with `extends = "<base config>"`: its tables override the base's key by key (lists, such
+as the curriculum stages, are replaced whole), which is how the ablations in `configs/`
+are written.
 """
 
 from __future__ import annotations
@@ -75,6 +81,10 @@ class TrainConfig:
     learner: PocaConfig = field(default_factory=PocaConfig)
     #: `kind -> {"policy": name, ...options}` for kinds the learner does not train.
     policies: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: `[[curriculum]]` stages (see `corral.curriculum`); empty: one stage.
+    curriculum: list[dict[str, Any]] = field(default_factory=list)
+    #: `[selfplay]` table (see `corral.selfplay.SelfPlayConfig`); None: no self-play.
+    selfplay: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "num_steps", "total_steps", "checkpoint_every"):
@@ -87,6 +97,15 @@ class TrainConfig:
                 raise ValueError(f"training config: [policies.{kind}]: unknown kind; known: {sorted(KIND_TEAM)}")
             if pol.get("policy") not in POLICIES:
                 raise ValueError(f"training config: [policies.{kind}] policy must be one of {POLICIES}, got {pol.get('policy')!r}")
+        if self.curriculum:
+            from corral.curriculum import Stage
+
+            for s in self.curriculum:
+                Stage.from_dict(s)
+        if self.selfplay is not None:
+            from corral.selfplay import SelfPlayConfig
+
+            SelfPlayConfig.from_dict(self.selfplay)
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], base: str | os.PathLike[str] | None = None) -> "TrainConfig":
@@ -101,6 +120,9 @@ class TrainConfig:
         v["learner"] = PocaConfig.from_dict(v.get("learner", {}))
         v["policies"] = {k: dict(p) for k, p in v.get("policies", {}).items()}
         v["overrides"] = dict(v.get("overrides", {}))
+        v["curriculum"] = [dict(s) for s in v.get("curriculum", [])]
+        if v.get("selfplay") is not None:
+            v["selfplay"] = dict(v["selfplay"])
         v["scenario"] = resolve_path(str(v["scenario"]), base)
         return cls(**v)
 
@@ -118,13 +140,21 @@ def resolve_path(path: str, base: str | os.PathLike[str] | None) -> str:
     return str(candidate) if candidate.exists() else str(p)
 
 
-def load_train_config(path: str | os.PathLike[str]) -> TrainConfig:
-    """Parses a training config file; errors name the file."""
+def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """`top` over `base`: tables merge key by key, everything else (lists too) replaces."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def _read_table(path: Path, depth: int = 0) -> dict[str, Any]:
+    """A config file's table with its `extends = "<file>"` chain merged in (the extending
+    file wins) and `scenario` resolved against the file that names it."""
     try:
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib  # type: ignore[no-redef]
-    path = Path(path)
     try:
         with path.open("rb") as f:
             table = tomllib.load(f)
@@ -132,6 +162,21 @@ def load_train_config(path: str | os.PathLike[str]) -> TrainConfig:
         raise ValueError(f"cannot read training config {path}: {e.strerror}") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: {e}") from None
+    if "scenario" in table:
+        table["scenario"] = resolve_path(str(table["scenario"]), path.parent)
+    parent = table.pop("extends", None)
+    if parent is None:
+        return table
+    if depth > 8:
+        raise ValueError(f"{path}: `extends` chain deeper than 8 files")
+    return _merge(_read_table(Path(resolve_path(str(parent), path.parent)), depth + 1), table)
+
+
+def load_train_config(path: str | os.PathLike[str]) -> TrainConfig:
+    """Parses a training config file (following `extends = "<base config>"`, whose tables
+    it overrides key by key); errors name the file."""
+    path = Path(path)
+    table = _read_table(path)
     try:
         return TrainConfig.from_dict(table, base=path.parent)
     except (ValueError, TypeError) as e:

@@ -1,0 +1,471 @@
+"""Asymmetric self-play (paper §III-C6, DESIGN §6): two menageries of frozen snapshots, the
+opponent sampling distribution Ω, the gating function G, Elo ratings and the schedules that
+decide which team learns against what.
+
+Sides are the two teams, `catching` (catcher, observer, communication) and `runner`. A
+`Snapshot` holds the actor weights of one side's kinds plus metadata (env step, Elo and the
+win/draw/loss record of the episodes it played as an opponent). A `Menagerie` is one side's
+pool; it persists as one torch file per snapshot plus `index.json`, so a resumed run gets
+its pool back.
+
+Schedules (`SelfPlayConfig.schedule`):
+
+- `time-constrained` (the paper, eqs. 15–16): until step `freeze_step` (T) both teams learn
+  at once, each playing the other's newest policy (the live one, of which the newest
+  snapshot is a copy); from T on the runners are frozen at `π_r^T` (the snapshot taken at
+  T) and only the catching team learns.
+- `alternate` (ML-Agents' ghost trainer): one team learns at a time, switching every
+  `team_change` steps; the other plays snapshots of its menagerie drawn by Ω, the candidate
+  set refreshed every `swap_steps`.
+
+Ω (`SelfPlayConfig.sampler`): `latest`; `ghost` (the newest snapshot with probability
+`play_against_latest_model_ratio`, else uniform over the newest `window`); `delta-uniform`
+(uniform over the newest fraction `delta` of the pool). G (`gate`): `window` (keep every new
+snapshot, drop the oldest beyond `window`) or `all` (keep everything).
+
+Opponents are drawn per episode per env: `PoolPolicy` holds the candidate snapshots and an
+env → candidate assignment redrawn for each env whose episode restarts (`EpisodeHooks` tells
+it, from `info["reset"]`), so one rollout faces several opponents.
+
+Outcome of an episode for the catching team (from the catch metrics): win when `success`
+is 1 (every runner caught at the end), draw when some but not all runners were caught
+(`runners_caught > 0`), loss otherwise. Elo: expected score `1 / (1 + 10^((R_o − R)/400))`,
+both ratings move by `k_factor · (score − expected)`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from .learner.networks import Actor
+from .learner.policies import ActorPolicy
+from .learner.spec import KIND_TEAM, kind_layouts
+
+SIDES = ("catching", "runner")
+SCHEDULES = ("time-constrained", "alternate")
+SAMPLERS = ("latest", "ghost", "delta-uniform")
+GATES = ("window", "all")
+
+
+def other(side: str) -> str:
+    return "runner" if side == "catching" else "catching"
+
+
+@dataclass
+class SelfPlayConfig:
+    """`[selfplay]` table of a training config."""
+
+    #: `time-constrained` (paper) or `alternate` (ghost trainer).
+    schedule: str = "time-constrained"
+    #: Env steps between snapshots of each learning side (default 20 000).
+    save_steps: int = 20_000
+    #: T of the time-constrained schedule: env step after which the runners freeze.
+    freeze_step: int = 1_000_000
+    #: Ω: `latest`, `ghost` or `delta-uniform`.
+    sampler: str = "latest"
+    #: G: `window` (drop the oldest beyond `window`) or `all`.
+    gate: str = "window"
+    #: Snapshots kept per side (gate `window`) and drawn from (sampler `ghost`).
+    window: int = 10
+    #: Env steps between redraws of the opponent candidates (alternate schedule).
+    swap_steps: int = 10_000
+    #: Probability of the newest snapshot under the `ghost` sampler.
+    play_against_latest_model_ratio: float = 0.5
+    #: Env steps between switches of the learning team (alternate schedule).
+    team_change: int = 100_000
+    #: Newest fraction of the pool drawn from under `delta-uniform` (0, 1].
+    delta: float = 0.5
+    #: Opponent candidates loaded at once (each env draws one of them per episode).
+    candidates: int = 4
+    #: Elo of a new policy, and the K-factor of the updates.
+    initial_elo: float = 1200.0
+    k_factor: float = 16.0
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("schedule", SCHEDULES), ("sampler", SAMPLERS), ("gate", GATES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"[selfplay] {name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("save_steps", "window", "swap_steps", "team_change", "candidates"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"[selfplay] {name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.delta <= 1.0:
+            raise ValueError(f"[selfplay] delta must be in (0, 1], got {self.delta}")
+        if not 0.0 <= self.play_against_latest_model_ratio <= 1.0:
+            raise ValueError(f"[selfplay] play_against_latest_model_ratio must be in [0, 1]")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "SelfPlayConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"[selfplay]: unknown keys {unknown}; known: {sorted(known)}")
+        return cls(**dict(values))
+
+
+# ----------------------------------------------------------------------------- pool
+
+
+@dataclass
+class Snapshot:
+    """One frozen policy of a side: `weights[kind]` is an `Actor` state dict."""
+
+    id: int
+    side: str
+    step: int
+    elo: float
+    weights: dict[str, dict[str, torch.Tensor]] = field(repr=False, default_factory=dict)
+    wins: int = 0
+    draws: int = 0
+    losses: int = 0
+
+    def meta(self) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("weights")
+        return d
+
+
+def expected_score(r: float, r_opp: float) -> float:
+    """Elo expected score of a player rated `r` against `r_opp`."""
+    return 1.0 / (1.0 + 10.0 ** ((r_opp - r) / 400.0))
+
+
+def elo_update(r: float, r_opp: float, score: float, k: float) -> tuple[float, float]:
+    """New ratings after one game with `score` in {1, 0.5, 0} for the first player."""
+    d = k * (score - expected_score(r, r_opp))
+    return r + d, r_opp - d
+
+
+class Menagerie:
+    """One side's snapshots, oldest first; on disk under `folder` when given."""
+
+    def __init__(self, side: str, gate: str = "window", window: int = 10, folder: str | os.PathLike[str] | None = None) -> None:
+        if side not in SIDES:
+            raise ValueError(f"menagerie side must be one of {SIDES}, got {side!r}")
+        self.side, self.gate, self.window = side, gate, window
+        self.folder = None if folder is None else Path(folder)
+        self.snapshots: list[Snapshot] = []
+        self.next_id = 0
+
+    def __len__(self) -> int:
+        return len(self.snapshots)
+
+    def latest(self) -> Snapshot:
+        if not self.snapshots:
+            raise LookupError(f"the {self.side} menagerie is empty")
+        return self.snapshots[-1]
+
+    def get(self, snap_id: int) -> Snapshot:
+        for s in self.snapshots:
+            if s.id == snap_id:
+                return s
+        raise KeyError(f"no snapshot {snap_id} in the {self.side} menagerie")
+
+    def insert(self, step: int, weights: Mapping[str, Mapping[str, torch.Tensor]], elo: float) -> Snapshot:
+        """Adds a snapshot (weights are cloned), then applies the gate G."""
+        snap = Snapshot(self.next_id, self.side, int(step), float(elo),
+                        {k: {n: t.detach().cpu().clone() for n, t in sd.items()} for k, sd in weights.items()})
+        self.next_id += 1
+        self.snapshots.append(snap)
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            torch.save(snap.weights, self.folder / f"{snap.id:06d}.pt")
+        if self.gate == "window":
+            while len(self.snapshots) > self.window:
+                dropped = self.snapshots.pop(0)
+                if self.folder is not None:
+                    (self.folder / f"{dropped.id:06d}.pt").unlink(missing_ok=True)
+        self.save_index()
+        return snap
+
+    def save_index(self) -> None:
+        if self.folder is None:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        index = {"side": self.side, "next_id": self.next_id, "snapshots": [s.meta() for s in self.snapshots]}
+        tmp = self.folder / "index.json.tmp"
+        tmp.write_text(json.dumps(index, indent=1) + "\n")
+        os.replace(tmp, self.folder / "index.json")
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike[str], gate: str = "window", window: int = 10) -> "Menagerie":
+        """The menagerie written under `folder` (its `index.json` and weight files)."""
+        folder = Path(folder)
+        index = json.loads((folder / "index.json").read_text())
+        pool = cls(index["side"], gate, window, folder)
+        pool.next_id = int(index["next_id"])
+        for meta in index["snapshots"]:
+            w = torch.load(folder / f"{int(meta['id']):06d}.pt", map_location="cpu", weights_only=True)
+            pool.snapshots.append(Snapshot(weights=w, **meta))
+        return pool
+
+
+# ----------------------------------------------------------------------------- Ω
+
+
+def sample_opponents(pool: Menagerie, cfg: SelfPlayConfig, rng: np.random.Generator, n: int) -> list[int]:
+    """`n` snapshot ids drawn from `pool` by the sampler Ω of `cfg`."""
+    snaps = pool.snapshots
+    if not snaps:
+        raise LookupError(f"the {pool.side} menagerie is empty")
+    if cfg.sampler == "latest":
+        return [snaps[-1].id] * n
+    if cfg.sampler == "ghost":
+        recent = snaps[-cfg.window:]
+        out = []
+        for _ in range(n):
+            if rng.random() < cfg.play_against_latest_model_ratio:
+                out.append(snaps[-1].id)
+            else:
+                out.append(recent[int(rng.integers(len(recent)))].id)
+        return out
+    k = max(1, int(np.ceil(cfg.delta * len(snaps))))
+    newest = snaps[-k:]
+    return [int(newest[int(i)].id) for i in rng.integers(len(newest), size=n)]
+
+
+# ----------------------------------------------------------------------------- acting
+
+
+class PoolPolicy:
+    """A `PolicySource` for the kinds of one frozen side playing several snapshots at once:
+    env `e` plays candidate `assignment[e]` (the same snapshot for every kind of the side),
+    redrawn uniformly over the candidates when its episode restarts (`on_reset`).
+    `actors[kind][i]` is candidate `i`'s actor of `kind`."""
+
+    def __init__(self, side: str, actors: Mapping[str, Sequence[Actor]], snap_ids: Sequence[int], num_envs: int,
+                 seed: int = 0, device: Any = "cpu", deterministic: bool = False) -> None:
+        self.side = side
+        self.policies = {k: [ActorPolicy(a, device, deterministic, seed + 7 * j + i) for i, a in enumerate(acts)]
+                         for j, (k, acts) in enumerate(actors.items())}
+        self.snap_ids = [int(i) for i in snap_ids]
+        self.rng = np.random.default_rng(seed)
+        self.assignment = self.rng.integers(len(self.snap_ids), size=num_envs)
+
+    def on_reset(self, reset: np.ndarray) -> None:
+        idx = np.flatnonzero(reset)
+        if idx.size:
+            self.assignment[idx] = self.rng.integers(len(self.snap_ids), size=idx.size)
+
+    def opponent_ids(self) -> np.ndarray:
+        """Snapshot id each env plays now, `(E,)`."""
+        return np.asarray(self.snap_ids)[self.assignment]
+
+    def act(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> np.ndarray:
+        e, n = obs["vec"].shape[:2]
+        out: np.ndarray | None = None
+        for i, pol in enumerate(self.policies[kind]):
+            rows = np.flatnonzero(self.assignment == i)
+            if rows.size == 0:
+                continue
+            a = pol.act(kind, {k: np.asarray(v)[rows] for k, v in obs.items()}, None)
+            if out is None:
+                out = np.zeros((e, n, a.shape[-1]), np.float32)
+            out[rows] = a
+        assert out is not None  # NOTE: every env is assigned to some candidate
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state, "assignment": torch.from_numpy(self.assignment.copy()),
+                "policies": {k: [p.state_dict() for p in ps] for k, ps in self.policies.items()}}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.assignment = np.asarray(state["assignment"]).copy()
+        for k, ps in self.policies.items():
+            for p, st in zip(ps, state["policies"].get(k, [])):
+                p.load_state_dict(st)
+
+
+def outcome(metrics: np.ndarray, names: Sequence[str]) -> np.ndarray:
+    """Catching team's score per finished episode: 1 win, 0.5 draw, 0 loss (module doc)."""
+    m = np.atleast_2d(metrics)
+    success = m[:, list(names).index("success")] > 0.5
+    caught = m[:, list(names).index("runners_caught")] > 0 if "runners_caught" in names else np.zeros(len(m), bool)
+    return np.where(success, 1.0, np.where(caught, 0.5, 0.0))
+
+
+class EpisodeHooks:
+    """Env proxy: forwards everything to `env` and, after each `step`, calls every hook with
+    `(info)` (to redraw opponents on `info["reset"]` and score `info["episode_done"]`)."""
+
+    def __init__(self, env: Any, hooks: Sequence[Callable[[Mapping[str, Any]], None]] = ()) -> None:
+        self.env = env
+        self.hooks = list(hooks)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def reset(self, *a: Any, **kw: Any) -> Any:
+        return self.env.reset(*a, **kw)
+
+    def step(self, actions: Any) -> Any:
+        out = self.env.step(actions)
+        for hook in self.hooks:
+            hook(out[4])
+        return out
+
+
+# ----------------------------------------------------------------------------- controller
+
+
+class SelfPlay:
+    """The schedule: which sides learn at env step `step`, the opponent sources of the
+    others, snapshots every `save_steps`, Elo bookkeeping. Owns both menageries."""
+
+    def __init__(self, cfg: SelfPlayConfig, folder: str | os.PathLike[str] | None = None, seed: int = 0) -> None:
+        self.cfg = cfg
+        self.folder = None if folder is None else Path(folder)
+        self.pools = {s: self._open_pool(s) for s in SIDES}
+        self.live_elo = {s: cfg.initial_elo for s in SIDES}
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E1F]))
+        self.last_save = {s: -1 for s in SIDES}
+        self.frozen_runner: int | None = None  # snapshot id of π_r^T once frozen
+        self.candidates: dict[str, list[int]] = {}
+        self.last_swap = -1
+        self.record = {"win": 0, "draw": 0, "loss": 0}
+        self.metric_names: list[str] = []
+        self.sources: dict[str, PoolPolicy] = {}  # kind -> the PoolPolicy of its side
+        self.pool_sources: list[PoolPolicy] = []
+
+    def _open_pool(self, side: str) -> Menagerie:
+        sub = None if self.folder is None else self.folder / side
+        if sub is not None and (sub / "index.json").exists():
+            return Menagerie.load(sub, self.cfg.gate, self.cfg.window)
+        return Menagerie(side, self.cfg.gate, self.cfg.window, sub)
+
+    # --- schedule
+
+    def learning(self, step: int) -> list[str]:
+        """Sides that learn at env step `step`."""
+        if self.cfg.schedule == "time-constrained":
+            return list(SIDES) if step < self.cfg.freeze_step else ["catching"]
+        return [SIDES[(step // self.cfg.team_change) % 2]]
+
+    def opponent_ids(self, side: str, step: int) -> list[int]:
+        """Candidate snapshot ids the frozen `side` plays at `step` (empty: it learns)."""
+        if side in self.learning(step):
+            return []
+        if self.cfg.schedule == "time-constrained":
+            if self.frozen_runner is None:
+                self.frozen_runner = self.pools["runner"].latest().id
+            return [self.frozen_runner]
+        if side not in self.candidates or self.last_swap < 0 or step - self.last_swap >= self.cfg.swap_steps:
+            for s in SIDES:
+                if len(self.pools[s]):
+                    self.candidates[s] = sample_opponents(self.pools[s], self.cfg, self.rng, self.cfg.candidates)
+            self.last_swap = step
+        return self.candidates[side]
+
+    def maybe_snapshot(self, step: int, actors: Mapping[str, torch.nn.Module], force: bool = False) -> list[str]:
+        """Snapshots each side the learner trains (the teams of `actors`, the learner's
+        actors) whose last snapshot is `save_steps` old or missing. Returns those sides."""
+        done = []
+        for side in SIDES:
+            kinds = {k: a for k, a in actors.items() if KIND_TEAM[k] == side}
+            if not kinds:
+                continue
+            if self.last_save[side] == step and len(self.pools[side]):
+                continue
+            if force or self.last_save[side] < 0 or step - self.last_save[side] >= self.cfg.save_steps:
+                self.pools[side].insert(step, {k: a.state_dict() for k, a in kinds.items()}, self.live_elo[side])
+                self.last_save[side] = step
+                done.append(side)
+        return done
+
+    def freeze_due(self, step: int) -> bool:
+        """True at the first call with `step >= T` (time-constrained): the caller snapshots
+        the runners (`maybe_snapshot(force=True)` before this step) and rebuilds its learner."""
+        return self.cfg.schedule == "time-constrained" and step >= self.cfg.freeze_step and self.frozen_runner is None
+
+    def build_sources(self, spec: Mapping[str, Any], step: int, num_envs: int, seed: int, device: Any, hidden: int,
+                      log_std_init: float, encoder: Mapping[str, Any]) -> dict[str, PoolPolicy]:
+        """`PoolPolicy` per kind of the frozen sides present in `spec`."""
+        self.sources = {}
+        self.pool_sources: list[PoolPolicy] = []
+        layouts = kind_layouts(spec)
+        for side in SIDES:
+            ids = self.opponent_ids(side, step)
+            kinds = [k for k in layouts if KIND_TEAM[k] == side]
+            if not ids or not kinds:
+                continue
+            actors: dict[str, list[Actor]] = {}
+            for kind in kinds:
+                actors[kind] = []
+                for sid in ids:
+                    w = self.pools[side].get(sid).weights
+                    if kind not in w:
+                        raise ValueError(f"snapshot {sid} of the {side} menagerie has no {kind!r} policy")
+                    a = Actor(layouts[kind], hidden, log_std_init, **encoder)
+                    a.load_state_dict(w[kind])
+                    actors[kind].append(a)
+            src = PoolPolicy(side, actors, ids, num_envs, seed + 31 * len(self.pool_sources), device)
+            self.pool_sources.append(src)
+            self.sources.update({k: src for k in kinds})
+        return self.sources
+
+    # --- outcomes
+
+    def observe(self, info: Mapping[str, Any]) -> None:
+        """Episode hook: Elo and records from finished episodes, then opponent redraws."""
+        done = np.asarray(info["episode_done"])
+        if done.any():
+            scores = outcome(np.asarray(info["metrics"])[done], self.metric_names)
+            frozen = self.pool_sources[0] if self.pool_sources else None
+            opp = None if frozen is None else frozen.opponent_ids()[done]
+            frozen_side = None if frozen is None else frozen.side
+            for i, s in enumerate(scores.tolist()):
+                self.record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
+                if frozen_side is None:
+                    a, b = elo_update(self.live_elo["catching"], self.live_elo["runner"], s, self.cfg.k_factor)
+                    self.live_elo["catching"], self.live_elo["runner"] = a, b
+                    continue
+                snap = self.pools[frozen_side].get(int(opp[i]))
+                learner_side = other(frozen_side)
+                my = s if learner_side == "catching" else 1.0 - s
+                self.live_elo[learner_side], snap.elo = elo_update(self.live_elo[learner_side], snap.elo, my, self.cfg.k_factor)
+                opp_score = 1.0 - my
+                if opp_score == 1.0:
+                    snap.wins += 1
+                elif opp_score == 0.5:
+                    snap.draws += 1
+                else:
+                    snap.losses += 1
+        reset = np.asarray(info["reset"])
+        for src in self.pool_sources:
+            src.on_reset(reset)
+
+    def scalars(self) -> dict[str, float]:
+        """`selfplay/...` values to log (and clears the outcome record)."""
+        n = max(sum(self.record.values()), 1)
+        out = {f"selfplay/{s}_elo": self.live_elo[s] for s in SIDES}
+        out.update({f"selfplay/{s}_pool": float(len(self.pools[s])) for s in SIDES})
+        out.update({f"selfplay/catching_{k}_rate": v / n for k, v in self.record.items()})
+        out["selfplay/runner_frozen"] = float(self.frozen_runner is not None)
+        self.record = {"win": 0, "draw": 0, "loss": 0}
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {"live_elo": dict(self.live_elo), "frozen_runner": self.frozen_runner,
+                "pools": {s: [x.meta() for x in p.snapshots] for s, p in self.pools.items()}}
+
+    def state_dict(self) -> dict[str, Any]:
+        for p in self.pools.values():
+            p.save_index()
+        return {"live_elo": {k: float(v) for k, v in self.live_elo.items()}, "rng": self.rng.bit_generator.state, "last_save": dict(self.last_save),
+                "frozen_runner": self.frozen_runner, "candidates": {k: list(v) for k, v in self.candidates.items()},
+                "last_swap": self.last_swap}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.live_elo = {k: float(v) for k, v in state["live_elo"].items()}
+        self.rng.bit_generator.state = state["rng"]
+        self.last_save = {k: int(v) for k, v in state["last_save"].items()}
+        self.frozen_runner = None if state["frozen_runner"] is None else int(state["frozen_runner"])
+        self.candidates = {k: [int(i) for i in v] for k, v in state["candidates"].items()}
+        self.last_swap = int(state["last_swap"])

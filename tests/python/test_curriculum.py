@@ -1,0 +1,174 @@
+"""Curriculum (`corral.curriculum`): advance rules, checkpointed position, weights carried
+over a stage that adds a robot kind, every shipped config loading, and a short end-to-end
+run through three stages with self-play freezing and a resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import corral
+from corral.curriculum import Curriculum, Stage, carry_over
+from corral.learner import Collector, FleePolicy, PocaConfig, PocaLearner, read_checkpoint
+from corral.learner.run_config import TrainConfig, load_train_config
+from corral.selfplay import SelfPlayConfig
+from corral.train import train
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+NAMES = ["success", "catch_steps"]
+TINY = {"hidden": 16, "embed": 16, "heads": 2, "epochs": 1, "num_minibatches": 1}
+
+
+def test_stage_advances_on_its_step_budget():
+    cur = Curriculum([Stage("a", steps=1000), Stage("b", steps=500), Stage("c")])
+    assert not cur.due(999) and cur.due(1000)
+    cur.advance(1024)
+    assert cur.stage.name == "b" and not cur.due(1500) and cur.due(1524)
+    cur.advance(1600)
+    assert cur.last and not cur.due(10**9)  # the last stage runs to total_steps
+    assert [h["name"] for h in cur.history] == ["a", "b"]
+
+
+def test_stage_advances_when_metric_threshold_holds_over_the_window():
+    cur = Curriculum([Stage("a", metric="success", threshold=0.5, window=4, min_steps=100), Stage("b")])
+    rows = lambda *s: [np.array([v, 0.0], np.float32) for v in s]  # noqa: E731
+    cur.observe(rows(1.0, 1.0, 1.0), NAMES)
+    assert not cur.due(1000)  # window not full
+    cur.observe(rows(0.0), NAMES)
+    assert cur.due(1000) and not cur.due(50)  # mean 0.75 >= 0.5, but not before min_steps
+    cur.observe(rows(0.0, 0.0), NAMES)
+    assert not cur.due(1000)  # mean over the last 4 is 0.5 -> still >= 0.5
+    cur.observe(rows(0.0), NAMES)
+    assert not cur.due(1000)
+    below = Curriculum([Stage("a", metric="catch_steps", threshold=10.0, above=False, window=2), Stage("b")])
+    below.observe([np.array([0.0, 5.0]), np.array([0.0, 8.0])], NAMES)
+    assert below.due(1)
+
+
+def test_curriculum_position_round_trips_through_state_dict():
+    stages = [Stage("a", metric="success", threshold=0.9, window=3), Stage("b")]
+    cur = Curriculum(stages)
+    cur.observe([np.array([1.0, 0.0])], NAMES)
+    again = Curriculum(stages)
+    again.load_state_dict(json.loads(json.dumps(cur.state_dict())))
+    assert list(again.values) == [1.0] and again.index == 0
+    cur.advance(64)
+    again.load_state_dict(cur.state_dict())
+    assert again.stage.name == "b" and again.stage_start == 64
+
+
+def test_stage_rule_errors_name_the_stage():
+    with pytest.raises(ValueError, match="'x'.*metric and threshold"):
+        Stage("x", metric="success")
+    with pytest.raises(ValueError, match="unknown keys"):
+        Stage.from_dict({"name": "y", "step": 3})
+
+
+def _env(scenarios, **ov):
+    return corral.VecEnv(corral.load_scenario(str(scenarios / "smoke-all.toml"), **ov), 2, seed=0, threads=1)
+
+
+def test_stage_that_adds_kinds_keeps_the_trained_weights_of_the_others(scenarios):
+    torch.set_num_threads(1)
+    cfg = PocaConfig(**TINY)
+    small = _env(scenarios, **{"robots.observer.count": 0, "robots.communication.count": 0})
+    old = PocaLearner(small.spec, cfg, seed=0, teams=["catching"])
+    col = Collector(small, old, 16, {"runner": FleePolicy(small.spec)})
+    col.reset(seed=0)
+    old.update(col.collect())  # trained weights, not the init
+    big = _env(scenarios)
+    new = PocaLearner(big.spec, cfg, seed=5, teams=["catching"])
+    fresh_obs = {k: v.clone() for k, v in new.actors["observer"].state_dict().items()}
+    copied = carry_over(old, new)
+    for k, v in old.actors["catcher"].state_dict().items():
+        assert torch.equal(new.actors["catcher"].state_dict()[k], v), k
+    for k, v in old.critics["catching"].state_dict().items():  # every old critic entry fits the bigger team
+        assert torch.equal(new.critics["catching"].state_dict()[k], v), k
+    assert any(k.startswith("critics.catching.attention") for k in copied)
+    assert set(new.actors) == {"catcher", "observer", "communication"}
+    for k, v in new.actors["observer"].state_dict().items():
+        assert torch.equal(v, fresh_obs[k])  # new kinds start fresh
+    assert new.value_norm["catching"].state_dict() == old.value_norm["catching"].state_dict()
+    col = Collector(big, new, 16, {"runner": FleePolicy(big.spec)})
+    col.reset(seed=0)
+    stats = new.update(col.collect())  # the critic takes the larger team
+    assert all(np.isfinite(v) for v in stats.values() if isinstance(v, float) and not np.isnan(v))
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_config_loads_with_every_stage_scenario(path):
+    cfg = load_train_config(path)
+    assert Path(cfg.scenario).exists()
+    if cfg.selfplay is not None:
+        SelfPlayConfig.from_dict(cfg.selfplay)
+    cur = Curriculum.from_config(cfg.curriculum)
+    for stage in cur.stages:
+        corral.load_scenario(cfg.scenario, **{**stage.overrides, **cfg.overrides})
+    text = path.read_text()
+    if path.name != "demo.toml":
+        assert "Fig." in text or "§" in text  # names what of the paper it reproduces
+
+
+def test_ablation_overrides_extend_the_paper_config():
+    paper = load_train_config(CONFIGS / "paper.toml")
+    assert [s["name"][0] for s in paper.curriculum] == list("1112233")
+    assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
+    assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
+    assert load_train_config(CONFIGS / "no-location.toml").overrides == {"comms.runner_positions": "none"}
+    assert load_train_config(CONFIGS / "comm-distance-only.toml").overrides == {"rewards.comm_coverage": 0.0}
+    for n in range(2, 8):
+        scaled = load_train_config(CONFIGS / f"scale-{n}.toml")
+        assert scaled.overrides == {"robots.catcher.count": n} and scaled.curriculum == paper.curriculum
+    large = load_train_config(CONFIGS / "large-50v20.toml")
+    assert large.scenario.endswith("large-50v20.toml") and len(large.curriculum) == 3
+
+
+def test_short_pipeline_runs_three_stages_freezes_the_runners_and_resumes(scenarios, tmp_path):
+    """The paper's pipeline in miniature: stage 1 catchers (positions given), stage 2
+    observers (relay), stage 3 communication robot, runners frozen at T mid-way."""
+    torch.set_num_threads(1)
+    batch = 4 * 32
+    values = {
+        "scenario": str(scenarios / "smoke-all.toml"), "output": str(tmp_path / "run"), "num_envs": 4,
+        "num_steps": 32, "total_steps": 6 * batch, "threads": 1, "env_threads": 1, "checkpoint_every": 2,
+        "eval_episodes": 2, "learner": TINY,
+        "selfplay": {"save_steps": batch, "freeze_step": 3 * batch},
+        "curriculum": [
+            {"name": "1", "steps": 2 * batch, "overrides": {"robots.observer.count": 0, "robots.communication.count": 0,
+                                                            "comms.runner_positions": "given", "episode.max_steps": 40}},
+            {"name": "2", "steps": 2 * batch, "overrides": {"robots.communication.count": 0, "episode.max_steps": 40}},
+            {"name": "3", "overrides": {"episode.max_steps": 40}},
+        ],
+    }
+    cfg = TrainConfig.from_dict({**values, "total_steps": 4 * batch})
+    out = tmp_path / "run"
+    train(cfg, out, progress=False)
+    mid = read_checkpoint(out / "checkpoint.pt")
+    assert mid["extra"]["curriculum"]["index"] == 1 and mid["learner"]["teams"] == ["catching"]
+    frozen_id = mid["extra"]["selfplay"]["frozen_runner"]
+    frozen_file = out / "selfplay" / "runner" / f"{frozen_id:06d}.pt"
+    frozen = torch.load(frozen_file, weights_only=True)["runner"]
+    cfg = TrainConfig.from_dict(values)
+    summary = train(cfg, out, resume=True, progress=False)
+    assert [s["name"] for s in summary["stages"]] == ["1", "2", "3"]
+    assert [s["steps"] for s in summary["stages"]] == [2 * batch, 2 * batch, 2 * batch]
+    sp = summary["selfplay"]
+    assert sp["frozen_runner"] == frozen_id
+    runner_steps = [s["step"] for s in sp["pools"]["runner"]]
+    assert max(runner_steps) == 3 * batch  # no runner snapshot after T
+    assert max(s["step"] for s in sp["pools"]["catching"]) == 6 * batch
+    assert {s["id"] for s in sp["pools"]["runner"]} >= {frozen_id}
+    assert summary["teams_trained_last"] == ["catching"]
+    assert "success" in summary["stages"][-1]["final_train_metrics"]
+    assert "catching" in summary["stages"][0]["elo"]
+    index = json.loads((out / "selfplay" / "runner" / "index.json").read_text())
+    assert [s["id"] for s in index["snapshots"]] == [s["id"] for s in sp["pools"]["runner"]]
+    # π_r^T stays on disk unchanged, and the learner no longer trains a runner actor
+    again = torch.load(frozen_file, weights_only=True)["runner"]
+    assert frozen.keys() == again.keys() and all(torch.equal(frozen[k], again[k]) for k in frozen)
+    end = read_checkpoint(out / "checkpoint.pt")
+    assert "runner" not in {k.split(".")[0] for k in end["learner"]["actors"]}
