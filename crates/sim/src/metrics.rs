@@ -160,7 +160,7 @@ impl MetricsState {
     }
 
     /// New episode.
-    pub fn reset(&mut self, _robots: &[Robot], _offsets: &KindOffsets) {
+    pub fn reset(&mut self) {
         self.steps = 0;
         self.catch_steps = 0;
         self.success_step = None;

@@ -23,16 +23,6 @@ pub enum AutoReset {
     NextStep,
 }
 
-impl AutoReset {
-    /// Gymnasium's name of the mode.
-    pub const fn gymnasium_name(self) -> &'static str {
-        match self {
-            AutoReset::Disabled => "disabled",
-            AutoReset::NextStep => "next_step",
-        }
-    }
-}
-
 /// Construction options of a [`VecArena`].
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct VecArenaOptions {

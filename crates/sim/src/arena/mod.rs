@@ -7,7 +7,6 @@ pub use layout::{Layout, MoverStart, RobotStart};
 
 use std::sync::Arc;
 
-use rand::RngExt;
 
 use crate::error::SimError;
 use crate::geometry::{wrap_angle, Obstacle, P2};
@@ -150,7 +149,7 @@ impl Arena {
         self.terminated = false;
         self.commands.iter_mut().for_each(|c| *c = [0.0; 3]);
         self.rewards.reset(&self.robots, &self.offsets);
-        self.metrics.reset(&self.robots, &self.offsets);
+        self.metrics.reset();
         Ok(())
     }
 
@@ -322,15 +321,5 @@ impl Arena {
     /// Running metrics of the episode.
     pub fn metrics(&self) -> &MetricsState {
         &self.metrics
-    }
-
-    /// The episode's random stream (sensors and comms draw from it after physics).
-    pub fn rng_mut(&mut self) -> &mut SimRng {
-        &mut self.rng
-    }
-
-    /// Draws a uniform number in `[0, 1)` from the episode's stream.
-    pub fn uniform(&mut self) -> f32 {
-        self.rng.random::<f32>()
     }
 }

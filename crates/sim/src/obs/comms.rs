@@ -151,9 +151,9 @@ impl Comms {
                     continue;
                 }
                 let d = dist(robots[oi].pos, robots[i].pos);
-                for r in 0..nr {
+                for (r, runner) in runners.iter().enumerate() {
                     let Some(pos) = self.history[old * no * nr + o * nr + r] else { continue };
-                    if !runners[r].alive {
+                    if !runner.alive {
                         continue;
                     }
                     // NOTE: draw only when drops are on, so the stream is unchanged otherwise.

@@ -46,6 +46,12 @@ pub struct Scene {
     pub movers: Vec<MoverStart>,
 }
 
+impl Default for Scene {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
 impl Scene {
     pub fn new() -> Self {
         Self { robots: Default::default(), obstacles: Vec::new(), movers: Vec::new() }
