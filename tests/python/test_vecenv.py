@@ -34,6 +34,11 @@ def test_spec_shapes_and_dtypes_match_the_outputs():
         assert o["runners"].shape == (3, n, runners["capacity"], len(runners["fields"]))
         assert o["runners_mask"].dtype == np.bool_ and o["runners_mask"].shape == (3, n, runners["capacity"])
     assert obs["communication"]["team"].shape == (3, 2, 7, 11)
+    for kind in env.kinds:
+        for name, b in spec[kind]["buffers"].items():
+            array = obs[kind].get(name) if name in obs[kind] else None
+            if array is not None:
+                assert array.dtype == np.dtype(b["dtype"]) and array.shape == (3, *b["shape"]), (kind, name)
     assert info["global_state"].shape == (3, env.spec["global_state_dim"])
     _, rewards, terminated, truncated, info = env.step(env.zero_actions())
     assert rewards["catcher"].shape == (3, 3) and rewards["catcher"].dtype == np.float32

@@ -47,6 +47,15 @@ pub struct EntitySpec {
     pub fields: Vec<&'static str>,
 }
 
+/// Dtype and per-env shape of one output buffer (the batched array is `(envs, *shape)`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BufferSpec {
+    /// numpy dtype name (`uint8`, `float32`, `bool`, `uint32`).
+    pub dtype: &'static str,
+    /// Shape after the env axis.
+    pub shape: Vec<usize>,
+}
+
 /// Spec of one robot kind's observations and actions.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct KindSpec {
@@ -70,6 +79,9 @@ pub struct KindSpec {
     pub vec_fields: Vec<&'static str>,
     /// Entity lists.
     pub entities: Vec<EntitySpec>,
+    /// Every output buffer of the kind by name (`grid`, `vec`, `runners`, `runners_mask`,
+    /// `team`, `team_mask`, `reward`, `reward_terms`, `alive`, `state`), with dtype and shape.
+    pub buffers: std::collections::BTreeMap<&'static str, BufferSpec>,
 }
 
 /// Shapes, dtypes and names of everything a batched env produces.
@@ -134,6 +146,23 @@ impl ObsSpec {
                         fields: TEAM_FIELDS.to_vec(),
                     });
                 }
+                let n = cfg.robots.count(kind);
+                let (rk, tk, gs) = (runner_capacity(cfg), team_capacity(cfg, kind), g.size as usize);
+                let b = |dtype, shape: &[usize]| BufferSpec { dtype, shape: shape.to_vec() };
+                let buffers = [
+                    ("grid", b("uint8", &[n, gs, gs])),
+                    ("vec", b("float32", &[n, VEC_DIM])),
+                    ("runners", b("float32", &[n, rk, RUNNER_DIM])),
+                    ("runners_mask", b("bool", &[n, rk])),
+                    ("team", b("float32", &[n, tk, TEAM_DIM])),
+                    ("team_mask", b("bool", &[n, tk])),
+                    ("reward", b("float32", &[n])),
+                    ("reward_terms", b("float32", &[n, RewardTerm::COUNT])),
+                    ("alive", b("bool", &[n])),
+                    ("state", b("float32", &[n, STATE_FIELDS.len()])),
+                ]
+                .into_iter()
+                .collect();
                 KindSpec {
                     kind: kind.name(),
                     agent_prefix: kind.agent_prefix(),
@@ -145,6 +174,7 @@ impl ObsSpec {
                     grid_north_up: !kind.is_ground(),
                     vec_fields: VEC_FIELDS.to_vec(),
                     entities,
+                    buffers,
                 }
             })
             .collect();
