@@ -134,7 +134,39 @@ def nest_outputs(flat: Mapping[str, np.ndarray], kinds: tuple[str, ...]) -> tupl
     return obs, rewards, flat["terminated"], flat["truncated"], info
 
 
-class VecEnv:
+class BatchedEnv:
+    """What every batched env derives from its ``spec``, ``kinds``, ``counts``, ``act_dims``
+    and ``num_envs``: metric and reward-term names, zero actions, the context manager (which
+    calls the subclass's ``close``)."""
+
+    spec: dict[str, Any]
+    kinds: tuple[str, ...]
+    counts: dict[str, int]
+    act_dims: dict[str, int]
+    num_envs: int
+
+    @property
+    def metric_names(self) -> list[str]:
+        """Names of the columns of ``info["metrics"]``."""
+        return list(self.spec["metrics"])
+
+    @property
+    def reward_terms(self) -> list[str]:
+        """Names of the last axis of ``info["reward_terms"][kind]``."""
+        return list(self.spec["reward_terms"])
+
+    def zero_actions(self) -> dict[str, np.ndarray]:
+        """All-zero actions of the right shapes (a convenient template)."""
+        return {k: np.zeros((self.num_envs, self.counts[k], self.act_dims[k]), np.float32) for k in self.kinds}
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class VecEnv(BatchedEnv):
     """``num_envs`` arenas of one scenario, stepped in parallel in Rust (see module docs)."""
 
     def __init__(
@@ -183,16 +215,6 @@ class VecEnv:
         """Whether :meth:`close` was called."""
         return self._closed
 
-    @property
-    def metric_names(self) -> list[str]:
-        """Names of the columns of ``info["metrics"]``."""
-        return list(self.spec["metrics"])
-
-    @property
-    def reward_terms(self) -> list[str]:
-        """Names of the last axis of ``info["reward_terms"][kind]``."""
-        return list(self.spec["reward_terms"])
-
     def reset(self, seed: int | None = None, mask: Any = None) -> tuple[dict, dict]:
         """Resets the envs selected by ``mask`` (bool ``(E,)``; all when ``None``).
 
@@ -237,20 +259,10 @@ class VecEnv:
         with ``center``, ``half_extents``, ``angle``; ``"disc"`` with ``center``, ``radius``)."""
         return self._arena.obstacles(int(env))
 
-    def zero_actions(self) -> dict[str, np.ndarray]:
-        """All-zero actions of the right shapes (a convenient template)."""
-        return {k: np.zeros((self.num_envs, self.counts[k], self.act_dims[k]), np.float32) for k in self.kinds}
-
     def close(self) -> None:
         """Closes the env; later ``reset``/``step`` raise ``RuntimeError``."""
         self._closed = True
         self._arena.close()
-
-    def __enter__(self) -> "VecEnv":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f"VecEnv({self.scenario.id!r}, num_envs={self.num_envs}, threads={self.threads})"

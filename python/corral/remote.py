@@ -24,7 +24,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.env import KINDS, check_actions, nest_outputs
+from corral.env import KINDS, BatchedEnv, check_actions, nest_outputs
 
 #: Endpoint ``corral-server serve`` listens on by default.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7450"
@@ -85,7 +85,7 @@ def _zenoh_config(zenoh_config: Any, connect: Sequence[str] | None):
     return conf
 
 
-class RemoteVecEnv:
+class RemoteVecEnv(BatchedEnv):
     """The :class:`corral.VecEnv` interface over ``corral-server`` instances (see module docs)."""
 
     def __init__(
@@ -141,14 +141,6 @@ class RemoteVecEnv:
 
     # ------------------------------------------------------------------ API
 
-    @property
-    def metric_names(self) -> list[str]:
-        return list(self.spec["metrics"])
-
-    @property
-    def reward_terms(self) -> list[str]:
-        return list(self.spec["reward_terms"])
-
     def reset(self, seed: int | None = None, mask: Any = None) -> tuple[dict, dict]:
         """Resets the envs selected by ``mask`` on every server; returns ``obs, info``."""
         self._check_open()
@@ -185,19 +177,10 @@ class RemoteVecEnv:
             tensors = self._query_all("step", payloads)
         return self._assemble(tensors)
 
-    def zero_actions(self) -> dict[str, np.ndarray]:
-        return {k: np.zeros((self.num_envs, self.counts[k], self.act_dims[k]), np.float32) for k in self.kinds}
-
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             self._session.close()
-
-    def __enter__(self) -> "RemoteVecEnv":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
     # ------------------------------------------------------------- helpers
 
