@@ -80,6 +80,30 @@ def run(
     }
 
 
+def _timed_steps(env: Any, batches: list[dict[str, np.ndarray]], steps: int, warmup: int) -> float:
+    """Seconds taken by ``steps`` steps of ``env`` after ``warmup`` untimed ones."""
+    for i in range(warmup):
+        env.step(batches[i % ACTION_BATCHES])
+    start = time.perf_counter()
+    for i in range(steps):
+        env.step(batches[i % ACTION_BATCHES])
+    return time.perf_counter() - start
+
+
+def find_server(server: str | None = None) -> str:
+    """The ``corral-server`` binary: ``server``, else on PATH, else in the cargo target dir."""
+    import shutil
+    from pathlib import Path
+
+    binary = server or shutil.which("corral-server")
+    if binary is None:
+        default = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target")) / "release/corral-server"
+        binary = str(default) if default.exists() else None
+    if binary is None:
+        raise RuntimeError("corral-server not found: build it (make build) or pass --server PATH")
+    return binary
+
+
 def remote_run(
     scenario: Any,
     envs: int = 64,
@@ -89,22 +113,24 @@ def remote_run(
     seed: int = 0,
     server: str | None = None,
     mode: str = "request",
+    repeats: int = 3,
+    slots: bool = True,
+    shm: bool = True,
 ) -> dict[str, Any]:
     """Starts a ``corral-server`` on a free loopback port and times ``RemoteVecEnv`` stepping
-    against an in-process ``VecEnv`` of the same scenario, envs and threads."""
-    import shutil
+    against an in-process ``VecEnv`` of the same scenario, envs and threads.
+
+    The two loops run interleaved ``repeats`` times (the server idles while the in-process
+    loop runs) and each figure is the median. ``slots=False`` makes the client read outputs
+    from the zenoh messages instead of the server's output slots; ``shm=False`` starts the
+    server with ``--no-shm`` (every byte over TCP).
+    """
     import socket
     import subprocess
-    from pathlib import Path
 
     from corral.remote import RemoteVecEnv
 
-    binary = server or shutil.which("corral-server")
-    if binary is None:
-        default = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target")) / "release/corral-server"
-        binary = str(default) if default.exists() else None
-    if binary is None:
-        raise RuntimeError("corral-server not found: build it (make build) or pass --server PATH")
+    binary = find_server(server)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
@@ -114,30 +140,40 @@ def remote_run(
            "--listen", endpoint]
     if threads:
         cmd += ["--threads", str(threads)]
+    if not shm:
+        cmd += ["--no-shm"]
+    remote_runs, local_runs = [], []
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        remote = RemoteVecEnv("bench", connect=[endpoint], mode=mode, timeout=60)
+        remote = RemoteVecEnv("bench", connect=[endpoint], mode=mode, timeout=60, slots=None if slots and shm else False)
+        local = VecEnv(sc, envs, seed=seed, threads=threads)
+        used_slots = remote.uses_slots[0]
         remote.reset(seed=seed)
+        local.reset(seed=seed)
         batches = random_batches(remote, envs, seed)
-        for i in range(warmup):
-            remote.step(batches[i % ACTION_BATCHES])
-        start = time.perf_counter()
-        for i in range(steps):
-            remote.step(batches[i % ACTION_BATCHES])
-        wall = time.perf_counter() - start
+        for r in range(max(1, repeats)):
+            remote_runs.append(steps * envs / _timed_steps(remote, batches, steps, warmup if r == 0 else 5))
+            local_runs.append(steps * envs / _timed_steps(local, batches, steps, warmup if r == 0 else 5))
         remote.close()
+        local.close()
     finally:
         proc.terminate()
         proc.wait(timeout=10)
-    local = python_loop(sc, envs, steps, warmup, threads, seed, copy=False)
-    remote_sps = steps * envs / wall
+    remote_sps, local_sps = float(np.median(remote_runs)), float(np.median(local_runs))
     return {
         "scenario": sc.id,
         "envs": envs,
         "steps": steps,
+        "repeats": max(1, repeats),
+        "threads": threads,
         "mode": mode,
+        "output_slots": used_slots,
+        "zenoh_shm": shm,
         "remote_env_steps_per_s": remote_sps,
-        "in_process_env_steps_per_s": local,
-        "remote_over_in_process": remote_sps / local,
-        "step_latency_ms": 1e3 * wall / steps,
+        "in_process_env_steps_per_s": local_sps,
+        "remote_over_in_process": remote_sps / local_sps,
+        "step_latency_ms": 1e3 * envs / remote_sps,
+        "in_process_step_ms": 1e3 * envs / local_sps,
+        "remote_runs": remote_runs,
+        "in_process_runs": local_runs,
     }

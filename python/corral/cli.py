@@ -31,14 +31,16 @@ def _bench_remote(args: argparse.Namespace) -> int:
 
     if not args.json:
         print(f"timing RemoteVecEnv ({args.mode}) vs in-process on {args.envs} envs of {args.scenario}...", file=sys.stderr)
-    r = bench.remote_run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed, args.server, args.mode)
+    r = bench.remote_run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed, args.server, args.mode,
+                         repeats=args.repeats, slots=not args.no_slots, shm=not args.no_shm)
     if args.json:
         print(json.dumps(r))
     else:
         print(
             f"{r['scenario']}: remote {r['remote_env_steps_per_s']:.0f} env-steps/s, in-process "
             f"{r['in_process_env_steps_per_s']:.0f} (ratio {r['remote_over_in_process']:.3f}), "
-            f"{r['step_latency_ms']:.2f} ms per batched step"
+            f"{r['step_latency_ms']:.2f} ms per batched step (in-process {r['in_process_step_ms']:.2f}), "
+            f"output slots {'on' if r['output_slots'] else 'off'}, zenoh shared memory {'on' if r['zenoh_shm'] else 'off'}"
         )
     return 0
 
@@ -93,6 +95,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--threads", type=_positive, default=None, help="simulation threads on both sides")
     r.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     r.add_argument("--mode", choices=["request", "stream"], default="request", help="driving mode (default: %(default)s)")
+    r.add_argument("--repeats", type=_positive, default=3, help="interleaved remote/in-process rounds; medians (default: %(default)s)")
+    r.add_argument("--no-slots", action="store_true", help="read outputs from the zenoh messages, not the output slots")
+    r.add_argument("--no-shm", action="store_true", help="start the server with --no-shm (every byte over TCP)")
     r.add_argument("--server", default=None, help="corral-server binary (default: PATH, then the cargo target dir)")
     r.add_argument("--json", action="store_true", help="print one JSON object")
     r.set_defaults(func=_bench_remote)

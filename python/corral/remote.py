@@ -1,22 +1,42 @@
 """``RemoteVecEnv``: the ``VecEnv`` interface over one or more ``corral-server`` instances.
 
 Each server (``corral-server serve --id ID``) owns a batch of arenas and answers on the
-zenoh keys ``corral/v1/<ID>/{spec,reset,step}``; its outputs travel as safetensors buffers
-that are read here with ``np.frombuffer`` (views of the received bytes, no further copies).
-With several server ids the envs are concatenated in the order given (server ``k``'s envs
-follow server ``k-1``'s), requests go to every server before any reply is awaited, so the
-servers step concurrently, and server ``k`` is reset with ``seed + k``.
+zenoh keys ``corral/v1/<ID>/{spec,reset,step}``. With several server ids the envs are
+concatenated in the order given (server ``k``'s envs follow server ``k-1``'s), requests go
+to every server before any reply is awaited, so the servers step concurrently, and server
+``k`` is reset with ``seed + k``.
 
 Two driving modes: ``"request"`` (a zenoh query per step, the default) and ``"stream"``
-(actions are published on ``…/act`` and the outputs read from ``…/obs``). By default the
-session only connects to ``tcp/127.0.0.1:7450`` (the server's default endpoint), opens no
-listening socket and does no multicast scouting; pass ``connect=[...]`` or a zenoh JSON5
-``zenoh_config`` file for other hosts or a ``zenohd`` router.
+(actions are published on ``…/act``; outputs arrive on ``…/obs``, or as slot replies on
+``…/ready`` when the output slots are used).
+
+Outputs reach the client one of two ways:
+
+- **Output slots** (a server on this host, shared memory on): the server's spec names a file
+  of output slots (``"slots"``). The client maps it read-only once and checks its token;
+  each request then asks ``out=slot``, the reply names the slot the output was written to,
+  and the outputs are numpy views of the mapping made once per slot. No byte of the output
+  crosses a socket, and none is copied or decoded per step. As with ``VecEnv``, these views
+  are overwritten by later steps (a slot is reused two steps later): pass ``copy=True`` to
+  keep outputs. ``slots=False`` turns this off.
+- **Bytes** (other hosts, or ``slots=False``): the output travels as a safetensors buffer
+  (through zenoh shared memory on the same host), is copied once out of the zenoh message
+  (zenoh's Python ``ZBytes`` has no buffer protocol) and read with ``np.frombuffer`` views.
+
+Waiting: by default the client polls for replies, yielding its core between polls
+(``poll=True``): a thread sleeping on an idle core takes 0.1 ms or more to wake up on a
+virtual machine, a large share of a step's overhead on loopback. ``poll=False`` sleeps
+instead and leaves the core idle while the server steps.
+
+By default the session only connects to ``tcp/127.0.0.1:7450`` (the server's default
+endpoint), opens no listening socket and does no multicast scouting; pass ``connect=[...]``
+or a zenoh JSON5 ``zenoh_config`` file for other hosts or a ``zenohd`` router.
 """
 
 from __future__ import annotations
 
 import json
+import mmap
 import os
 import struct
 import time
@@ -97,6 +117,8 @@ class RemoteVecEnv(BatchedEnv):
         mode: str = "request",
         timeout: float = 30.0,
         copy: bool = False,
+        slots: bool | None = None,
+        poll: bool = True,
     ) -> None:
         import zenoh
 
@@ -109,6 +131,8 @@ class RemoteVecEnv(BatchedEnv):
             raise ValueError(f'mode must be "request" or "stream", got {mode!r}')
         self.mode = mode
         self.timeout = float(timeout)
+        #: Wait for replies by polling (yielding the core between polls) rather than sleeping.
+        self.poll = bool(poll)
         self._copy = copy
         self._session = zenoh.open(_zenoh_config(zenoh_config, connect))
         self._closed = False
@@ -127,9 +151,17 @@ class RemoteVecEnv(BatchedEnv):
         self.counts = {k: kinds[k]["count"] for k in self.kinds}
         self.act_dims = {k: kinds[k]["act_dim"] for k in self.kinds}
         self.last_step: list[int] = [0] * len(self.server_ids)
+        #: Per server: the output slots' tensors (views of the mapped file), or ``None``.
+        self._slots: list[_Slots | None] = [
+            None if slots is False else _Slots.open(sid, s.get("slots"), required=bool(slots))
+            for sid, s in zip(self.server_ids, specs)
+        ]
         if mode == "stream":
             self._pubs = [self._session.declare_publisher(f"corral/v1/{s}/act") for s in self.server_ids]
-            self._subs = [self._session.declare_subscriber(f"corral/v1/{s}/obs") for s in self.server_ids]
+            self._subs = [
+                self._session.declare_subscriber(f"corral/v1/{s}/{'ready' if sl else 'obs'}")
+                for s, sl in zip(self.server_ids, self._slots)
+            ]
             self._errs = [self._session.declare_subscriber(f"corral/v1/{s}/errors") for s in self.server_ids]
             # NOTE: a put before the server's act subscriber is known here would be lost.
             deadline = time.monotonic() + self.timeout
@@ -177,10 +209,17 @@ class RemoteVecEnv(BatchedEnv):
             tensors = self._query_all("step", payloads)
         return self._assemble(tensors)
 
+    @property
+    def uses_slots(self) -> list[bool]:
+        """Per server: whether outputs are read from its shared-memory output slots."""
+        return [s is not None for s in self._slots]
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             self._session.close()
+            # NOTE: the mappings stay alive while outputs handed out still view them.
+            self._slots = [None] * len(self._slots)
 
     # ------------------------------------------------------------- helpers
 
@@ -202,25 +241,38 @@ class RemoteVecEnv(BatchedEnv):
     def _query_all(self, op: str, payloads: list[bytes]) -> list[dict[str, np.ndarray]]:
         # NOTE: every query is sent before any reply is awaited, so the servers work concurrently.
         pending = [
-            self._session.get(f"corral/v1/{sid}/{op}", payload=p, timeout=self.timeout)
-            for sid, p in zip(self.server_ids, payloads)
+            self._session.get(f"corral/v1/{sid}/{op}" + ("?out=slot" if sl else ""), payload=p, timeout=self.timeout)
+            for sid, p, sl in zip(self.server_ids, payloads, self._slots)
         ]
-        results = []
-        for k, (sid, replies) in enumerate(zip(self.server_ids, pending)):
-            tensors = None
-            for reply in replies:
+        results: list[dict[str, np.ndarray] | None] = [None] * len(pending)
+        deadline = time.monotonic() + self.timeout + 1.0
+        waiting = list(range(len(pending)))
+        while waiting:
+            for k in list(waiting):
+                try:
+                    reply = pending[k].try_recv() if self.poll else pending[k].recv()
+                except Exception:  # the channel closed: the query timed out without a reply
+                    reply = None
+                    deadline = 0.0
+                if reply is None:
+                    if time.monotonic() > deadline:
+                        sid = self.server_ids[k]
+                        raise RemoteError(f"server {sid!r} did not reply to {op} within {self.timeout} s")
+                    continue
                 if reply.ok is None:
-                    raise _server_error(sid, reply.err.payload.to_string())
-                tensors, meta = decode_safetensors(reply.ok.payload.to_bytes())
-                self.last_step[k] = int(meta.get("step", 0))
-            if tensors is None:
-                raise RemoteError(f"server {sid!r} did not reply to {op} within {self.timeout} s")
-            results.append(tensors)
-        return results
+                    raise _server_error(self.server_ids[k], reply.err.payload.to_string())
+                results[k], self.last_step[k] = self._read(k, reply.ok.payload)
+                waiting.remove(k)
+            if waiting:
+                _yield()
+        return results  # type: ignore[return-value]
 
     def _stream_all(self, payloads: list[bytes]) -> list[dict[str, np.ndarray]]:
-        for pub, p in zip(self._pubs, payloads):
-            pub.put(p)
+        for pub, p, sl in zip(self._pubs, payloads, self._slots):
+            if sl is not None:
+                pub.put(p, attachment=b"out=slot")
+            else:
+                pub.put(p)
         results = []
         for k, sid in enumerate(self.server_ids):
             deadline = time.monotonic() + self.timeout
@@ -230,8 +282,7 @@ class RemoteVecEnv(BatchedEnv):
                     raise _server_error(sid, err.payload.to_string())
                 sample = self._subs[k].try_recv()
                 if sample is not None:
-                    tensors, meta = decode_safetensors(sample.payload.to_bytes())
-                    step = int(meta.get("step", 0))
+                    tensors, step = self._read(k, sample.payload)
                     if step > self.last_step[k]:
                         self.last_step[k] = step
                         results.append(tensors)
@@ -239,8 +290,19 @@ class RemoteVecEnv(BatchedEnv):
                     continue
                 if time.monotonic() > deadline:
                     raise RemoteError(f"server {sid!r} published no output within {self.timeout} s")
-                time.sleep(0.0002)
+                if self.poll:
+                    _yield()
+                else:
+                    time.sleep(0.0002)
         return results
+
+    def _read(self, k: int, payload: Any) -> tuple[dict[str, np.ndarray], int]:
+        """The tensors and step index of server ``k``'s reply ``payload``."""
+        slots = self._slots[k]
+        if slots is None:
+            tensors, meta = decode_safetensors(payload.to_bytes())
+            return tensors, int(meta.get("step", 0))
+        return slots.read(payload.to_bytes())
 
     def _assemble(self, parts: list[dict[str, np.ndarray]]):
         if len(parts) == 1:
@@ -250,6 +312,65 @@ class RemoteVecEnv(BatchedEnv):
         if self._copy:
             t = {k: v.copy() for k, v in t.items()}
         return nest_outputs(t, self.kinds)
+
+
+def _yield() -> None:
+    """Gives the core to any other runnable thread, without sleeping."""
+    if hasattr(os, "sched_yield"):
+        os.sched_yield()
+    else:  # pragma: no cover - not Linux
+        time.sleep(0)
+
+
+class _Slots:
+    """A server's output slots, mapped read-only, with each slot's tensors made once."""
+
+    def __init__(self, sid: str, info: Mapping[str, Any], mapping: mmap.mmap) -> None:
+        self.sid = sid
+        self.token = str(info["token"])
+        self.mapping = mapping
+        base, size = int(info["header_bytes"]), int(info["slot_bytes"])
+        self.tensors: list[dict[str, np.ndarray]] = []
+        for slot in range(int(info["slots"])):
+            views = {}
+            for name, t in info["layout"].items():
+                dtype = np.dtype(_DTYPES[t["dtype"]])
+                a, b = t["data_offsets"]
+                offset = base + slot * size + a
+                views[name] = np.frombuffer(mapping, dtype=dtype, count=(b - a) // dtype.itemsize, offset=offset).reshape(
+                    t["shape"]
+                )
+            self.tensors.append(views)
+
+    @classmethod
+    def open(cls, sid: str, info: Mapping[str, Any] | None, required: bool) -> "_Slots | None":
+        """Maps the slots ``info`` (from the spec) describes; ``None`` where they are absent
+        or belong to another host (raises instead when ``required``)."""
+        why = None
+        if not info:
+            why = "the server offers no output slots (is shared memory off?)"
+        else:
+            try:
+                with open(info["path"], "rb") as f:
+                    mapping = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+                if mapping[:16] == bytes.fromhex(str(info["token"])):
+                    return cls(sid, info, mapping)
+                why = f"{info['path']} here is not that server's slot file (it runs on another host)"
+                mapping.close()
+            except (OSError, ValueError, KeyError) as e:
+                why = f"cannot map its output slots: {e}"
+        if required:
+            raise RemoteError(f"server {sid!r}: {why}")
+        return None
+
+    def read(self, reply: bytes) -> tuple[dict[str, np.ndarray], int]:
+        msg = json.loads(reply)
+        if msg.get("token") != self.token:
+            raise RemoteError(
+                f"server {self.sid!r} writes to other output slots than at connection (restarted?): "
+                "make a new RemoteVecEnv"
+            )
+        return self.tensors[int(msg["slot"])], int(msg["step"])
 
 
 def _server_error(sid: str, text: str) -> Exception:

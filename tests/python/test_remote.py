@@ -44,10 +44,10 @@ def free_port() -> int:
 def start_server():
     procs = []
 
-    def start(sid, scenario="smoke-all", envs=3, seed=7):
+    def start(sid, scenario="smoke-all", envs=3, seed=7, extra=()):
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         cmd = [str(BINARY), "serve", "--scenario", str(SCENARIOS / f"{scenario}.toml"), "--envs", str(envs),
-               "--id", sid, "--seed", str(seed), "--listen", endpoint, "--threads", "1"]
+               "--id", sid, "--seed", str(seed), "--listen", endpoint, "--threads", "1", *extra]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         return endpoint
 
@@ -82,9 +82,12 @@ def same_bits(a, b):
 
 
 @pytest.mark.parametrize("mode", ["request", "stream"])
-def test_remote_matches_in_process_bitwise(start_server, mode):
+@pytest.mark.parametrize("slots", [True, False], ids=["slots", "bytes"])
+@pytest.mark.parametrize("poll", [True, False], ids=["poll", "sleep"])
+def test_remote_matches_in_process_bitwise(start_server, mode, slots, poll):
     endpoint = start_server("parity")
-    remote = RemoteVecEnv("parity", connect=[endpoint], mode=mode, timeout=20)
+    remote = RemoteVecEnv("parity", connect=[endpoint], mode=mode, timeout=20, slots=slots, poll=poll)
+    assert remote.uses_slots == [slots]
     local = corral.VecEnv(corral.Scenario.from_toml(remote.scenario_toml), 3, seed=7, threads=1)
     assert remote.num_envs == 3 and remote.kinds == local.kinds
     r_obs, r_info = remote.reset(seed=7)
@@ -98,6 +101,75 @@ def test_remote_matches_in_process_bitwise(start_server, mode):
         for key in l:
             assert same_bits(r[key], l[key]), f"step {t}: {key} differs"
     remote.close()
+
+
+def test_slot_outputs_are_read_only_views_of_the_mapping_and_copy_keeps_them(start_server):
+    endpoint = start_server("views")
+    remote = RemoteVecEnv("views", connect=[endpoint], timeout=20)
+    assert remote.uses_slots == [True]
+    obs, _ = remote.reset(seed=7)
+    grid = obs["catcher"]["grid"]
+    assert not grid.flags.writeable and not grid.flags.owndata
+    mapping = np.frombuffer(remote._slots[0].mapping, dtype=np.uint8)
+    assert np.shares_memory(grid, mapping), "slot outputs must view the mapped file"
+    steps = [flat(*remote.step(remote.zero_actions())) for _ in range(3)]
+    # A slot is written again two steps later: outputs handed out are overwritten, as in VecEnv.
+    assert steps[0]["catcher/grid"] is steps[2]["catcher/grid"]
+    assert steps[0]["catcher/grid"] is not steps[1]["catcher/grid"]
+    kept = RemoteVecEnv("views", connect=[endpoint], timeout=20, copy=True)
+    kept.reset(seed=7)
+    first = flat(*kept.step(kept.zero_actions()))
+    snapshot = {k: np.array(v) for k, v in first.items()}
+    for _ in range(3):
+        kept.step(kept.zero_actions())
+    assert first["catcher/grid"].flags.owndata
+    for k in snapshot:
+        assert same_bits(first[k], snapshot[k]), k
+    remote.close()
+    kept.close()
+
+
+def test_server_without_shared_memory_offers_no_slots(start_server):
+    endpoint = start_server("noshm", extra=["--no-shm"])
+    remote = RemoteVecEnv("noshm", connect=[endpoint], timeout=20)
+    assert remote.uses_slots == [False]
+    obs, _ = remote.reset(seed=7)
+    assert obs["catcher"]["grid"].shape[:2] == (3, 2)
+    remote.close()
+    with pytest.raises(corral.remote.RemoteError, match="offers no output slots"):
+        RemoteVecEnv("noshm", connect=[endpoint], timeout=20, slots=True)
+
+
+def test_a_restarted_server_is_detected_not_read_stale(start_server):
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    cmd = [str(BINARY), "serve", "--scenario", str(SCENARIOS / "smoke-all.toml"), "--envs", "2", "--id", "phoenix",
+           "--listen", endpoint, "--threads", "1"]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        remote = RemoteVecEnv("phoenix", connect=[endpoint], timeout=20)
+        remote.reset(seed=1)
+        remote.step(remote.zero_actions())
+    finally:
+        first.terminate()
+        first.wait(timeout=10)
+    second = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 20
+        while True:
+            try:
+                remote.reset(seed=1)
+            except corral.remote.RemoteError as e:
+                if "other output slots" in str(e):
+                    break
+                assert time.monotonic() < deadline, f"server did not come back: {e}"
+                time.sleep(0.2)
+                continue
+            raise AssertionError("a reset on the restarted server read the old slots")
+        remote.close()
+    finally:
+        second.terminate()
+        second.wait(timeout=10)
 
 
 def test_two_servers_behind_one_remote_env(start_server):

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod serve;
+pub mod slots;
 pub mod validate;
 pub mod wire;
 

@@ -25,8 +25,10 @@ use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
 use zenoh::query::Query;
 use zenoh::sample::Sample;
+use zenoh::shm::{GarbageCollect, PosixShmProviderBackend, ShmProvider, ShmProviderBuilder, ZShmMut};
 use zenoh::Wait;
 
+use crate::slots::OutputSlots;
 use crate::wire::{self, WireError};
 
 /// Largest request payload accepted, in bytes.
@@ -37,6 +39,10 @@ pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7450";
 pub const RX_BUFFER_BYTES: usize = 16 << 20;
 /// Seconds between two `…/stats` messages.
 const STATS_PERIOD: Duration = Duration::from_secs(2);
+/// Step outputs the shared-memory pool holds at once (replies and monitors still reading).
+const SHM_OUTPUTS: usize = 8;
+/// Largest shared-memory pool, in bytes.
+const MAX_SHM_POOL_BYTES: usize = 1 << 30;
 
 /// Network settings shared by the serving subcommands.
 #[derive(clap::Args, Debug, Clone)]
@@ -50,6 +56,10 @@ pub struct ZenohArgs {
     /// Endpoint(s) to connect to (e.g. a zenohd router) when no config file is given.
     #[arg(long)]
     pub connect: Vec<String>,
+    /// Send every byte over the links, never through shared memory (when no config file is
+    /// given; a config file says it with `transport/shared_memory/enabled`).
+    #[arg(long)]
+    pub no_shm: bool,
 }
 
 impl ZenohArgs {
@@ -71,6 +81,8 @@ impl ZenohArgs {
         set(&mut c, "scouting/gossip/enabled", "true".into())?;
         // PERF: step outputs are megabytes; a large receive buffer cuts the syscalls per message.
         set(&mut c, "transport/link/rx/buffer_size", RX_BUFFER_BYTES.to_string())?;
+        // NOTE: zenoh only uses shared memory with peers on the same host; others get bytes.
+        set(&mut c, "transport/shared_memory/enabled", (!self.no_shm).to_string())?;
         Ok(c)
     }
 }
@@ -101,6 +113,71 @@ enum Msg {
     Act(Sample),
 }
 
+/// Where an encoded output lives: zenoh shared memory (same-host peers read it in place) or
+/// the heap (the pool is full or shared memory is off).
+enum OutBuf {
+    Shm(ZShmMut),
+    Heap(Vec<u8>),
+}
+
+impl AsMut<[u8]> for OutBuf {
+    fn as_mut(&mut self) -> &mut [u8] {
+        match self {
+            OutBuf::Shm(b) => b.as_mut(),
+            OutBuf::Heap(v) => v.as_mut(),
+        }
+    }
+}
+
+impl From<OutBuf> for ZBytes {
+    fn from(b: OutBuf) -> ZBytes {
+        match b {
+            OutBuf::Shm(b) => b.into(),
+            OutBuf::Heap(v) => v.into(),
+        }
+    }
+}
+
+/// Allocates output buffers from a shared-memory pool, falling back to the heap.
+struct Outputs {
+    pool: Option<ShmProvider<PosixShmProviderBackend>>,
+    /// The pool was full once (logged once).
+    warned: bool,
+}
+
+impl Outputs {
+    /// A pool for [`SHM_OUTPUTS`] outputs of `bytes` each, when shared memory is enabled.
+    fn new(config: &zenoh::Config, bytes: usize) -> Outputs {
+        let enabled = config.get_json("transport/shared_memory/enabled").map(|v| v != "false").unwrap_or(true);
+        if !enabled {
+            return Outputs { pool: None, warned: false };
+        }
+        let size = (bytes * SHM_OUTPUTS).clamp(1 << 20, MAX_SHM_POOL_BYTES);
+        let pool = match ShmProviderBuilder::default_backend(size).wait() {
+            Ok(p) => Some(p),
+            Err(e) => {
+                tracing::warn!("no shared-memory pool of {size} bytes ({e}); outputs go over the links");
+                None
+            }
+        };
+        Outputs { pool, warned: false }
+    }
+
+    fn alloc(&mut self, len: usize) -> OutBuf {
+        if let Some(pool) = &self.pool {
+            match pool.alloc(len).with_policy::<GarbageCollect>().wait() {
+                Ok(b) => return OutBuf::Shm(b),
+                Err(e) if !self.warned => {
+                    self.warned = true;
+                    tracing::warn!("shared-memory pool exhausted ({e:?}); this output goes over the heap");
+                }
+                Err(_) => {}
+            }
+        }
+        OutBuf::Heap(vec![0; len])
+    }
+}
+
 /// Served state: the arenas and the bookkeeping of requests.
 struct Server {
     id: String,
@@ -114,7 +191,30 @@ struct Server {
     obs: zenoh::pubsub::Publisher<'static>,
     /// `…/obs` for streamed steps: congestion control `Block` (the learner waits for them).
     obs_stream: zenoh::pubsub::Publisher<'static>,
+    /// `…/ready`: slot replies of streamed steps asked with `out=slot`.
+    ready: zenoh::pubsub::Publisher<'static>,
     errors: zenoh::pubsub::Publisher<'static>,
+    outputs: Outputs,
+    /// Same-host output slots (absent when shared memory is off or the file failed).
+    slots: Option<OutputSlots>,
+}
+
+/// Where a request wants its output: in the reply, or in an output slot.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Out {
+    Reply,
+    Slot,
+}
+
+impl Out {
+    /// `out=slot` (query parameter or attachment) or nothing.
+    fn parse(value: Option<&str>) -> Result<Out, WireError> {
+        match value {
+            None | Some("reply") => Ok(Out::Reply),
+            Some("slot") => Ok(Out::Slot),
+            Some(v) => Err(WireError(format!("unknown output destination out={v:?}; expected reply or slot"))),
+        }
+    }
 }
 
 impl Server {
@@ -126,11 +226,12 @@ impl Server {
             "seed": self.envs.seed(),
             "scenario_toml": self.cfg.to_toml_string(),
             "spec": self.envs.spec(),
+            "slots": self.slots.as_ref().map(OutputSlots::describe),
         })
         .to_string()
     }
 
-    fn reset(&mut self, payload: &[u8]) -> Result<ZBytes, WireError> {
+    fn reset(&mut self, payload: &[u8], out: Out) -> Result<ZBytes, WireError> {
         #[derive(serde::Deserialize)]
         #[serde(deny_unknown_fields)]
         struct Reset {
@@ -144,10 +245,13 @@ impl Server {
         };
         self.envs.reset(req.seed, req.mask.as_deref()).map_err(|e| WireError(e.to_string()))?;
         self.reset_done = true;
-        self.finish_step(false)
+        self.finish_step(false, out)
     }
 
-    fn step(&mut self, payload: &[u8], streamed: bool) -> Result<ZBytes, WireError> {
+    fn step(&mut self, payload: &[u8], streamed: bool, out: Out) -> Result<ZBytes, WireError> {
+        if out == Out::Slot && self.slots.is_none() {
+            return Err(WireError("this server has no output slots (shared memory is off): ask without out=slot".into()));
+        }
         if !self.reset_done {
             return Err(WireError("step before reset: send a reset request first".into()));
         }
@@ -158,25 +262,62 @@ impl Server {
             .map_err(|e| WireError(e.to_string()))?;
         tracing::debug!("stepped {} envs in {:?}", self.envs.num_envs(), t.elapsed());
         self.env_steps_since_stats += self.envs.num_envs() as u64;
-        self.finish_step(streamed)
+        self.finish_step(streamed, out)
     }
 
-    /// Encodes the current output, publishes it on `…/obs` and returns it. Query-driven
-    /// steps (`always = false`) skip the publication when no subscriber matches.
-    fn finish_step(&mut self, always: bool) -> Result<ZBytes, WireError> {
+    /// Writes the current output where `out` says and returns the reply: the encoded output,
+    /// or for `Out::Slot` a JSON `{"token", "slot", "step", "server", "envs", "version"}` naming the
+    /// slot it is in. The output is published on `…/obs` (encoded) when a subscriber matches,
+    /// and always for streamed steps that want it there; streamed steps to slots publish
+    /// their reply on `…/ready`.
+    fn finish_step(&mut self, streamed: bool, out: Out) -> Result<ZBytes, WireError> {
         self.steps += 1;
-        let bytes = ZBytes::from(wire::encode_output(self.envs.output(), &self.id, self.steps)?);
-        // PERF: skip the publication when nobody listens; ZBytes clones share the buffer.
-        // NOTE: streamed steps always publish, so a subscriber that the server has not yet
-        // seen cannot miss the output it is waiting for.
-        let publisher = if always { &self.obs_stream } else { &self.obs };
-        let listening = always || publisher.matching_status().wait().map(|m| m.matching()).unwrap_or(true);
-        if listening {
+        let reply = match (out, &mut self.slots) {
+            (Out::Slot, Some(slots)) => {
+                let slot = slots.write(self.envs.output(), self.steps)?;
+                let reply = serde_json::json!({
+                    "token": slots.token(),
+                    "slot": slot,
+                    "step": self.steps,
+                    "server": self.id,
+                    "envs": self.envs.num_envs(),
+                    "version": corral_sim::obs::LAYOUT_VERSION,
+                });
+                Some(ZBytes::from(reply.to_string()))
+            }
+            (Out::Slot, None) => return Err(WireError("this server has no output slots".into())),
+            (Out::Reply, _) => None,
+        };
+        // NOTE: streamed steps without slots always publish, so a subscriber that the server
+        // has not yet seen cannot miss the output it is waiting for.
+        let must_publish = streamed && reply.is_none();
+        let publisher = if must_publish { &self.obs_stream } else { &self.obs };
+        // PERF: skip encoding and publishing when nobody listens; ZBytes clones share the buffer.
+        let listening = must_publish || publisher.matching_status().wait().map(|m| m.matching()).unwrap_or(true);
+        let encoded = if listening || reply.is_none() {
+            let outputs = &mut self.outputs;
+            let buf = wire::encode_output_into(self.envs.output(), &self.id, self.steps, |n| Ok(outputs.alloc(n)))?;
+            Some(ZBytes::from(buf))
+        } else {
+            None
+        };
+        if let (true, Some(bytes)) = (listening, &encoded) {
             if let Err(e) = publisher.put(bytes.clone()).wait() {
                 tracing::warn!("publishing on obs failed: {e}");
             }
         }
-        Ok(bytes)
+        match (reply, encoded) {
+            (Some(slot_reply), _) => {
+                if streamed {
+                    if let Err(e) = self.ready.put(slot_reply.clone()).wait() {
+                        tracing::warn!("publishing on ready failed: {e}");
+                    }
+                }
+                Ok(slot_reply)
+            }
+            (None, Some(bytes)) => Ok(bytes),
+            (None, None) => Err(WireError("internal: no output encoded".into())),
+        }
     }
 
     fn handle_query(&mut self, q: Query) {
@@ -184,6 +325,7 @@ impl Server {
         let op = key.rsplit('/').next().unwrap_or("").to_string();
         let started = Instant::now();
         let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+        let out = Out::parse(q.parameters().get("out"));
         let result = if payload.len() > MAX_REQUEST_BYTES {
             Err(WireError(format!(
                 "request of {} bytes exceeds the limit of {MAX_REQUEST_BYTES} bytes",
@@ -192,15 +334,16 @@ impl Server {
         } else {
             match op.as_str() {
                 "spec" => Ok(ZBytes::from(self.spec_json())),
-                "reset" => self.reset(&payload),
-                "step" => self.step(&payload, false),
+                "reset" => out.and_then(|out| self.reset(&payload, out)),
+                "step" => out.and_then(|out| self.step(&payload, false, out)),
                 _ => Err(WireError(format!("unknown key `{key}`: this server answers spec, reset and step"))),
             }
         };
         let handled = started.elapsed();
         let sent = match result {
             Ok(bytes) => {
-                let sent = q.reply(q.key_expr().clone(), bytes).wait();
+                // PERF: express replies skip the batching queue.
+                let sent = q.reply(q.key_expr().clone(), bytes).express(true).wait();
                 tracing::debug!("{key}: handled in {handled:?}, replied after {:?}", started.elapsed());
                 sent
             }
@@ -216,10 +359,18 @@ impl Server {
 
     fn handle_act(&mut self, sample: Sample) {
         let payload = sample.payload().to_bytes();
+        let attachment = sample.attachment().map(|a| a.to_bytes());
+        let out = match attachment.as_deref() {
+            None => Ok(Out::Reply),
+            Some(a) => match std::str::from_utf8(a).ok().and_then(|a| a.strip_prefix("out=")) {
+                Some(v) => Out::parse(Some(v)),
+                None => Err(WireError("the act attachment must be out=slot or out=reply".into())),
+            },
+        };
         let result = if payload.len() > MAX_REQUEST_BYTES {
             Err(WireError(format!("action batch of {} bytes exceeds the limit", payload.len())))
         } else {
-            self.step(&payload, true).map(|_| ())
+            out.and_then(|out| self.step(&payload, true, out).map(|_| ()))
         };
         if let Err(e) = result {
             tracing::info!("act: {e}");
@@ -236,7 +387,16 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     }
     let opts = VecArenaOptions { threads: args.threads, ..Default::default() };
     let envs = VecArena::new(cfg.clone(), args.envs, args.seed, opts)?;
-    let session = zenoh::open(args.zenoh.config()?).wait().map_err(|e| anyhow::anyhow!("opening zenoh: {e}"))?;
+    let config = args.zenoh.config()?;
+    let outputs = Outputs::new(&config, wire::encode_output(envs.output(), &args.id, 0)?.len());
+    let slots = if outputs.pool.is_some() {
+        OutputSlots::create(&args.id, envs.output())
+            .map_err(|e| tracing::warn!("no output slots ({e}); same-host clients get outputs over zenoh"))
+            .ok()
+    } else {
+        None
+    };
+    let session = zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("opening zenoh: {e}"))?;
     let base = format!("corral/v1/{}", args.id);
     let (tx, rx) = mpsc::channel::<Msg>();
     let tx_q = tx.clone();
@@ -264,6 +424,12 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let obs = publisher("obs", CongestionControl::Drop)?;
     let obs_stream = publisher("obs", CongestionControl::Block)?;
     let errors = publisher("errors", CongestionControl::Block)?;
+    let ready = session
+        .declare_publisher(format!("{base}/ready"))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the ready publisher: {e}"))?;
     let stats = publisher("stats", CongestionControl::Drop)?;
     let _token = session
         .liveliness()
@@ -283,7 +449,10 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         env_steps_since_stats: 0,
         obs,
         obs_stream,
+        ready,
         errors,
+        outputs,
+        slots,
     };
     let endpoints = match &args.zenoh.zenoh_config {
         Some(p) => format!("config {}", p.display()),

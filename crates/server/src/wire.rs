@@ -5,12 +5,17 @@
 //! `truncated`, `episode_step`, `reset`, `episode_done`, `metrics`, `global_state`. The
 //! header (`__metadata__`) carries `version`, `server`, `step` (batched steps since start)
 //! and `envs`. Action batches are tensors named after the kinds, `F32 (envs, robots, act_dim)`.
+//!
+//! Outputs are written straight into a caller's buffer ([`encode_output_into`]), so the server
+//! can place them in zenoh shared memory; the tensors are laid out as `safetensors::serialize`
+//! would (by descending dtype alignment, then name), so every tensor is aligned to its dtype.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 
 use corral_sim::output::StepOutput;
 use corral_sim::{RobotKind, ScenarioConfig};
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, SafeTensors, TensorInfo, TensorView};
+use serde::ser::{SerializeMap, Serializer};
 
 /// A request that cannot be served; the text goes back to the client.
 #[derive(Debug, thiserror::Error)]
@@ -23,51 +28,147 @@ fn bytes_of<T: Copy>(s: &[T]) -> &[u8] {
     unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<u8>(), std::mem::size_of_val(s)) }
 }
 
-fn push<'a>(
-    views: &mut Vec<(String, TensorView<'a>)>,
+/// One output tensor: name, dtype, shape and its bytes in the step output.
+struct Field<'a> {
     name: String,
     dtype: Dtype,
     shape: Vec<usize>,
     data: &'a [u8],
-) -> Result<(), WireError> {
-    let v = TensorView::new(dtype, shape, data).map_err(|e| WireError(format!("encoding {name}: {e}")))?;
-    views.push((name, v));
+}
+
+/// Every buffer of `out`, in wire order (descending dtype alignment, then name).
+fn fields(out: &StepOutput) -> Vec<Field<'_>> {
+    let e = out.envs;
+    let mut v: Vec<Field<'_>> = Vec::with_capacity(48);
+    let mut push = |name: String, dtype, shape, data| v.push(Field { name, dtype, shape, data });
+    for k in &out.kinds {
+        let (n, g, name) = (k.robots, k.grid_size, k.kind.name());
+        push(format!("{name}/state"), Dtype::F32, vec![e, n, corral_sim::STATE_DIM], bytes_of(&k.state));
+        push(format!("{name}/reward"), Dtype::F32, vec![e, n], bytes_of(&k.reward));
+        push(format!("{name}/reward_terms"), Dtype::F32, vec![e, n, corral_sim::RewardTerm::COUNT], bytes_of(&k.reward_terms));
+        push(format!("{name}/alive"), Dtype::BOOL, vec![e, n], bytes_of(&k.alive));
+        push(format!("{name}/grid"), Dtype::U8, vec![e, n, g, g], &k.grid);
+        push(format!("{name}/vec"), Dtype::F32, vec![e, n, corral_sim::obs::VEC_DIM], bytes_of(&k.vec));
+        push(format!("{name}/runners"), Dtype::F32, vec![e, n, k.runner_cap, corral_sim::obs::RUNNER_DIM], bytes_of(&k.runners));
+        push(format!("{name}/runners_mask"), Dtype::BOOL, vec![e, n, k.runner_cap], bytes_of(&k.runners_mask));
+        push(format!("{name}/team"), Dtype::F32, vec![e, n, k.team_cap, corral_sim::obs::TEAM_DIM], bytes_of(&k.team));
+        push(format!("{name}/team_mask"), Dtype::BOOL, vec![e, n, k.team_cap], bytes_of(&k.team_mask));
+    }
+    push("team_reward".into(), Dtype::F32, vec![e, 2], bytes_of(&out.team_reward));
+    push("terminated".into(), Dtype::BOOL, vec![e], bytes_of(&out.terminated));
+    push("truncated".into(), Dtype::BOOL, vec![e], bytes_of(&out.truncated));
+    push("episode_step".into(), Dtype::U32, vec![e], bytes_of(&out.episode_step));
+    push("reset".into(), Dtype::BOOL, vec![e], bytes_of(&out.reset));
+    push("episode_done".into(), Dtype::BOOL, vec![e], bytes_of(&out.episode_done));
+    push("metrics".into(), Dtype::F32, vec![e, corral_sim::Metric::COUNT], bytes_of(&out.metrics));
+    push("global_state".into(), Dtype::F32, vec![e, out.state_dim], bytes_of(&out.global_state));
+    // NOTE: the same order as `safetensors::serialize`, which keeps every tensor aligned.
+    v.sort_by(|a, b| b.dtype.cmp(&a.dtype).then_with(|| a.name.cmp(&b.name)));
+    v
+}
+
+/// The safetensors tensor table of `fields` (name to dtype, shape and data offsets, in
+/// order) and the data length in bytes.
+fn table<'f>(fields: &'f [Field<'_>]) -> (Vec<(&'f str, TensorInfo)>, usize) {
+    let mut offset = 0;
+    let table = fields
+        .iter()
+        .map(|f| {
+            let info = TensorInfo { dtype: f.dtype, shape: f.shape.clone(), data_offsets: (offset, offset + f.data.len()) };
+            offset += f.data.len();
+            (f.name.as_str(), info)
+        })
+        .collect();
+    (table, offset)
+}
+
+/// The safetensors header (8-byte length, then JSON padded to 8 bytes) of `fields`.
+fn header(fields: &[Field<'_>], meta: &BTreeMap<&str, String>) -> Result<Vec<u8>, WireError> {
+    let err = |e: serde_json::Error| WireError(format!("encoding the step output header: {e}"));
+    let mut json = Vec::with_capacity(64 * fields.len());
+    let mut ser = serde_json::Serializer::new(&mut json);
+    let mut map = ser.serialize_map(Some(fields.len() + 1)).map_err(err)?;
+    map.serialize_entry("__metadata__", meta).map_err(err)?;
+    for (name, info) in table(fields).0 {
+        map.serialize_entry(name, &info).map_err(err)?;
+    }
+    map.end().map_err(err)?;
+    json.resize(json.len().next_multiple_of(8), b' ');
+    let mut out = Vec::with_capacity(8 + json.len());
+    out.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    out.extend_from_slice(&json);
+    Ok(out)
+}
+
+/// Copies the data of `fields` back to back into `dst` (exactly their total length).
+fn write_data(fields: &[Field<'_>], dst: &mut [u8]) {
+    let mut at = 0;
+    for f in fields {
+        dst[at..at + f.data.len()].copy_from_slice(f.data);
+        at += f.data.len();
+    }
+}
+
+/// The header fields of an output: `version`, `server`, `step` and `envs`.
+pub fn output_meta<'a>(server: &str, step: u64, envs: usize) -> BTreeMap<&'a str, String> {
+    BTreeMap::from([
+        ("version", corral_sim::obs::LAYOUT_VERSION.to_string()),
+        ("server", server.to_string()),
+        ("step", step.to_string()),
+        ("envs", envs.to_string()),
+    ])
+}
+
+/// The layout of an output's data section: a JSON object of tensor name to `dtype`, `shape`
+/// and `data_offsets` (as in a safetensors header, without `__metadata__`), and its length
+/// in bytes. It is fixed for a `VecArena`, whatever the step.
+pub fn output_layout(out: &StepOutput) -> (serde_json::Value, usize) {
+    let fields = fields(out);
+    let (table, len) = table(&fields);
+    let map = table
+        .into_iter()
+        .map(|(name, info)| (name.to_string(), serde_json::to_value(info).unwrap_or_default()))
+        .collect::<serde_json::Map<_, _>>();
+    (serde_json::Value::Object(map), len)
+}
+
+/// Writes the data section of `out` (laid out as [`output_layout`] says) into `dst`, which
+/// must be at least that long.
+pub fn write_output_data(out: &StepOutput, dst: &mut [u8]) -> Result<(), WireError> {
+    let fields = fields(out);
+    let len = fields.iter().map(|f| f.data.len()).sum::<usize>();
+    let room = dst.len();
+    let dst = dst
+        .get_mut(..len)
+        .ok_or_else(|| WireError(format!("an output of {len} bytes does not fit a {room}-byte slot")))?;
+    write_data(&fields, dst);
     Ok(())
 }
 
-/// Serialises every buffer of `out` with the header fields.
-pub fn encode_output(out: &StepOutput, server: &str, step: u64) -> Result<Vec<u8>, WireError> {
-    let e = out.envs;
-    let mut views: Vec<(String, TensorView<'_>)> = Vec::with_capacity(48);
-    let mut push = |name: String, dtype: Dtype, shape: Vec<usize>, data| push(&mut views, name, dtype, shape, data);
-    for k in &out.kinds {
-        let (n, g, name) = (k.robots, k.grid_size, k.kind.name());
-        push(format!("{name}/state"), Dtype::F32, vec![e, n, corral_sim::STATE_DIM], bytes_of(&k.state))?;
-        push(format!("{name}/reward"), Dtype::F32, vec![e, n], bytes_of(&k.reward))?;
-        push(format!("{name}/reward_terms"), Dtype::F32, vec![e, n, corral_sim::RewardTerm::COUNT], bytes_of(&k.reward_terms))?;
-        push(format!("{name}/alive"), Dtype::BOOL, vec![e, n], bytes_of(&k.alive))?;
-        push(format!("{name}/grid"), Dtype::U8, vec![e, n, g, g], &k.grid)?;
-        push(format!("{name}/vec"), Dtype::F32, vec![e, n, corral_sim::obs::VEC_DIM], bytes_of(&k.vec))?;
-        push(format!("{name}/runners"), Dtype::F32, vec![e, n, k.runner_cap, corral_sim::obs::RUNNER_DIM], bytes_of(&k.runners))?;
-        push(format!("{name}/runners_mask"), Dtype::BOOL, vec![e, n, k.runner_cap], bytes_of(&k.runners_mask))?;
-        push(format!("{name}/team"), Dtype::F32, vec![e, n, k.team_cap, corral_sim::obs::TEAM_DIM], bytes_of(&k.team))?;
-        push(format!("{name}/team_mask"), Dtype::BOOL, vec![e, n, k.team_cap], bytes_of(&k.team_mask))?;
+/// Serialises every buffer of `out` with the header fields into a buffer from `alloc`, which
+/// is given the exact size in bytes and must return a buffer of that length.
+pub fn encode_output_into<B: AsMut<[u8]>>(
+    out: &StepOutput,
+    server: &str,
+    step: u64,
+    alloc: impl FnOnce(usize) -> Result<B, WireError>,
+) -> Result<B, WireError> {
+    let fields = fields(out);
+    let head = header(&fields, &output_meta(server, step, out.envs))?;
+    let total = head.len() + fields.iter().map(|f| f.data.len()).sum::<usize>();
+    let mut buf = alloc(total)?;
+    let dst = buf.as_mut();
+    if dst.len() != total {
+        return Err(WireError(format!("output buffer of {} bytes for a {total}-byte output", dst.len())));
     }
-    push("team_reward".into(), Dtype::F32, vec![e, 2], bytes_of(&out.team_reward))?;
-    push("terminated".into(), Dtype::BOOL, vec![e], bytes_of(&out.terminated))?;
-    push("truncated".into(), Dtype::BOOL, vec![e], bytes_of(&out.truncated))?;
-    push("episode_step".into(), Dtype::U32, vec![e], bytes_of(&out.episode_step))?;
-    push("reset".into(), Dtype::BOOL, vec![e], bytes_of(&out.reset))?;
-    push("episode_done".into(), Dtype::BOOL, vec![e], bytes_of(&out.episode_done))?;
-    push("metrics".into(), Dtype::F32, vec![e, corral_sim::Metric::COUNT], bytes_of(&out.metrics))?;
-    push("global_state".into(), Dtype::F32, vec![e, out.state_dim], bytes_of(&out.global_state))?;
-    let header = HashMap::from([
-        ("version".to_string(), corral_sim::obs::LAYOUT_VERSION.to_string()),
-        ("server".to_string(), server.to_string()),
-        ("step".to_string(), step.to_string()),
-        ("envs".to_string(), e.to_string()),
-    ]);
-    safetensors::serialize(views, Some(header)).map_err(|e| WireError(format!("encoding the step output: {e}")))
+    dst[..head.len()].copy_from_slice(&head);
+    write_data(&fields, &mut dst[head.len()..]);
+    Ok(buf)
+}
+
+/// Serialises every buffer of `out` with the header fields into a new `Vec`.
+pub fn encode_output(out: &StepOutput, server: &str, step: u64) -> Result<Vec<u8>, WireError> {
+    encode_output_into(out, server, step, |n| Ok(vec![0u8; n]))
 }
 
 /// Decoded action batch: per kind `(envs, robots, act_dim)` flattened, in kind order.
@@ -121,4 +222,64 @@ pub fn encode_actions(actions: &[(RobotKind, Vec<usize>, Vec<f32>)]) -> Result<V
         })
         .collect::<Result<Vec<_>, _>>()?;
     safetensors::serialize(views, None).map_err(|e| WireError(format!("encoding actions: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use corral_sim::{VecArena, VecArenaOptions};
+
+    fn arena() -> VecArena {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/smoke-all.toml");
+        let cfg = ScenarioConfig::from_file(path).expect("scenario");
+        let mut v = VecArena::new(cfg, 3, 1, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("arena");
+        v.reset(None, None).expect("reset");
+        v
+    }
+
+    #[test]
+    fn encoded_outputs_read_back_as_the_library_serialises_them() {
+        let v = arena();
+        let ours = encode_output(v.output(), "s", 7).expect("encode");
+        let fields = fields(v.output());
+        let views: Vec<_> = fields
+            .iter()
+            .map(|f| (f.name.clone(), TensorView::new(f.dtype, f.shape.clone(), f.data).expect("view")))
+            .collect();
+        let meta = output_meta("s", 7, 3).into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+        let theirs = safetensors::serialize(views, Some(meta)).expect("serialize");
+        let (a, b) = (SafeTensors::deserialize(&ours).expect("ours parses"), SafeTensors::deserialize(&theirs).expect("p"));
+        assert_eq!(a.len(), b.len());
+        for (name, t) in b.tensors() {
+            let o = a.tensor(&name).expect("same names");
+            assert_eq!((o.dtype(), o.shape(), o.data()), (t.dtype(), t.shape(), t.data()), "{name}");
+        }
+        // Same data section, byte for byte: the same order as the library's.
+        let (_, len) = output_layout(v.output());
+        assert_eq!(ours[ours.len() - len..], theirs[theirs.len() - len..]);
+        let meta_of = |x: &[u8]| SafeTensors::read_metadata(x).expect("header").1.metadata().clone();
+        assert_eq!(meta_of(&ours), meta_of(&theirs));
+    }
+
+    #[test]
+    fn every_tensor_is_aligned_to_its_dtype() {
+        let v = arena();
+        let (layout, _) = output_layout(v.output());
+        for (name, t) in layout.as_object().expect("object") {
+            let size = match t["dtype"].as_str().expect("dtype") {
+                "F32" | "U32" => 4,
+                _ => 1,
+            };
+            assert_eq!(t["data_offsets"][0].as_u64().expect("offset") % size, 0, "{name} is misaligned");
+        }
+    }
+
+    #[test]
+    fn a_slot_too_small_is_an_error() {
+        let v = arena();
+        let (_, len) = output_layout(v.output());
+        let mut small = vec![0u8; len - 1];
+        let e = write_output_data(v.output(), &mut small).expect_err("too small");
+        assert!(e.0.contains("does not fit"), "{e}");
+    }
 }

@@ -22,17 +22,35 @@ struct Served {
 
 impl Drop for Served {
     fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        stop(&mut self.child);
     }
 }
 
+/// SIGTERM (so the server removes its slot file), then SIGKILL if it is still up after 5 s.
+fn stop(child: &mut Child) {
+    let _ = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < deadline {
+        if let Ok(Some(_)) = child.try_wait() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = child.kill();
+    let _ = child.wait();
+}
+
 fn serve(id: &str) -> Served {
+    serve_with(id, &[])
+}
+
+fn serve_with(id: &str, extra: &[&str]) -> Served {
     let port = TcpListener::bind("127.0.0.1:0").expect("free port").local_addr().expect("addr").port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let child = Command::new(env!("CARGO_BIN_EXE_corral-server"))
         .args(["serve", "--scenario", SCENARIO, "--envs", &ENVS.to_string(), "--seed", &SEED.to_string()])
         .args(["--id", id, "--listen", &endpoint, "--threads", "1"])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
@@ -277,4 +295,121 @@ fn shipped_zenoh_configs_parse() {
         }
     }
     assert!(n >= 4, "found {n} configs");
+}
+
+/// The slot file a spec describes, and a reader of slot `k`'s tensor `name` from it.
+struct SlotFile {
+    bytes: Vec<u8>,
+    info: serde_json::Value,
+}
+
+impl SlotFile {
+    fn read(info: &serde_json::Value) -> SlotFile {
+        let path = info["path"].as_str().expect("slots.path");
+        SlotFile { bytes: std::fs::read(path).expect("the slot file is readable"), info: info.clone() }
+    }
+
+    /// The data section of slot `k` (as many bytes as the layout covers).
+    fn slot(&self, k: usize) -> &[u8] {
+        let base = self.info["header_bytes"].as_u64().expect("header_bytes") as usize;
+        let size = self.info["slot_bytes"].as_u64().expect("slot_bytes") as usize;
+        let len = self.info["layout"]
+            .as_object()
+            .expect("layout")
+            .values()
+            .map(|t| t["data_offsets"][1].as_u64().expect("offset") as usize)
+            .max()
+            .expect("tensors");
+        &self.bytes[base + k * size..base + k * size + len]
+    }
+}
+
+fn local_data(local: &VecArena) -> Vec<u8> {
+    let (_, len) = wire::output_layout(local.output());
+    let mut data = vec![0u8; len];
+    wire::write_output_data(local.output(), &mut data).expect("fits");
+    data
+}
+
+#[test]
+fn output_slots_hold_the_in_process_outputs_bit_for_bit() {
+    let srv = serve("slots");
+    let s = client(&srv.endpoint);
+    let spec = wait_ready(&s, &srv.id);
+    let info = spec["slots"].clone();
+    assert!(info.is_object(), "a default server offers output slots: {spec}");
+    let file = SlotFile::read(&info);
+    let token: String = file.bytes[..16].iter().map(|b| format!("{b:02x}")).collect();
+    assert_eq!(info["token"], token, "the file starts with the spec's token");
+    let mode = std::fs::metadata(info["path"].as_str().expect("path")).expect("stat");
+    assert_eq!(std::os::unix::fs::PermissionsExt::mode(&mode.permissions()) & 0o777, 0o600, "only the user reads it");
+
+    let mut local = VecArena::new(cfg(), ENVS, SEED, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("local");
+    assert_eq!(info["layout"], wire::output_layout(local.output()).0);
+    let reply = ask(&s, "corral/v1/slots/reset?out=slot", br#"{"seed": 5}"#.to_vec()).expect("reset to a slot");
+    let msg: serde_json::Value = serde_json::from_slice(&reply).expect("slot reply is JSON");
+    assert_eq!((msg["step"].as_u64(), msg["token"].as_str()), (Some(1), Some(token.as_str())));
+    local.reset(Some(SEED), None).expect("local reset");
+    let slot = msg["slot"].as_u64().expect("slot") as usize;
+    assert!(SlotFile::read(&info).slot(slot) == local_data(&local).as_slice(), "reset output differs");
+    for t in 0..6 {
+        let payload = actions(t);
+        let reply = ask(&s, "corral/v1/slots/step?out=slot", payload.clone()).expect("step to a slot");
+        let msg: serde_json::Value = serde_json::from_slice(&reply).expect("JSON");
+        let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
+        local.step([&a[0], &a[1], &a[2], &a[3]]).expect("local step");
+        let slot = msg["slot"].as_u64().expect("slot") as usize;
+        assert!(SlotFile::read(&info).slot(slot) == local_data(&local).as_slice(), "step {t}: slot differs");
+    }
+    // A request without out=slot still gets the whole output in the reply.
+    let payload = actions(9);
+    let full = ask(&s, "corral/v1/slots/step", payload.clone()).expect("step");
+    let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
+    local.step([&a[0], &a[1], &a[2], &a[3]]).expect("local step");
+    // The reset and six steps came before: this is batched step 8.
+    let expected = wire::encode_output(local.output(), "slots", 8).expect("encode");
+    assert_eq!(differences(&full, &expected), Vec::<String>::new());
+
+    // Streaming to slots: the slot reply arrives on …/ready.
+    let ready = s.declare_subscriber("corral/v1/slots/ready").wait().expect("subscribe");
+    std::thread::sleep(Duration::from_millis(300));
+    let payload = actions(10);
+    s.put("corral/v1/slots/act", payload.clone()).attachment("out=slot").wait().expect("put");
+    let sample = ready.recv_timeout(Duration::from_secs(10)).expect("recv").expect("a ready message");
+    let msg: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).expect("JSON");
+    let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
+    local.step([&a[0], &a[1], &a[2], &a[3]]).expect("local step");
+    let slot = msg["slot"].as_u64().expect("slot") as usize;
+    assert!(SlotFile::read(&info).slot(slot) == local_data(&local).as_slice(), "streamed slot differs");
+}
+
+#[test]
+fn a_server_without_shared_memory_has_no_slots_and_says_so() {
+    let srv = serve_with("noshm", &["--no-shm"]);
+    let s = client(&srv.endpoint);
+    let spec = wait_ready(&s, &srv.id);
+    assert!(spec["slots"].is_null(), "{}", spec["slots"]);
+    ask(&s, "corral/v1/noshm/reset", Vec::new()).expect("reset");
+    let e = ask(&s, "corral/v1/noshm/step?out=slot", actions(0)).expect_err("no slots");
+    assert!(e.contains("no output slots"), "{e}");
+    let e = ask(&s, "corral/v1/noshm/step?out=teleport", actions(0)).expect_err("bad destination");
+    assert!(e.contains("unknown output destination"), "{e}");
+    ask(&s, "corral/v1/noshm/step", actions(0)).expect("a plain step still works");
+}
+
+#[test]
+fn slot_files_are_removed_on_shutdown_and_stale_ones_at_start() {
+    // A file as a killed server would leave it (pid 4194305 is above Linux's largest pid).
+    let stale = std::path::Path::new("/dev/shm").join("corral-slots-4194305-ghost-0000");
+    if std::path::Path::new("/dev/shm").is_dir() {
+        std::fs::write(&stale, b"left behind").expect("write a stale file");
+    }
+    let mut srv = serve("cleanup");
+    let s = client(&srv.endpoint);
+    let spec = wait_ready(&s, &srv.id);
+    let path = std::path::PathBuf::from(spec["slots"]["path"].as_str().expect("path"));
+    assert!(path.exists());
+    assert!(!stale.exists(), "the stale slot file of a dead server is removed at start");
+    stop(&mut srv.child);
+    assert!(!path.exists(), "{} is removed on SIGTERM", path.display());
 }
