@@ -6,13 +6,21 @@
 //! `Drop`, so slow monitors never stall query-driven stepping; streamed steps publish with
 //! `Block`, as the streaming learner waits for them), `…/stats` (throughput every 2 s) and
 //! `…/errors` (errors of streamed requests), subscriber `…/act` (streaming mode: each
-//! complete action batch is stepped and its output published on `…/obs`), and the
-//! liveliness token `corral/v1/<id>`.
+//! complete action batch is stepped and its output published on `…/obs`), `…/ready` (slot
+//! replies of streamed steps, see below), and the liveliness token `corral/v1/<id>`.
 //!
 //! Requests: `spec` takes no payload and replies JSON; `reset` takes an optional JSON
 //! payload `{"seed": u64, "mask": [bool; envs]}`; `step` takes an action batch (see
 //! [`crate::wire`]). `reset` and `step` reply with the batched output. Bad requests get an
 //! error reply (`reply_err`, JSON `{"error": "..."}`) and leave the state as it was.
+//!
+//! Same-host clients: unless shared memory is off (`--no-shm`), the server writes outputs
+//! into the output slots of [`crate::slots`] on request and the spec describes them
+//! (`"slots"`). A `reset` or `step` query with the parameter `out=slot` (or an `…/act`
+//! sample with the attachment `out=slot`) gets the JSON `{"token", "slot", "step", "server",
+//! "envs", "version"}` instead of the output; streamed steps publish it on `…/ready`. Other
+//! replies and `…/obs` publications are allocated in a zenoh shared-memory pool, which zenoh
+//! hands to same-host peers in place and sends to others as bytes.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -229,9 +229,15 @@ mod tests {
     use super::*;
     use corral_sim::{VecArena, VecArenaOptions};
 
+    /// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
+    /// binary built from another clone, whose compile-time paths would point there.
+    fn repo_path(path: &str) -> String {
+        let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+        format!("{manifest}/../../{path}")
+    }
+
     fn arena() -> VecArena {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/smoke-all.toml");
-        let cfg = ScenarioConfig::from_file(path).expect("scenario");
+        let cfg = ScenarioConfig::from_file(repo_path("scenarios/smoke-all.toml")).expect("scenario");
         let mut v = VecArena::new(cfg, 3, 1, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("arena");
         v.reset(None, None).expect("reset");
         v

@@ -9,7 +9,16 @@ use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
 use safetensors::SafeTensors;
 use zenoh::Wait;
 
-const SCENARIO: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/smoke-all.toml");
+/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
+/// binary built from another clone, whose compile-time paths would point there.
+fn repo_path(path: &str) -> String {
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    format!("{manifest}/../../{path}")
+}
+
+fn scenario() -> String {
+    repo_path("scenarios/smoke-all.toml")
+}
 const ENVS: usize = 2;
 const SEED: u64 = 5;
 
@@ -48,7 +57,7 @@ fn serve_with(id: &str, extra: &[&str]) -> Served {
     let port = TcpListener::bind("127.0.0.1:0").expect("free port").local_addr().expect("addr").port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let child = Command::new(env!("CARGO_BIN_EXE_corral-server"))
-        .args(["serve", "--scenario", SCENARIO, "--envs", &ENVS.to_string(), "--seed", &SEED.to_string()])
+        .args(["serve", "--scenario", &scenario(), "--envs", &ENVS.to_string(), "--seed", &SEED.to_string()])
         .args(["--id", id, "--listen", &endpoint, "--threads", "1"])
         .args(extra)
         .stdout(Stdio::null())
@@ -108,7 +117,7 @@ fn differences(a: &[u8], b: &[u8]) -> Vec<String> {
 }
 
 fn cfg() -> ScenarioConfig {
-    ScenarioConfig::from_file(SCENARIO).expect("scenario")
+    ScenarioConfig::from_file(scenario()).expect("scenario")
 }
 
 fn actions(step: usize) -> Vec<u8> {
@@ -285,9 +294,9 @@ fn default_server_opens_no_socket_outside_loopback() {
 
 #[test]
 fn shipped_zenoh_configs_parse() {
-    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../deploy/zenoh");
+    let dir = repo_path("deploy/zenoh");
     let mut n = 0;
-    for entry in std::fs::read_dir(dir).expect("deploy/zenoh exists").flatten() {
+    for entry in std::fs::read_dir(&dir).expect("deploy/zenoh exists").flatten() {
         let path = entry.path();
         if path.extension().is_some_and(|e| e == "json5") {
             zenoh::Config::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));

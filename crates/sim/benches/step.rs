@@ -7,7 +7,7 @@ use corral_sim::{Arena, RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 
 fn scenario(name: &str) -> ScenarioConfig {
-    let path = format!("{}/../../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+    let path = repo_path(&format!("scenarios/{name}.toml"));
     let mut cfg = ScenarioConfig::from_file(path).expect("scenario loads");
     cfg.episode.max_steps = u32::MAX;
     cfg
@@ -66,3 +66,10 @@ fn vec_arena_step(c: &mut Criterion) {
 
 criterion_group!(benches, arena_step, vec_arena_step);
 criterion_main!(benches);
+
+/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
+/// binary built from another clone, whose compile-time paths would point there.
+fn repo_path(path: &str) -> String {
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    format!("{manifest}/../../{path}")
+}

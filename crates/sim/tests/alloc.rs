@@ -78,7 +78,7 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn step_loop_does_not_allocate_after_warm_up() {
     for (name, threads) in [("paper-sim", 1), ("paper-sim", 2), ("smoke-all", 1)] {
-        let path = format!("{}/../../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let path = repo_path(&format!("scenarios/{name}.toml"));
         let mut cfg = ScenarioConfig::from_file(path).expect("loads");
         // NOTE: resets rebuild the physics world and may allocate; keep them out of the window.
         cfg.episode.max_steps = 10_000;
@@ -111,4 +111,11 @@ fn step_loop_does_not_allocate_after_warm_up() {
         let first = FIRST_OURS.lock().map(|f| f.clone()).unwrap_or_default().unwrap_or_default();
         assert_eq!(ours, 0, "{name} on {threads} threads: {ours} allocations in 20 steps; first:\n{first}");
     }
+}
+
+/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
+/// binary built from another clone, whose compile-time paths would point there.
+fn repo_path(path: &str) -> String {
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    format!("{manifest}/../../{path}")
 }

@@ -3,7 +3,10 @@
 use super::*;
 
 fn scenarios_dir() -> std::path::PathBuf {
-    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios")
+    // NOTE: found at run time: a shared CARGO_TARGET_DIR may hold this binary built from
+    // another clone, whose compile-time CARGO_MANIFEST_DIR would point there.
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    std::path::Path::new(&manifest).join("../../scenarios")
 }
 
 fn err(text: &str) -> ScenarioError {

@@ -77,7 +77,7 @@ fn catcher_cannot_pass_through_another_robot() {
 #[test]
 fn robots_spinning_and_driving_randomly_never_overlap_anything() {
     use rand::{RngExt, SeedableRng};
-    let cfg = ScenarioConfig::from_file(concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/smoke-all.toml")).expect("loads");
+    let cfg = ScenarioConfig::from_file(crate::repo_path("scenarios/smoke-all.toml")).expect("loads");
     let mut arena = Arena::new(std::sync::Arc::new(cfg.clone()));
     arena.reset(corral_sim::rng::episode_rng(3, 0, 0), 0).expect("reset");
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);

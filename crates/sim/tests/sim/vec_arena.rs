@@ -6,7 +6,7 @@ use rand::{RngExt, SeedableRng};
 use super::*;
 
 fn scenario(name: &str) -> ScenarioConfig {
-    ScenarioConfig::from_file(format!("{}/../../scenarios/{name}.toml", env!("CARGO_MANIFEST_DIR"))).expect("loads")
+    ScenarioConfig::from_file(crate::repo_path(&format!("scenarios/{name}.toml"))).expect("loads")
 }
 
 fn random_actions(cfg: &ScenarioConfig, envs: usize, rng: &mut rand_pcg::Pcg64Mcg) -> [Vec<f32>; 4] {
