@@ -187,7 +187,7 @@ def train_pipeline(cfg: Any, out: Path, resume: bool = False, progress: bool = T
     from corral.learner.run_config import build_sources, trained_teams
     from corral.learner.spec import team_layouts
     from corral.selfplay import EpisodeHooks, SelfPlay, SelfPlayConfig
-    from corral.train import Progress, ScalarLog, _nanmean, _plots, env_seed, final_evaluation
+    from corral.train import Iteration, Progress, ScalarLog, _nanmean, _plots, env_seed, final_evaluation
 
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -256,6 +256,7 @@ def train_pipeline(cfg: Any, out: Path, resume: bool = False, progress: bool = T
         if payload["collector"] is not None:
             collector.load_state_dict(payload["collector"])
     metric_names = list(env.metric_names)
+    term_names = list(spec["reward_terms"])
     stage_t0 = time.monotonic()
     stage_wall = float(payload["extra"].get("stage_wall_s", 0.0)) if payload is not None else 0.0
     stage_rows: deque[np.ndarray] = deque(maxlen=100)
@@ -322,36 +323,20 @@ def train_pipeline(cfg: Any, out: Path, resume: bool = False, progress: bool = T
     log.add("curriculum/stage", float(cur.index), env_steps)
     try:
         while env_steps < cfg.total_steps:
-            t0 = time.monotonic()
-            buf = collector.collect()
-            t1 = time.monotonic()
-            stats = learner.update(buf)
-            t2 = time.monotonic()
+            it = Iteration(collector, learner, cfg.num_envs * cfg.num_steps)
             update += 1
-            batch = cfg.num_envs * cfg.num_steps
-            env_steps += batch
-            roll = collector.pop_stats()
-            for k, v in stats.items():
-                log.add(f"losses/{k}", v, env_steps)
-            if roll.episode_metrics:
-                m = np.stack(roll.episode_metrics)
-                stage_rows.extend(roll.episode_metrics)
-                cur.observe(roll.episode_metrics, metric_names)
-                for i, name in enumerate(metric_names):
-                    log.add(f"metrics/{name}", _nanmean(m[:, i]), env_steps)
-                for name in ("catch_steps", "episode_length", "catching_return", "runner_return"):
-                    if name in metric_names:
-                        value = _nanmean(m[:, metric_names.index(name)])
-                        log.add(f"charts/{name}", value, env_steps)
-                        curves.setdefault(name, []).append((env_steps, value))
-            log.add("perf/sps", batch / max(t2 - t0, 1e-9), env_steps)
+            env_steps += it.batch
+            if it.roll.episode_metrics:
+                stage_rows.extend(it.roll.episode_metrics)
+                cur.observe(it.roll.episode_metrics, metric_names)
+            it.log(log, env_steps, metric_names, term_names, cfg.learner.epochs, curves)
             log.add("curriculum/stage", float(cur.index), env_steps)
             if sp is not None:
                 sp.maybe_snapshot(env_steps, learner.actors)
                 for k, v in sp.scalars().items():
                     log.add(k, v, env_steps)
             last = curves.get("catch_steps", [(0, float("nan"))])[-1][1]
-            bar.update(batch, env_steps, cfg.total_steps, f"stage {cur.index} upd {update} catch {last:.1f}")
+            bar.update(it.batch, env_steps, cfg.total_steps, f"stage {cur.index} upd {update} catch {last:.1f}")
             transition()
             if update % cfg.checkpoint_every == 0:
                 checkpoint()

@@ -103,6 +103,49 @@ def _nanmean(x: np.ndarray) -> float:
     return float(x.mean()) if x.size else float("nan")
 
 
+#: Episode metrics also logged under `charts/` and kept as learning curves.
+CHARTS = ("catch_steps", "episode_length", "catching_return", "runner_return")
+
+
+class Iteration:
+    """One `collect → update` round: its env steps, losses, rollout stats and timings."""
+
+    def __init__(self, collector: Any, learner: Any, batch: int) -> None:
+        t0 = time.monotonic()
+        buf = collector.collect()
+        t1 = time.monotonic()
+        self.stats: dict[str, float] = learner.update(buf)
+        t2 = time.monotonic()
+        self.batch = batch
+        self.roll = collector.pop_stats()
+        self.rollout_s, self.update_s = t1 - t0, t2 - t1
+
+    def log(self, log: Any, env_steps: int, metric_names: list[str], term_names: list[str], epochs: int,
+            curves: dict[str, list[tuple[float, float]]]) -> None:
+        """Logs losses, episode metrics, reward terms and throughput at `env_steps`, and
+        appends the `CHARTS` metrics to `curves`."""
+        for key, val in self.stats.items():
+            log.add(f"losses/{key}", val, env_steps)
+        if self.roll.episode_metrics:
+            m = np.stack(self.roll.episode_metrics)
+            for i, name in enumerate(metric_names):
+                log.add(f"metrics/{name}", _nanmean(m[:, i]), env_steps)
+            for name in CHARTS:
+                if name in metric_names:
+                    value = _nanmean(m[:, metric_names.index(name)])
+                    log.add(f"charts/{name}", value, env_steps)
+                    curves.setdefault(name, []).append((env_steps, value))
+            log.add("charts/episodes", float(len(m)), env_steps)
+        if self.roll.reward_terms:
+            totals = sum(self.roll.reward_terms.values())
+            for i, name in enumerate(term_names):
+                log.add(f"reward/{name}", float(totals[i]) / max(self.roll.env_steps, 1), env_steps)
+        wall = max(self.rollout_s + self.update_s, 1e-9)
+        log.add("perf/sps", self.batch / wall, env_steps)
+        log.add("perf/rollout_sps", self.batch / max(self.rollout_s, 1e-9), env_steps)
+        log.add("perf/update_samples_per_s", self.batch * epochs / max(self.update_s, 1e-9), env_steps)
+
+
 def train(
     cfg: Any,
     out: Path,
@@ -165,7 +208,6 @@ def train(
     bar = Progress(cfg.total_steps, env_steps, cfg.print_every_s, progress)
     metric_names = list(spec["metrics"])
     term_names = list(spec["reward_terms"])
-    catch_idx = metric_names.index("catch_steps")
 
     def checkpoint() -> None:
         extra = {"update": update, "env_steps": env_steps, "wall_time_s": wall_before + time.monotonic() - t_start,
@@ -178,39 +220,16 @@ def train(
     steps_this_session = 0
     try:
         while env_steps < cfg.total_steps:
-            t0 = time.monotonic()
-            buf = collector.collect()
-            t1 = time.monotonic()
-            stats = learner.update(buf)
-            t2 = time.monotonic()
+            it = Iteration(collector, learner, cfg.num_envs * cfg.num_steps)
             update += 1
-            batch = cfg.num_envs * cfg.num_steps
-            env_steps += batch
-            steps_this_session += batch
-            rollout_time += t1 - t0
-            update_time += t2 - t1
-            roll = collector.pop_stats()
-            for key, val in stats.items():
-                log.add(f"losses/{key}", val, env_steps)
-            if roll.episode_metrics:
-                m = np.stack(roll.episode_metrics)
-                for i, name in enumerate(metric_names):
-                    log.add(f"metrics/{name}", _nanmean(m[:, i]), env_steps)
-                for name in ("catch_steps", "episode_length", "catching_return", "runner_return"):
-                    if name in metric_names:
-                        value = _nanmean(m[:, metric_names.index(name)])
-                        log.add(f"charts/{name}", value, env_steps)
-                        curves.setdefault(name, []).append((env_steps, value))
-                log.add("charts/episodes", float(len(m)), env_steps)
-            totals = sum(roll.reward_terms.values()) if roll.reward_terms else None
-            if totals is not None:
-                for i, name in enumerate(term_names):
-                    log.add(f"reward/{name}", float(totals[i]) / max(roll.env_steps, 1), env_steps)
-            log.add("perf/sps", batch / (t2 - t0), env_steps)
-            log.add("perf/rollout_sps", batch / (t1 - t0), env_steps)
-            log.add("perf/update_samples_per_s", batch * cfg.learner.epochs / (t2 - t1), env_steps)
+            env_steps += it.batch
+            steps_this_session += it.batch
+            rollout_time += it.rollout_s
+            update_time += it.update_s
+            it.log(log, env_steps, metric_names, term_names, cfg.learner.epochs, curves)
             last = curves.get("catch_steps", [(0, float("nan"))])[-1][1]
-            bar.update(batch, env_steps, cfg.total_steps, f"upd {update} catch {last:.1f} sps {batch / (t2 - t0):.0f}")
+            sps = it.batch / max(it.rollout_s + it.update_s, 1e-9)
+            bar.update(it.batch, env_steps, cfg.total_steps, f"upd {update} catch {last:.1f} sps {sps:.0f}")
             if update % cfg.checkpoint_every == 0:
                 checkpoint()
                 log.flush()
