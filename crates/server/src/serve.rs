@@ -64,8 +64,8 @@ pub struct ZenohArgs {
     /// Endpoint(s) to connect to (e.g. a zenohd router) when no config file is given.
     #[arg(long)]
     pub connect: Vec<String>,
-    /// Send every byte over the links, never through shared memory (when no config file is
-    /// given; a config file says it with `transport/shared_memory/enabled`).
+    /// Send every byte over the links, never through shared memory or output slots (also
+    /// over a config file's `transport/shared_memory/enabled`).
     #[arg(long)]
     pub no_shm: bool,
 }
@@ -74,14 +74,18 @@ impl ZenohArgs {
     /// The zenoh config: the file if given, else peer mode on the listen endpoints,
     /// multicast scouting off.
     pub fn config(&self) -> anyhow::Result<zenoh::Config> {
-        if let Some(path) = &self.zenoh_config {
-            return zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("zenoh config {}: {e}", path.display()));
-        }
-        let mut c = zenoh::Config::default();
         let set = |c: &mut zenoh::Config, k: &str, v: String| {
             c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config `{k}` = {v}: {e}"))
         };
+        if let Some(path) = &self.zenoh_config {
+            let mut c = zenoh::Config::from_file(path)
+                .map_err(|e| anyhow::anyhow!("zenoh config {}: {e}", path.display()))?;
+            if self.no_shm {
+                set(&mut c, "transport/shared_memory/enabled", "false".into())?;
+            }
+            return Ok(c);
+        }
+        let mut c = zenoh::Config::default();
         set(&mut c, "mode", "\"peer\"".into())?;
         set(&mut c, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
         set(&mut c, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
