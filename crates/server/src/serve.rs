@@ -209,6 +209,9 @@ struct Server {
     outputs: Outputs,
     /// Same-host output slots (absent when shared memory is off or the file failed).
     slots: Option<OutputSlots>,
+    /// The last step's output for `…/obs` (`true`: on the streaming publisher), sent after
+    /// the reply.
+    pending_obs: Option<(bool, ZBytes)>,
 }
 
 /// Where a request wants its output: in the reply, or in an output slot.
@@ -260,10 +263,17 @@ impl Server {
         self.finish_step(false, out)
     }
 
-    fn step(&mut self, payload: &[u8], streamed: bool, out: Out) -> Result<ZBytes, WireError> {
-        if out == Out::Slot && self.slots.is_none() {
-            return Err(WireError("this server has no output slots (shared memory is off): ask without out=slot".into()));
+    /// `out`, if this server can put outputs there.
+    fn destination(&self, out: Result<Out, WireError>) -> Result<Out, WireError> {
+        match out? {
+            Out::Slot if self.slots.is_none() => {
+                Err(WireError("this server has no output slots (shared memory is off): ask without out=slot".into()))
+            }
+            out => Ok(out),
         }
+    }
+
+    fn step(&mut self, payload: &[u8], streamed: bool, out: Out) -> Result<ZBytes, WireError> {
         if !self.reset_done {
             return Err(WireError("step before reset: send a reset request first".into()));
         }
@@ -278,13 +288,13 @@ impl Server {
     }
 
     /// Writes the current output where `out` says and returns the reply: the encoded output,
-    /// or for `Out::Slot` a JSON `{"token", "slot", "step", "server", "envs", "version"}` naming the
-    /// slot it is in. The output is published on `…/obs` (encoded) when a subscriber matches,
-    /// and always for streamed steps that want it there; streamed steps to slots publish
-    /// their reply on `…/ready`.
+    /// or for `Out::Slot` a JSON `{"token", "slot", "step", "server", "envs", "version"}` naming
+    /// the slot it is in (streamed steps also publish it on `…/ready`). The output is queued
+    /// for `…/obs` ([`Server::publish_obs`], after the reply) when a subscriber matches, and
+    /// always for streamed steps that want it there.
     fn finish_step(&mut self, streamed: bool, out: Out) -> Result<ZBytes, WireError> {
         self.steps += 1;
-        let reply = match (out, &mut self.slots) {
+        let slot_reply = match (out, &mut self.slots) {
             (Out::Slot, Some(slots)) => {
                 let slot = slots.write(self.envs.output(), self.steps)?;
                 let reply = serde_json::json!({
@@ -302,11 +312,11 @@ impl Server {
         };
         // NOTE: streamed steps without slots always publish, so a subscriber that the server
         // has not yet seen cannot miss the output it is waiting for.
-        let must_publish = streamed && reply.is_none();
+        let must_publish = streamed && slot_reply.is_none();
         let publisher = if must_publish { &self.obs_stream } else { &self.obs };
         // PERF: skip encoding and publishing when nobody listens; ZBytes clones share the buffer.
         let listening = must_publish || publisher.matching_status().wait().map(|m| m.matching()).unwrap_or(true);
-        let encoded = if listening || reply.is_none() {
+        let encoded = if listening || slot_reply.is_none() {
             let outputs = &mut self.outputs;
             let buf = wire::encode_output_into(self.envs.output(), &self.id, self.steps, |n| Ok(outputs.alloc(n)))?;
             Some(ZBytes::from(buf))
@@ -314,21 +324,29 @@ impl Server {
             None
         };
         if let (true, Some(bytes)) = (listening, &encoded) {
-            if let Err(e) = publisher.put(bytes.clone()).wait() {
-                tracing::warn!("publishing on obs failed: {e}");
-            }
+            self.pending_obs = Some((must_publish, bytes.clone()));
         }
-        match (reply, encoded) {
-            (Some(slot_reply), _) => {
+        match (slot_reply, encoded) {
+            (Some(reply), _) => {
                 if streamed {
-                    if let Err(e) = self.ready.put(slot_reply.clone()).wait() {
+                    if let Err(e) = self.ready.put(reply.clone()).wait() {
                         tracing::warn!("publishing on ready failed: {e}");
                     }
                 }
-                Ok(slot_reply)
+                Ok(reply)
             }
             (None, Some(bytes)) => Ok(bytes),
             (None, None) => Err(WireError("internal: no output encoded".into())),
+        }
+    }
+
+    /// Publishes the output queued by the last step on `…/obs`.
+    fn publish_obs(&mut self) {
+        if let Some((stream, bytes)) = self.pending_obs.take() {
+            let publisher = if stream { &self.obs_stream } else { &self.obs };
+            if let Err(e) = publisher.put(bytes).wait() {
+                tracing::warn!("publishing on obs failed: {e}");
+            }
         }
     }
 
@@ -337,7 +355,7 @@ impl Server {
         let op = key.rsplit('/').next().unwrap_or("").to_string();
         let started = Instant::now();
         let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-        let out = Out::parse(q.parameters().get("out"));
+        let out = self.destination(Out::parse(q.parameters().get("out")));
         let result = if payload.len() > MAX_REQUEST_BYTES {
             Err(WireError(format!(
                 "request of {} bytes exceeds the limit of {MAX_REQUEST_BYTES} bytes",
@@ -367,18 +385,20 @@ impl Server {
         if let Err(e) = sent {
             tracing::warn!("{key}: the reply could not be sent (client gone?): {e}");
         }
+        // PERF: monitors get the output after the learner has its reply.
+        self.publish_obs();
     }
 
     fn handle_act(&mut self, sample: Sample) {
         let payload = sample.payload().to_bytes();
         let attachment = sample.attachment().map(|a| a.to_bytes());
-        let out = match attachment.as_deref() {
+        let out = self.destination(match attachment.as_deref() {
             None => Ok(Out::Reply),
             Some(a) => match std::str::from_utf8(a).ok().and_then(|a| a.strip_prefix("out=")) {
                 Some(v) => Out::parse(Some(v)),
                 None => Err(WireError("the act attachment must be out=slot or out=reply".into())),
             },
-        };
+        });
         let result = if payload.len() > MAX_REQUEST_BYTES {
             Err(WireError(format!("action batch of {} bytes exceeds the limit", payload.len())))
         } else {
@@ -388,6 +408,7 @@ impl Server {
             tracing::info!("act: {e}");
             let _ = self.errors.put(serde_json::json!({ "error": e.0 }).to_string()).wait();
         }
+        self.publish_obs();
     }
 }
 
@@ -465,6 +486,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         errors,
         outputs,
         slots,
+        pending_obs: None,
     };
     let endpoints = match &args.zenoh.zenoh_config {
         Some(p) => format!("config {}", p.display()),

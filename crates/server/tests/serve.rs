@@ -398,6 +398,10 @@ fn a_server_without_shared_memory_has_no_slots_and_says_so() {
     let s = client(&srv.endpoint);
     let spec = wait_ready(&s, &srv.id);
     assert!(spec["slots"].is_null(), "{}", spec["slots"]);
+    let e = ask(&s, "corral/v1/noshm/reset?out=slot", Vec::new()).expect_err("no slots");
+    assert!(e.contains("no output slots"), "{e}");
+    let e = ask(&s, "corral/v1/noshm/step", actions(0)).expect_err("the refused reset left no trace");
+    assert!(e.contains("step before reset"), "{e}");
     ask(&s, "corral/v1/noshm/reset", Vec::new()).expect("reset");
     let e = ask(&s, "corral/v1/noshm/step?out=slot", actions(0)).expect_err("no slots");
     assert!(e.contains("no output slots"), "{e}");
