@@ -35,6 +35,7 @@ or a zenoh JSON5 ``zenoh_config`` file for other hosts or a ``zenohd`` router.
 
 from __future__ import annotations
 
+import functools
 import json
 import mmap
 import os
@@ -73,19 +74,24 @@ def decode_safetensors(buf: bytes) -> tuple[dict[str, np.ndarray], dict[str, str
     return out, meta
 
 
-def encode_actions(actions: Mapping[str, np.ndarray]) -> bytes:
-    """A safetensors buffer of float32 action arrays named after their kinds."""
+@functools.lru_cache(maxsize=64)
+def _actions_header(layout: tuple[tuple[str, tuple[int, ...], int], ...]) -> bytes:
+    """The safetensors header (length prefix included) of float32 tensors `(name, shape, nbytes)`."""
     header: dict[str, Any] = {}
     offset = 0
-    chunks = []
-    for name in sorted(actions):
-        a = np.ascontiguousarray(actions[name], dtype="<f4")
-        header[name] = {"dtype": "F32", "shape": list(a.shape), "data_offsets": [offset, offset + a.nbytes]}
-        offset += a.nbytes
-        chunks.append(a.tobytes())
+    for name, shape, nbytes in layout:
+        header[name] = {"dtype": "F32", "shape": list(shape), "data_offsets": [offset, offset + nbytes]}
+        offset += nbytes
     text = json.dumps(header, separators=(",", ":")).encode()
     text += b" " * (-len(text) % 8)
-    return struct.pack("<Q", len(text)) + text + b"".join(chunks)
+    return struct.pack("<Q", len(text)) + text
+
+
+def encode_actions(actions: Mapping[str, np.ndarray]) -> bytes:
+    """A safetensors buffer of float32 action arrays named after their kinds."""
+    arrays = [(name, np.ascontiguousarray(actions[name], dtype="<f4")) for name in sorted(actions)]
+    header = _actions_header(tuple((name, a.shape, a.nbytes) for name, a in arrays))
+    return b"".join([header, *(a.data for _, a in arrays)])
 
 
 def _zenoh_config(zenoh_config: Any, connect: Sequence[str] | None):
@@ -197,7 +203,8 @@ class RemoteVecEnv(BatchedEnv):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, np.ndarray, np.ndarray, dict]:
         """Steps every server's envs; returns ``obs, rewards, terminated, truncated, info``."""
         self._check_open()
-        arrays = check_actions(actions, self.kinds, self.counts, self.act_dims, self.num_envs, finite=True)
+        # NOTE: the server rejects non-finite actions with an error naming them, as VecEnv does.
+        arrays = check_actions(actions, self.kinds, self.counts, self.act_dims, self.num_envs)
         payloads = []
         offset = 0
         for n in self.envs_per_server:
