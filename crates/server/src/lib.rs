@@ -1,6 +1,7 @@
 //! The Corral env server: zenoh serving, wire format, and the CLI's subcommands.
 
 pub mod bench;
+pub mod record;
 pub mod serve;
 pub mod slots;
 pub mod validate;

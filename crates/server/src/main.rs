@@ -1,9 +1,10 @@
-//! `corral-server`: serve arenas over zenoh, validate scenarios, benchmark the simulator.
+//! `corral-server`: serve arenas over zenoh, validate scenarios, benchmark the simulator,
+//! record episodes to MCAP.
 
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use corral_server::{bench, serve, validate};
+use corral_server::{bench, record, serve, validate};
 
 /// Corral env server and tools. Without a subcommand it serves `scenarios/paper-sim.toml`
 /// with the defaults of `serve`.
@@ -29,6 +30,8 @@ enum Command {
     Validate(validate::ValidateArgs),
     /// Step many arenas with seeded random actions and report throughput as JSON or text.
     Bench(bench::BenchArgs),
+    /// Record episodes of one env (seeded random or zero actions) to an MCAP file for Foxglove.
+    Record(record::RecordArgs),
 }
 
 fn main() -> ExitCode {
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
         Some(Command::Serve(args)) => serve::run(&args),
         Some(Command::Validate(args)) => validate::run(&args),
         Some(Command::Bench(args)) => bench::run(&args),
+        Some(Command::Record(args)) => record::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -96,20 +96,20 @@ impl Default for RecorderOptions {
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// The output file could not be created or written.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The MCAP file.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The MCAP writer failed.
-    #[error("{path}: writing MCAP: {source}")]
+    #[error("{path}: writing MCAP: {error}")]
     Mcap {
         /// The MCAP file.
         path: PathBuf,
         /// The library's error.
-        source: mcap::McapError,
+        error: mcap::McapError,
     },
     /// A message could not be serialised.
     #[error("serialising a message: {0}")]
@@ -150,6 +150,13 @@ pub struct RecordSummary {
 /// `(scene, transforms, grids, step info)`.
 pub fn messages_per_step(cfg: &ScenarioConfig, grids: GridSelection) -> [usize; 4] {
     [1, cfg.robots.total(), grid_robots(cfg, grids).len(), 1]
+}
+
+/// The decision step `arena.dt` in ns, as written in the scenario: from the shortest decimal
+/// that reads back as the `f32` (so `dt = 0.1` is 100 000 000 ns, not 100 000 001).
+pub fn dt_ns(cfg: &ScenarioConfig) -> u64 {
+    let dt: f64 = cfg.arena.dt.to_string().parse().unwrap_or(f64::from(cfg.arena.dt));
+    (dt * 1e9).round() as u64
 }
 
 /// Agent name of robot `i` of `kind` (`catcher_0`, `comm_1`, ...), also its frame id.
@@ -236,7 +243,7 @@ impl EpisodeRecorder {
     /// Creates `path` (truncating it) and starts the writer thread for arenas of `cfg`.
     pub fn create(path: impl AsRef<Path>, cfg: &ScenarioConfig, options: RecorderOptions) -> Result<Self, RecordError> {
         let path = path.as_ref().to_path_buf();
-        let io = |source| RecordError::Io { path: path.clone(), source };
+        let io = |error| RecordError::Io { path: path.clone(), error };
         let file = File::create(&path).map_err(io)?;
         let grids = grid_robots(cfg, options.grids);
         let writer = Writer::new(&path, BufWriter::new(file), cfg, &grids, options)?;
@@ -250,7 +257,7 @@ impl EpisodeRecorder {
             path,
             cfg: cfg.clone(),
             grids,
-            dt_ns: (f64::from(cfg.arena.dt) * 1e9).round() as u64,
+            dt_ns: dt_ns(cfg),
             tx: Some(tx),
             free,
             handle: Some(handle),
@@ -422,7 +429,7 @@ struct Writer {
 }
 
 fn mcap_err(path: &Path) -> impl Fn(mcap::McapError) -> RecordError + '_ {
-    move |source| RecordError::Mcap { path: path.to_path_buf(), source }
+    move |error| RecordError::Mcap { path: path.to_path_buf(), error }
 }
 
 impl Writer {
@@ -519,7 +526,7 @@ impl Writer {
         }
         self.mcap.finish().map_err(mcap_err(&self.path))?;
         let mut file = self.mcap.into_inner();
-        let io = |source| RecordError::Io { path: self.path.clone(), source };
+        let io = |error| RecordError::Io { path: self.path.clone(), error };
         std::io::Write::flush(&mut file).map_err(io)?;
         let bytes = file.get_ref().metadata().map_err(io)?.len();
         Ok(RecordSummary {

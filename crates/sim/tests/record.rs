@@ -113,7 +113,8 @@ fn two_episodes_read_back_with_the_mcap_reader() {
     assert!(s.chunk_indexes.len() >= 2, "episode ends flush chunks: {} chunks", s.chunk_indexes.len());
     assert!(s.chunk_indexes.iter().all(|c| c.compression == "zstd"));
 
-    let dt_ns = (f64::from(cfg.arena.dt) * 1e9).round() as u64;
+    let dt_ns = record::dt_ns(&cfg);
+    assert_eq!(dt_ns, 100_000_000, "smoke-all steps 0.1 s");
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
     let mut last_time: BTreeMap<String, u64> = BTreeMap::new();
     let mut nonzero_grids = 0;
@@ -207,7 +208,7 @@ fn a_dropped_recorder_still_leaves_a_readable_file() {
     let bytes = std::fs::read(&path).expect("reads");
     let s = mcap::Summary::read(&bytes).expect("parses").expect("summary written on drop");
     assert_eq!(s.stats.expect("stats").message_count, 8 * (2 + 2 * cfg.robots.total() as u64));
-    let n = mcap::MessageStream::new(&bytes).expect("stream").map(|m| m.expect("message")).count();
+    let n = mcap::MessageStream::new(&bytes).expect("stream").inspect(|m| assert!(m.is_ok(), "message")).count();
     assert_eq!(n as u64, 8 * (2 + 2 * cfg.robots.total() as u64));
     std::fs::remove_file(&path).ok();
 }
