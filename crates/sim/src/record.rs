@@ -579,20 +579,11 @@ impl Writer {
             }
             self.b64.clear();
             base64::engine::general_purpose::STANDARD.encode_string(&self.grid_buf, &mut self.b64);
-            // Sensor heading relative to the robot frame: observers' grids are north-up.
-            let rel = if kind.is_ground() { 0.0 } else { corral_sensors::NORTH_UP - r.theta };
-            let half = 0.5 * n as f32 * cell;
-            let (s, c) = rel.sin_cos();
-            let (ox, oy) = (-half, half);
-            // Draw the grid on the ground, just above it.
-            let z = 0.01 - r.z;
+            let ([x, y, z], yaw) = grid_pose(kind, r.theta, r.z, n, cell);
             let grid = fox::Grid {
                 timestamp: stamp,
                 frame_id: &self.info.robots[ch.robot].1,
-                pose: fox::Pose {
-                    position: fox::V3::new(c * ox - s * oy, s * ox + c * oy, z),
-                    orientation: fox::Quat::yaw(rel - std::f32::consts::FRAC_PI_2),
-                },
+                pose: fox::Pose { position: fox::V3::new(x, y, z), orientation: fox::Quat::yaw(yaw) },
                 column_count: n as u32,
                 cell_size: fox::V2 { x: f64::from(cell), y: f64::from(cell) },
                 row_stride: n as u32,
@@ -621,6 +612,20 @@ impl Writer {
         encode(&mut self.buf, &info)?;
         self.put(self.step, f.time_ns)
     }
+}
+
+/// Pose of a robot's `foxglove.Grid` in the robot's frame: corner `[x, y, z]` (m) and yaw (rad).
+///
+/// The sensor window is centred on the robot and turned to `theta` (ground robots) or north-up
+/// (observers, whose frame has yaw `theta` = 0); the rows are written last first, so
+/// Foxglove's column axis is the sensor's right and its row axis the sensor's forward. The
+/// grid is drawn just above the ground (`z` cancels the robot's altitude `altitude` m).
+fn grid_pose(kind: RobotKind, theta: f32, altitude: f32, n: usize, cell: f32) -> ([f32; 3], f32) {
+    let rel = if kind.is_ground() { 0.0 } else { corral_sensors::NORTH_UP - theta };
+    let half = 0.5 * n as f32 * cell;
+    let (s, c) = rel.sin_cos();
+    let (ox, oy) = (-half, half);
+    ([c * ox - s * oy, s * ox + c * oy, 0.01 - altitude], rel - std::f32::consts::FRAC_PI_2)
 }
 
 /// Serialises `value` as JSON into `buf` (cleared first).
@@ -1133,5 +1138,41 @@ mod schema {
         }));
         v["$schema"] = json!("https://json-schema.org/draft/2020-12/schema");
         v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use corral_sensors::{GridPose, GridSpec, NORTH_UP};
+
+    /// World position of the centre of message cell `(row, col)` of a grid at `corner`/`yaw`
+    /// in the frame of a robot at `pos`/`theta`.
+    fn foxglove_cell(pos: P2, theta: f32, corner: [f32; 3], yaw: f32, cell: f32, row: usize, col: usize) -> P2 {
+        let (u, v) = ((col as f32 + 0.5) * cell, (row as f32 + 0.5) * cell);
+        let (s, c) = yaw.sin_cos();
+        let local = [corner[0] + c * u - s * v, corner[1] + s * u + c * v];
+        let (s, c) = theta.sin_cos();
+        [pos[0] + c * local[0] - s * local[1], pos[1] + s * local[0] + c * local[1]]
+    }
+
+    #[test]
+    fn grid_pose_puts_every_cell_where_the_sensor_has_it() {
+        let (n, cell) = (6, 0.5);
+        let spec = GridSpec { size: n, cell };
+        for (kind, theta) in [(RobotKind::Catcher, 0.7f32), (RobotKind::Runner, -2.9), (RobotKind::Observer, 0.0)] {
+            let pos = [3.0, 4.0];
+            let (corner, yaw) = grid_pose(kind, theta, 2.0, n, cell);
+            assert!((corner[2] - (0.01 - 2.0)).abs() < 1e-6);
+            let sensor = GridPose { x: pos[0], y: pos[1], theta: if kind.is_ground() { theta } else { NORTH_UP } };
+            for row in 0..n {
+                for col in 0..n {
+                    // Message row `row` is sensor row `n - 1 - row`.
+                    let want = spec.cell_center(sensor, n - 1 - row, col);
+                    let got = foxglove_cell(pos, theta, corner, yaw, cell, row, col);
+                    assert!((want[0] - got[0]).abs() < 1e-4 && (want[1] - got[1]).abs() < 1e-4, "{kind} ({row}, {col}): {got:?} vs {want:?}");
+                }
+            }
+        }
     }
 }
