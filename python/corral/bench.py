@@ -30,13 +30,7 @@ def python_loop(
 ) -> float:
     """Env-steps per second of ``VecEnv.step`` driven from Python with random actions."""
     env = VecEnv(scenario, envs, seed=seed, threads=threads, copy=copy)
-    batches = random_batches(env, envs, seed)
-    for i in range(warmup):
-        env.step(batches[i % ACTION_BATCHES])
-    start = time.perf_counter()
-    for i in range(steps):
-        env.step(batches[i % ACTION_BATCHES])
-    wall = time.perf_counter() - start
+    wall = _timed_steps(env, random_batches(env, envs, seed), steps, warmup)
     env.close()
     return steps * envs / wall
 
@@ -91,17 +85,20 @@ def _timed_steps(env: Any, batches: list[dict[str, np.ndarray]], steps: int, war
 
 
 def find_server(server: str | None = None) -> str:
-    """The ``corral-server`` binary: ``server``, else on PATH, else in the cargo target dir."""
+    """The ``corral-server`` binary: ``server``, else ``$CORRAL_SERVER``, else the one in the
+    cargo target dir (``$CARGO_TARGET_DIR``, default ``~/.cache/corral/target``), else on PATH."""
     import shutil
     from pathlib import Path
 
-    binary = server or shutil.which("corral-server")
-    if binary is None:
-        default = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target")) / "release/corral-server"
-        binary = str(default) if default.exists() else None
-    if binary is None:
-        raise RuntimeError("corral-server not found: build it (make build) or pass --server PATH")
-    return binary
+    if server or os.environ.get("CORRAL_SERVER"):
+        return str(server or os.environ["CORRAL_SERVER"])
+    built = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target")) / "release/corral-server"
+    if built.exists():
+        return str(built)
+    found = shutil.which("corral-server")
+    if found is None:
+        raise RuntimeError("corral-server not found: build it (make build), set CORRAL_SERVER or pass --server PATH")
+    return found
 
 
 def remote_run(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import Any
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -71,46 +72,45 @@ DELEGATED = {
 }
 
 
+def _bench_parser(sub: Any, name: str, help_text: str, envs: tuple[int, str], steps: tuple[int, str]) -> argparse.ArgumentParser:
+    """A bench subcommand with the flags they share: --scenario, --envs, --steps, --seed, --json."""
+    b = sub.add_parser(name, help=help_text)
+    b.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
+    b.add_argument("--envs", type=_positive, default=envs[0], help=f"{envs[1]} (default: %(default)s)")
+    b.add_argument("--steps", type=_positive, default=steps[0], help=f"{steps[1]} (default: %(default)s)")
+    b.add_argument("--seed", type=int, default=0, help="seed of arenas and actions (default: %(default)s)")
+    b.add_argument("--json", action="store_true", help="print one JSON object")
+    return b
+
+
 def parser() -> argparse.ArgumentParser:
     """The argument parser of ``corral``."""
     p = argparse.ArgumentParser(prog="corral", description="Corral: heterogeneous robot teams catching runners.")
     sub = p.add_subparsers(dest="command", required=True)
     for name, (_, help_text) in DELEGATED.items():
         sub.add_parser(name, help=help_text, add_help=False)
-    b = sub.add_parser("bench", help="Python step loop vs the Rust loop in the same process, as JSON or text")
-    b.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
-    b.add_argument("--envs", type=_positive, default=64, help="envs stepped together (default: %(default)s)")
-    b.add_argument("--steps", type=_positive, default=1000, help="timed steps (default: %(default)s)")
+    b = _bench_parser(sub, "bench", "Python step loop vs the Rust loop in the same process, as JSON or text",
+                      (64, "envs stepped together"), (1000, "timed steps"))
     b.add_argument("--warmup", type=int, default=50, help="untimed steps first (default: %(default)s)")
     b.add_argument("--threads", type=_positive, default=None, help="worker threads (default: one per core)")
-    b.add_argument("--seed", type=int, default=0, help="seed of arenas and actions (default: %(default)s)")
     b.add_argument("--repeats", type=_positive, default=3, help="interleaved runs, medians reported (default: %(default)s)")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
     b.set_defaults(func=_bench)
-    r = sub.add_parser("bench-remote", help="RemoteVecEnv through a local corral-server vs in-process, as JSON or text")
-    r.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
-    r.add_argument("--envs", type=_positive, default=64, help="envs per request (default: %(default)s)")
-    r.add_argument("--steps", type=_positive, default=300, help="timed steps (default: %(default)s)")
+    r = _bench_parser(sub, "bench-remote", "RemoteVecEnv through a local corral-server vs in-process, as JSON or text",
+                      (64, "envs per request"), (300, "timed steps per round"))
     r.add_argument("--warmup", type=int, default=20, help="untimed steps first (default: %(default)s)")
     r.add_argument("--threads", type=_positive, default=None, help="simulation threads on both sides")
-    r.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     r.add_argument("--mode", choices=["request", "stream"], default="request", help="driving mode (default: %(default)s)")
     r.add_argument("--repeats", type=_positive, default=3, help="interleaved remote/in-process rounds; medians (default: %(default)s)")
     r.add_argument("--no-slots", action="store_true", help="read outputs from the zenoh messages, not the output slots")
     r.add_argument("--no-shm", action="store_true", help="start the server with --no-shm (every byte over TCP)")
-    r.add_argument("--server", default=None, help="corral-server binary (default: PATH, then the cargo target dir)")
-    r.add_argument("--json", action="store_true", help="print one JSON object")
+    r.add_argument("--server", default=None, help="corral-server binary (default: $CORRAL_SERVER, then the cargo target dir, then PATH)")
     r.set_defaults(func=_bench_remote)
-    lb = sub.add_parser("bench-learner", help="MA-POCA rollout env-steps/s and update samples/s, as JSON")
-    lb.add_argument("--scenario", default="scenarios/paper-sim.toml", help="scenario file (default: %(default)s)")
-    lb.add_argument("--envs", type=_positive, default=32, help="envs per rollout (default: %(default)s)")
-    lb.add_argument("--steps", type=_positive, default=64, help="rollout length (default: %(default)s)")
+    lb = _bench_parser(sub, "bench-learner", "MA-POCA rollout env-steps/s and update samples/s, as JSON",
+                       (32, "envs per rollout"), (64, "rollout length"))
     lb.add_argument("--iters", type=_positive, default=3, help="timed collect+update rounds (default: %(default)s)")
     lb.add_argument("--threads", type=_positive, default=None, help="torch threads (default: torch's)")
     lb.add_argument("--env-threads", type=_positive, default=None, help="simulation threads (default: one per core)")
     lb.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
-    lb.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
-    lb.add_argument("--json", action="store_true", help="print one JSON line")
     lb.set_defaults(func=_bench_learner)
     return p
 

@@ -34,11 +34,13 @@ import json
 import sys
 import time
 from collections import deque
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+
+from corral._config import from_mapping
 
 
 @dataclass
@@ -70,11 +72,7 @@ class Stage:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "Stage":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"[[curriculum]] stage {values.get('name', '?')!r}: unknown keys {unknown}; known: {sorted(known)}")
-        return cls(**dict(values))
+        return from_mapping(cls, values, f"[[curriculum]] stage {values.get('name', '?')!r}")
 
 
 class Curriculum:
@@ -187,7 +185,7 @@ def train_pipeline(cfg: Any, out: Path, resume: bool = False, progress: bool = T
     from corral.learner.run_config import build_sources, trained_teams
     from corral.learner.spec import team_layouts
     from corral.selfplay import EpisodeHooks, SelfPlay, SelfPlayConfig
-    from corral.train import Iteration, Progress, ScalarLog, _nanmean, _plots, env_seed, final_evaluation
+    from corral.train import Iteration, Progress, ScalarLog, checkpoint_due, _nanmean, _plots, env_seed, final_evaluation
 
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
@@ -338,10 +336,7 @@ def train_pipeline(cfg: Any, out: Path, resume: bool = False, progress: bool = T
             last = curves.get("catch_steps", [(0, float("nan"))])[-1][1]
             bar.update(it.batch, env_steps, cfg.total_steps, f"stage {cur.index} upd {update} catch {last:.1f}")
             transition()
-            if update % cfg.checkpoint_every == 0:
-                checkpoint()
-                log.flush()
-                collector.reset(seed=env_seed(cfg.seed, update))
+            checkpoint_due(update, cfg, checkpoint, log, collector)
     finally:
         checkpoint()
         bar.close()

@@ -37,12 +37,14 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
+
+from corral._config import from_mapping
 
 from .learner.networks import Actor
 from .learner.policies import ActorPolicy
@@ -102,11 +104,7 @@ class SelfPlayConfig:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "SelfPlayConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"[selfplay]: unknown keys {unknown}; known: {sorted(known)}")
-        return cls(**dict(values))
+        return from_mapping(cls, values, "[selfplay]")
 
 
 # ----------------------------------------------------------------------------- pool

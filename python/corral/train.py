@@ -107,6 +107,15 @@ def _nanmean(x: np.ndarray) -> float:
 CHARTS = ("catch_steps", "episode_length", "catching_return", "runner_return")
 
 
+def checkpoint_due(update: int, cfg: Any, save: Any, log: Any, collector: Any) -> None:
+    """Every `cfg.checkpoint_every` updates: `save()`, flush the log and reset the envs with
+    the seed of this update (so a resumed run continues bit-for-bit, see the module docs)."""
+    if update % cfg.checkpoint_every == 0:
+        save()
+        log.flush()
+        collector.reset(seed=env_seed(cfg.seed, update))
+
+
 class Iteration:
     """One `collect → update` round: its env steps, losses, rollout stats and timings."""
 
@@ -230,10 +239,7 @@ def train(
             last = curves.get("catch_steps", [(0, float("nan"))])[-1][1]
             sps = it.batch / max(it.rollout_s + it.update_s, 1e-9)
             bar.update(it.batch, env_steps, cfg.total_steps, f"upd {update} catch {last:.1f} sps {sps:.0f}")
-            if update % cfg.checkpoint_every == 0:
-                checkpoint()
-                log.flush()
-                collector.reset(seed=env_seed(cfg.seed, update))
+            checkpoint_due(update, cfg, checkpoint, log, collector)
     finally:
         checkpoint()
         bar.close()

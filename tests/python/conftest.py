@@ -12,3 +12,14 @@ SCENARIOS = ROOT / "scenarios"
 def scenarios() -> Path:
     """The shipped scenario folder."""
     return SCENARIOS
+
+
+@pytest.fixture(scope="session")
+def server_bin() -> str:
+    """The ``corral-server`` binary (``make test`` builds it before the Python tests run)."""
+    from corral.bench import find_server
+
+    try:
+        return find_server()
+    except RuntimeError as e:
+        pytest.fail(str(e))

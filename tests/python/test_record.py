@@ -2,59 +2,32 @@
 
 import base64
 import json
-import os
-import shutil
 import subprocess
 from collections import Counter
 from pathlib import Path
 
 import pytest
 
-from conftest import ROOT, SCENARIOS
+from conftest import SCENARIOS
 
 mcap_reader = pytest.importorskip("mcap.reader", reason="the mcap package is not installed (pip install 'mcap>=1.2')")
 
-
-def server_binary() -> Path | None:
-    if os.environ.get("CORRAL_SERVER"):
-        return Path(os.environ["CORRAL_SERVER"])
-    target = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target"))
-    for p in (target / "release/corral-server", ROOT / "target/release/corral-server"):
-        if p.exists():
-            return p
-    found = shutil.which("corral-server")
-    return Path(found) if found else None
-
-
-def has_record(binary: Path | None) -> bool:
-    if binary is None:
-        return False
-    done = subprocess.run([str(binary), "record", "--help"], capture_output=True, timeout=30)
-    return done.returncode == 0
-
-
-BINARY = server_binary()
-pytestmark = [
-    pytest.mark.skipif(BINARY is None, reason="corral-server is not built (make build builds it)"),
-    pytest.mark.skipif(BINARY is not None and not has_record(BINARY),
-                       reason=f"{BINARY} has no `record` subcommand (built from an older checkout?)"),
-]
 
 # smoke-all: 2 catchers, 1 observer, 1 communication robot, 1 runner.
 AGENTS = ["catcher_0", "catcher_1", "observer_0", "comm_0", "runner_0"]
 
 
-def record(tmp_path: Path, *extra: str) -> tuple[Path, str]:
+def record(server_bin: str, tmp_path: Path, *extra: str) -> tuple[Path, str]:
     out = tmp_path / "episodes.mcap"
-    cmd = [str(BINARY), "record", "--scenario", str(SCENARIOS / "smoke-all.toml"), "--out", str(out),
+    cmd = [server_bin, "record", "--scenario", str(SCENARIOS / "smoke-all.toml"), "--out", str(out),
            "--set", "episode.max_steps=12", *extra]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     return out, done.stdout
 
 
-def test_record_two_episodes_reads_back(tmp_path):
-    out, stdout = record(tmp_path, "--episodes", "2", "--seed", "3", "--env", "1")
+def test_record_two_episodes_reads_back(server_bin, tmp_path):
+    out, stdout = record(server_bin, tmp_path, "--episodes", "2", "--seed", "3", "--env", "1")
     assert str(out) in stdout and "2 episodes" in stdout
     with open(out, "rb") as f:
         reader = mcap_reader.make_reader(f)
@@ -96,8 +69,8 @@ def test_record_two_episodes_reads_back(tmp_path):
         assert summary.statistics.message_count == sum(counts.values())
 
 
-def test_record_bad_path_is_a_clear_error(tmp_path):
-    cmd = [str(BINARY), "record", "--scenario", str(SCENARIOS / "smoke-all.toml"),
+def test_record_bad_path_is_a_clear_error(server_bin, tmp_path):
+    cmd = [server_bin, "record", "--scenario", str(SCENARIOS / "smoke-all.toml"),
            "--out", str(tmp_path / "missing-dir" / "x.mcap")]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert done.returncode != 0

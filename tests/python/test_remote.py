@@ -1,7 +1,5 @@
 """corral.RemoteVecEnv against real corral-server processes on loopback."""
 
-import os
-import shutil
 import socket
 import subprocess
 import time
@@ -12,26 +10,11 @@ import pytest
 
 import corral
 import corral.remote
-from conftest import ROOT, SCENARIOS
+from conftest import SCENARIOS
 
 zenoh = pytest.importorskip("zenoh", reason="the eclipse-zenoh package is not installed")
 
 from corral.remote import RemoteVecEnv  # noqa: E402
-
-
-def server_binary() -> Path | None:
-    if os.environ.get("CORRAL_SERVER"):
-        return Path(os.environ["CORRAL_SERVER"])
-    target = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target"))
-    for p in (target / "release/corral-server", ROOT / "target/release/corral-server"):
-        if p.exists():
-            return p
-    found = shutil.which("corral-server")
-    return Path(found) if found else None
-
-
-BINARY = server_binary()
-pytestmark = pytest.mark.skipif(BINARY is None, reason="corral-server is not built (make build builds it)")
 
 
 def free_port() -> int:
@@ -41,12 +24,12 @@ def free_port() -> int:
 
 
 @pytest.fixture
-def start_server():
+def start_server(server_bin):
     procs = []
 
     def start(sid, scenario="smoke-all", envs=3, seed=7, extra=()):
         endpoint = f"tcp/127.0.0.1:{free_port()}"
-        cmd = [str(BINARY), "serve", "--scenario", str(SCENARIOS / f"{scenario}.toml"), "--envs", str(envs),
+        cmd = [server_bin, "serve", "--scenario", str(SCENARIOS / f"{scenario}.toml"), "--envs", str(envs),
                "--id", sid, "--seed", str(seed), "--listen", endpoint, "--threads", "1", *extra]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         return endpoint
@@ -140,10 +123,10 @@ def test_server_without_shared_memory_offers_no_slots(start_server):
         RemoteVecEnv("noshm", connect=[endpoint], timeout=20, slots=True)
 
 
-def test_a_restarted_server_is_detected_not_read_stale(start_server):
+def test_a_restarted_server_is_detected_not_read_stale(server_bin):
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    cmd = [str(BINARY), "serve", "--scenario", str(SCENARIOS / "smoke-all.toml"), "--envs", "2", "--id", "phoenix",
+    cmd = [server_bin, "serve", "--scenario", str(SCENARIOS / "smoke-all.toml"), "--envs", "2", "--id", "phoenix",
            "--listen", endpoint, "--threads", "1"]
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:

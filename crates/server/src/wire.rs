@@ -227,14 +227,9 @@ pub fn encode_actions(actions: &[(RobotKind, Vec<usize>, Vec<f32>)]) -> Result<V
 #[cfg(test)]
 mod tests {
     use super::*;
+    use corral_sim::testing::repo_path;
     use corral_sim::{VecArena, VecArenaOptions};
 
-    /// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
-    /// binary built from another clone, whose compile-time paths would point there.
-    fn repo_path(path: &str) -> String {
-        let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-        format!("{manifest}/../../{path}")
-    }
 
     fn arena() -> VecArena {
         let cfg = ScenarioConfig::from_file(repo_path("scenarios/smoke-all.toml")).expect("scenario");

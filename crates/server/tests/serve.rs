@@ -8,13 +8,8 @@ use corral_server::wire;
 use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
 use safetensors::SafeTensors;
 use zenoh::Wait;
+use corral_sim::testing::repo_path;
 
-/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
-/// binary built from another clone, whose compile-time paths would point there.
-fn repo_path(path: &str) -> String {
-    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-    format!("{manifest}/../../{path}")
-}
 
 fn scenario() -> String {
     repo_path("scenarios/smoke-all.toml")

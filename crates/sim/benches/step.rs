@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use corral_sim::{Arena, RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use corral_sim::testing::repo_path;
 
 fn scenario(name: &str) -> ScenarioConfig {
     let path = repo_path(&format!("scenarios/{name}.toml"));
@@ -67,9 +68,3 @@ fn vec_arena_step(c: &mut Criterion) {
 criterion_group!(benches, arena_step, vec_arena_step);
 criterion_main!(benches);
 
-/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
-/// binary built from another clone, whose compile-time paths would point there.
-fn repo_path(path: &str) -> String {
-    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-    format!("{manifest}/../../{path}")
-}

@@ -23,6 +23,8 @@ pub mod record;
 pub mod rewards;
 pub mod rng;
 pub mod scenario;
+#[doc(hidden)]
+pub mod testing;
 pub mod vec_arena;
 
 pub use arena::{Arena, Layout, Robot};

@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
+use corral_sim::testing::repo_path;
 
 struct Counting;
 
@@ -113,9 +114,3 @@ fn step_loop_does_not_allocate_after_warm_up() {
     }
 }
 
-/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
-/// binary built from another clone, whose compile-time paths would point there.
-fn repo_path(path: &str) -> String {
-    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-    format!("{manifest}/../../{path}")
-}

@@ -10,13 +10,8 @@ use corral_sim::record::{
 };
 use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
 use serde_json::Value;
+use corral_sim::testing::repo_path;
 
-/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
-/// binary built from another clone, whose compile-time paths would point there.
-fn repo_path(path: &str) -> String {
-    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-    format!("{manifest}/../../{path}")
-}
 
 fn temp_file(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("corral-record-test-{}", std::process::id()));

@@ -35,11 +35,13 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
 import torch
 from torch import Tensor, nn
+
+from corral._config import from_mapping
 
 from .networks import Actor, TeamCritic, build
 from .policies import ActorPolicy
@@ -109,11 +111,7 @@ class PocaConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "PocaConfig":
         """A config from a mapping; an unknown key is an error that names it."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown learner config keys {unknown}; known: {sorted(known)}")
-        return cls(**dict(values))
+        return from_mapping(cls, values, "learner config")
 
 
 class RunningNorm:

@@ -35,9 +35,11 @@ are written.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
+
+from corral._config import check_keys
 
 from .poca import PocaConfig
 from .policies import FleePolicy, PolicySource, RandomPolicy
@@ -110,10 +112,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, values: Mapping[str, Any], base: str | os.PathLike[str] | None = None) -> "TrainConfig":
         """A config from a parsed TOML table; `base` is the folder relative paths start from."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"training config: unknown keys {unknown}; known: {sorted(known)}")
+        check_keys(cls, values, "training config")
         if "scenario" not in values:
             raise ValueError("training config: missing key 'scenario' (path of a scenario file)")
         v = dict(values)

@@ -3,10 +3,7 @@
 use super::*;
 
 fn scenarios_dir() -> std::path::PathBuf {
-    // NOTE: found at run time: a shared CARGO_TARGET_DIR may hold this binary built from
-    // another clone, whose compile-time CARGO_MANIFEST_DIR would point there.
-    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-    std::path::Path::new(&manifest).join("../../scenarios")
+    std::path::PathBuf::from(crate::testing::repo_path("scenarios"))
 }
 
 fn err(text: &str) -> ScenarioError {

@@ -13,13 +13,7 @@ use corral_sim::arena::{Layout, MoverStart, RobotStart};
 use corral_sim::geometry::Obstacle;
 use corral_sim::rng::episode_rng;
 use corral_sim::{Arena, RobotKind, ScenarioConfig};
-
-/// `path` under the repo root, found at run time: a shared `CARGO_TARGET_DIR` may hold this
-/// binary built from another clone, whose compile-time paths would point there.
-pub fn repo_path(path: &str) -> String {
-    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
-    format!("{manifest}/../../{path}")
-}
+pub use corral_sim::testing::repo_path;
 
 /// A 20 m × 20 m arena without obstacles holding `counts` robots per kind
 /// (catcher, observer, communication, runner).
