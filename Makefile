@@ -8,8 +8,16 @@ PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 SCENARIO ?= scenarios/paper-sim.toml
+# Every package `make install` puts into $(VENV), build backend (maturin) and pip included,
+# is pinned here; `make lock` refreshes it. PIP_CONSTRAINT (not `-c`) also reaches the
+# isolated environment in which pip builds the wheel.
+CONSTRAINTS := $(CURDIR)/constraints.txt
+PIN := PIP_CONSTRAINT=$(CONSTRAINTS)
+# The extras the lock covers: everything the suite, the learner and the remote client use.
+EXTRAS := test,learn,remote,pettingzoo
+LATEST_VENV ?= .venv-latest
 
-.PHONY: all build install demo test test-rust test-python bench bench-python bench-criterion clean-target help
+.PHONY: all build install demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help
 
 all: build
 
@@ -18,6 +26,8 @@ help:
 	@echo "make build            build the simulator and corral-server (release profile)"
 	@echo "make install          build the wheel and install it (+ test extras) into $(VENV)"
 	@echo "make test             run the whole test suite (Rust, then Python in $(VENV))"
+	@echo "make test-latest      the Python suite on the newest allowed releases (unpinned, in $(LATEST_VENV))"
+	@echo "make lock             test-latest, then pin what it installed into constraints.txt"
 	@echo "make bench-python     corral bench: the Python loop vs the Rust loop in one process"
 	@echo "make bench            corral-server bench on SCENARIO=$(SCENARIO), 1 and 2 threads"
 	@echo "make bench-criterion  criterion benches of the simulator and the sensors"
@@ -27,12 +37,13 @@ build:
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --upgrade pip
+	$(PIN) $(PY) -m pip install --quiet --upgrade pip
 
 # `pip install .` builds the wheel with maturin (same profile and target dir as the tests);
-# the extras bring the test tools, the PyTorch learner stack and the zenoh client.
+# the extras bring the test tools, the PyTorch learner stack and the zenoh client, all at
+# the versions of constraints.txt.
 install: $(PY)
-	$(PY) -m pip install --quiet ".[test,learn]"
+	$(PIN) $(PY) -m pip install --quiet ".[$(EXTRAS)]"
 
 demo: install
 	$(VENV)/bin/corral train configs/demo.toml --output runs/demo
@@ -48,6 +59,22 @@ test-rust:
 
 test-python: install build
 	$(PY) -m pytest tests/python
+
+# NOTE: no constraints here on purpose: the newest releases the package's ranges allow, so an
+# upstream release that breaks Corral fails here first, not in CI.
+test-latest: build
+	rm -rf $(LATEST_VENV)
+	$(PYTHON) -m venv $(LATEST_VENV)
+	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager maturin ".[$(EXTRAS)]"
+	$(LATEST_VENV)/bin/python -m pytest tests/python
+
+lock: test-latest
+	{ echo "# Pins for make install / make test: every package of .[$(EXTRAS)], pip and maturin."; \
+	  echo "# Written by make lock from the newest releases that passed make test-latest"; \
+	  echo "# ($$($(LATEST_VENV)/bin/python -c 'import platform; print(platform.python_implementation(), platform.python_version(), platform.machine())'), $$(date -u +%F))."; \
+	  $(LATEST_VENV)/bin/python -m pip freeze --all --exclude corral; } > constraints.txt
+	@echo "wrote constraints.txt"
 
 bench: build
 	$(CARGO_TARGET_DIR)/release/corral-server bench --scenario $(SCENARIO) --envs 64 --threads 1 --json

@@ -14,7 +14,7 @@ Importing the package does no work: the PettingZoo view and the learner load on 
 """
 
 from corral._core import LAYOUT_VERSION, Scenario, ScenarioError, categories
-from corral.env import KINDS, VecEnv, load_scenario
+from corral.env import KINDS, VecEnv, load_scenario, metrics_dict
 
 __all__ = [
     "KINDS",
@@ -26,6 +26,7 @@ __all__ = [
     "VecEnv",
     "categories",
     "load_scenario",
+    "metrics_dict",
 ]
 
 __version__ = "0.1.0"

@@ -33,6 +33,12 @@ robots ``[v, ω]`` (differential drive), observers ``[vx, vy, vz]``. NaN/inf is 
 ``(E,)``, ``metrics`` ``(E, 14)`` (the finished episode's metrics where ``episode_done``,
 NaN elsewhere), ``reset`` ``(E,)``, ``episode_step`` ``(E,)``, ``global_state`` ``(E, S)``.
 
+Missing values: in the float arrays above NaN marks "no value" (a metric row of an env whose
+episode did not finish, ``success_step`` of an episode without success, observer follow
+without observers, coverage without communication robots). Everything handed out as Python
+objects -- :func:`metrics_dict`, the PettingZoo infos, ``summary.json`` and ``corral eval``
+reports -- uses ``None`` instead, so that such values compare equal.
+
 Auto-reset is Gymnasium's ``next_step`` mode (``metadata["autoreset_mode"]``): the step
 that ends an episode returns its final observation, rewards and metrics; the next
 ``step`` resets those envs (ignoring their actions) and returns ``info["reset"] = True``
@@ -132,6 +138,15 @@ def nest_outputs(flat: Mapping[str, np.ndarray], kinds: tuple[str, ...]) -> tupl
         **{key: flat[key] for key in ("episode_done", "metrics", "reset", "episode_step", "global_state")},
     }
     return obs, rewards, flat["terminated"], flat["truncated"], info
+
+
+def metrics_dict(names: "list[str] | tuple[str, ...]", row: Any) -> dict[str, float | None]:
+    """One episode's metrics as ``{name: value}``; ``None`` where the array holds NaN
+    ("no value", see the module docs)."""
+    values = np.asarray(row, dtype=np.float64).tolist()
+    if len(values) != len(names):
+        raise ValueError(f"metrics row: expected {len(names)} values ({list(names)}), got {len(values)}")
+    return {n: (None if v != v else v) for n, v in zip(names, values)}
 
 
 class BatchedEnv:

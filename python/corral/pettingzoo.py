@@ -9,7 +9,9 @@ index within the kind). Each agent's observation is a Gymnasium ``Dict``:
 - communication robots also ``team`` ``(K_team, 11)`` and ``team_mask`` ``MultiBinary(K_team)``.
 
 Actions are ``Box(-1, 1, (act_dim,), float32)``. Rewards are per robot (the robot's own
-terms; the team reward is in ``infos[agent]["team_reward"]``). An agent leaves ``agents``
+terms; the team reward is in ``infos[agent]["team_reward"]``). When an episode ends every
+agent's info holds ``metrics`` (a dict; ``None`` where a metric has no value, e.g.
+``success_step`` of an episode without success). An agent leaves ``agents``
 when the episode terminates or is truncated, or when it is removed from play (a scenario
 may remove caught runners: that runner is *terminated*). ``state()`` is the global state.
 """
@@ -25,7 +27,7 @@ from gymnasium import spaces
 from pettingzoo.utils.env import ParallelEnv as _ParallelEnv
 
 from corral import _core
-from corral.env import VecEnv, load_scenario
+from corral.env import VecEnv, load_scenario, metrics_dict
 
 
 class ParallelEnv(_ParallelEnv):
@@ -106,7 +108,7 @@ class ParallelEnv(_ParallelEnv):
                 "reward_terms": dict(zip(self._env.reward_terms, info["reward_terms"][kind][0, i].tolist())),
             }
             if info["episode_done"][0]:
-                infos[agent]["metrics"] = dict(zip(self._env.metric_names, info["metrics"][0].tolist()))
+                infos[agent]["metrics"] = metrics_dict(self._env.metric_names, info["metrics"][0])
         self.agents = [a for a in live if not (term[a] or trunc[a])]
         return self._agent_obs(obs, live), rew, term, trunc, infos
 

@@ -38,6 +38,23 @@ def test_parallel_seed_test_passes():
     pettingzoo_test.parallel_seed_test(lambda: corral.ParallelEnv(short("smoke-all")), num_cycles=50)
 
 
+def test_infos_of_an_episode_without_success_compare_equal():
+    from gymnasium.utils.env_checker import data_equivalence
+
+    def final_infos(seed):
+        env = corral.ParallelEnv(short("smoke-all", 30))
+        env.reset(seed=seed)
+        while env.agents:
+            _, _, _, _, infos = env.step({a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents})
+        return infos
+
+    a, b = final_infos(4), final_infos(4)
+    metrics = a["catcher_0"]["metrics"]
+    assert metrics["success"] == 0.0 and metrics["success_step"] is None, metrics
+    assert all(v is None or np.isfinite(v) for v in metrics.values()), metrics
+    assert data_equivalence(a, b), "same seed, same infos"
+
+
 def test_observations_lie_in_their_spaces_and_state_is_global():
     env = corral.ParallelEnv(SCENARIOS / "smoke-all.toml")
     obs, infos = env.reset(seed=3)

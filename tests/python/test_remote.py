@@ -197,6 +197,15 @@ def test_remote_bad_input_errors_and_keeps_working(start_server):
         remote.step(remote.zero_actions())
 
 
+def test_server_refuses_a_batch_that_cannot_fit(server_bin):
+    cmd = [server_bin, "serve", "--scenario", str(SCENARIOS / "paper-sim.toml"), "--envs", str(10**7),
+           "--id", "huge", "--listen", f"tcp/127.0.0.1:{free_port()}"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert done.returncode != 0
+    assert "--envs 10000000: num_envs=10000000 needs " in done.stderr and " GB of output buffers" in done.stderr, done.stderr
+    assert "panicked" not in done.stderr and "memory allocation" not in done.stderr, done.stderr
+
+
 def test_unreachable_server_is_a_clear_error():
     with pytest.raises(corral.remote.RemoteError, match="did not answer"):
         RemoteVecEnv("nobody", connect=[f"tcp/127.0.0.1:{free_port()}"], timeout=1.5)

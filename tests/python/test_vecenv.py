@@ -194,6 +194,14 @@ def test_bad_constructor_arguments_are_errors():
         corral.VecEnv(SMOKE, 2, autoreset="sometimes")
 
 
+@pytest.mark.parametrize("scenario, envs", [("paper-sim", 10**7), ("large-50v20", 10**6), ("smoke-2v1", 2**62)])
+def test_impossible_num_envs_is_a_memory_error_naming_the_size(scenario, envs):
+    with pytest.raises(MemoryError, match=rf"num_envs={envs} needs (\d+\.\d GB|more than \S+ EB) of output buffers"):
+        corral.VecEnv(SCENARIOS / f"{scenario}.toml", envs)
+    # the process survives and can still build a normal batch
+    assert corral.VecEnv(SCENARIOS / f"{scenario}.toml", 1).num_envs == 1
+
+
 def test_partial_reset_by_mask():
     env = corral.VecEnv(SMOKE, 3, seed=2, copy=True)
     env.reset()

@@ -1,7 +1,7 @@
 //! The `Scenario` class and conversions between Python values, TOML values and errors.
 
 use corral_sim::{ScenarioConfig, SimError};
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyFloat, PyInt, PyList, PyString, PyTuple};
 
@@ -32,6 +32,7 @@ pub fn sim_err(py: Python<'_>, e: SimError) -> PyErr {
         | SimError::Layout(_)
         | SimError::Invalid(_) => PyValueError::new_err(e.to_string()),
         SimError::Placement { .. } => PyRuntimeError::new_err(e.to_string()),
+        SimError::TooLarge { .. } => PyMemoryError::new_err(e.to_string()),
     }
 }
 

@@ -418,6 +418,9 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     if args.id.is_empty() || args.id.contains(['/', '*', '$', '?', '#']) {
         anyhow::bail!("server id {:?} must be non-empty and free of / * $ ? #", args.id);
     }
+    // NOTE: beside the batch, the server keeps one encoded output and two output slots.
+    corral_sim::memory::check_fits(&cfg, args.envs, 3, corral_sim::memory::available_bytes())
+        .map_err(|e| anyhow::anyhow!("--envs {}: {e}", args.envs))?;
     let opts = VecArenaOptions { threads: args.threads, ..Default::default() };
     let envs = VecArena::new(cfg.clone(), args.envs, args.seed, opts)?;
     let config = args.zenoh.config()?;

@@ -60,7 +60,29 @@ pub enum SimError {
     /// A hand-built layout does not match the scenario.
     #[error("layout: {0}")]
     Layout(String),
+    /// A batch that does not fit in memory (checked before allocating).
+    #[error("{}", too_large_message(*.envs, *.needed, *.outputs, *.available))]
+    TooLarge {
+        /// Envs asked for.
+        envs: usize,
+        /// Bytes the batch needs (`None`: more than `u64` holds).
+        needed: Option<u64>,
+        /// Bytes of one batch of output buffers (`None`: more than `u64` holds).
+        outputs: Option<u64>,
+        /// Bytes the OS reports available (`None`: unknown).
+        available: Option<u64>,
+    },
     /// Invalid construction argument.
     #[error("{0}")]
     Invalid(String),
+}
+
+fn too_large_message(envs: usize, needed: Option<u64>, outputs: Option<u64>, available: Option<u64>) -> String {
+    use crate::memory::human_bytes;
+    let outputs = outputs.map_or("more than 18.4 EB".to_string(), human_bytes);
+    let needed = needed.map_or("more than 18.4 EB".to_string(), human_bytes);
+    let available = available.map_or("the 1.1 TB limit used when the OS does not say".to_string(), |a| {
+        format!("{} available", human_bytes(a))
+    });
+    format!("num_envs={envs} needs {outputs} of output buffers ({needed} in all with the arenas); this machine has {available}: use fewer envs, robots or smaller grids")
 }

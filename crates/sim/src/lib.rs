@@ -16,6 +16,7 @@ pub mod bench;
 pub mod error;
 pub mod geometry;
 pub mod kind;
+pub mod memory;
 pub mod metrics;
 pub mod obs;
 pub mod output;

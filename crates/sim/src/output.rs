@@ -114,6 +114,27 @@ impl StepOutput {
         }
     }
 
+    /// Bytes of the buffers [`StepOutput::new`] allocates for `envs` arenas of `cfg`
+    /// (`None` when the figure overflows `u64`).
+    pub fn bytes_for(cfg: &ScenarioConfig, envs: usize) -> Option<u64> {
+        const F: u64 = size_of::<f32>() as u64;
+        let mut per_env: u64 = 0;
+        for kind in RobotKind::ALL {
+            let n = cfg.robots.count(kind) as u64;
+            let g = u64::from(cfg.robots.grid(kind).size);
+            let (rk, tk) = (obs::runner_capacity(cfg) as u64, obs::team_capacity(cfg, kind) as u64);
+            let per_robot = (STATE_DIM as u64 + 1 + RewardTerm::COUNT as u64 + obs::VEC_DIM as u64) * F
+                + 1 // alive
+                + g.checked_mul(g)?
+                + rk * (obs::RUNNER_DIM as u64 * F + 1)
+                + tk * (obs::TEAM_DIM as u64 * F + 1);
+            per_env = per_env.checked_add(n.checked_mul(per_robot)?)?;
+        }
+        // team_reward, terminated, truncated, episode_step, reset, episode_done, metrics, global state
+        per_env += 2 * F + 1 + 1 + 4 + 1 + 1 + Metric::COUNT as u64 * F + obs::global_state_dim(cfg) as u64 * F;
+        per_env.checked_mul(envs as u64)
+    }
+
     /// Outputs of one kind.
     pub fn kind(&self, kind: RobotKind) -> &KindBuffers {
         &self.kinds[kind as usize]

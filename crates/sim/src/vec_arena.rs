@@ -68,6 +68,7 @@ impl VecArena {
         }
         cfg.validate()
             .map_err(|(key, reason)| crate::scenario::ScenarioError::new("<config>", key, reason))?;
+        crate::memory::check_fits(&cfg, envs, 0, crate::memory::available_bytes())?;
         let cfg = Arc::new(cfg);
         let mut builder = rayon::ThreadPoolBuilder::new();
         if let Some(t) = options.threads {

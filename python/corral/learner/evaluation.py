@@ -85,15 +85,17 @@ def run_episodes(
     return result
 
 
-def summarize(metrics: np.ndarray, names: list[str]) -> dict[str, dict[str, float]]:
-    """Mean and SD (NaN-aware, ddof 1) of each metric: `{name: {"mean", "sd", "n"}}`."""
+def summarize(metrics: np.ndarray, names: list[str]) -> dict[str, dict[str, float | int | None]]:
+    """Mean and SD (ddof 1) of each metric over the episodes where it has a value (NaN in
+    `metrics` means none): `{name: {"mean", "sd", "n"}}`; `None` where there are too few
+    values (no value: no mean; fewer than two: no SD)."""
     out = {}
     for i, name in enumerate(names):
         col = metrics[:, i].astype(np.float64)
         col = col[np.isfinite(col)]
         out[name] = {
-            "mean": float(col.mean()) if col.size else float("nan"),
-            "sd": float(col.std(ddof=1)) if col.size > 1 else float("nan"),
+            "mean": float(col.mean()) if col.size else None,
+            "sd": float(col.std(ddof=1)) if col.size > 1 else None,
             "n": int(col.size),
         }
     return out
