@@ -360,7 +360,8 @@ def train_pipeline(cfg: Any, out: Path, resume: bool = False, progress: bool = T
         "eval_episodes": int(result["metrics"].shape[0]), "final_metrics": final,
         "selfplay": None if sp is None else sp.summary(), "files": files, "config": cfg.to_dict(),
     }
-    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
+    summary = json_safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 
 

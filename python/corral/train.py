@@ -268,7 +268,9 @@ def train(
         "files": files,
         "config": cfg.to_dict(),
     }
-    (out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2, allow_nan=False) + "\n")
+    # NOTE: what is returned is what the file holds: None, never NaN, where there is no value.
+    summary = json_safe(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
 
 
@@ -354,13 +356,18 @@ def main(argv: list[str] | None = None) -> int:
         cfg.device = args.device
     cfg.output = str(out)
     summary = train(cfg, out, resume=bool(args.resume), progress=not args.quiet, remote=args.remote, connect=args.connect)
-    fm = summary["final_metrics"]
+    catch = summary["final_metrics"]["catch_steps"]
     print(
         f"trained {summary['env_steps']} env steps in {summary['wall_time_s']:.0f} s "
-        f"({summary['sps']:.0f} env-steps/s); eval catch steps {fm['catch_steps']['mean']:.1f} "
-        f"(SD {fm['catch_steps']['sd']:.1f}); wrote {out / 'summary.json'}"
+        f"({_fmt(summary['sps'], 0)} env-steps/s); eval catch steps {_fmt(catch['mean'])} "
+        f"(SD {_fmt(catch['sd'])}, n {catch['n']}); wrote {out / 'summary.json'}"
     )
     return 0
+
+
+def _fmt(value: float | None, digits: int = 1) -> str:
+    """A summary figure for a log line, or `n/a` where there is no value."""
+    return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 if __name__ == "__main__":
