@@ -28,7 +28,7 @@ fn arena_step(c: &mut Criterion) {
     for name in ["paper-sim", "large-50v20"] {
         let cfg = scenario(name);
         let mut arena = Arena::new(Arc::new(cfg.clone()));
-        arena.reset(corral_sim::rng::episode_rng(1, 0, 0), 0).expect("reset");
+        arena.reset(corral_sim::rng::episode_rngs(1, 0, 0), 0).expect("reset");
         let batches: Vec<_> = (0..8).map(|s| actions(&cfg, 1, s)).collect();
         let mut i = 0;
         group.throughput(Throughput::Elements(1));
@@ -37,7 +37,7 @@ fn arena_step(c: &mut Criterion) {
                 let a = &batches[i % batches.len()];
                 i += 1;
                 arena.step([&a[0], &a[1], &a[2], &a[3]]);
-                black_box(arena.reward(0))
+                black_box(arena.reward(corral_sim::RobotId(0)))
             })
         });
     }

@@ -2,6 +2,8 @@
 
 use corral_sensors::Shape;
 
+use crate::scenario::ArenaConfig;
+
 /// A 2D point or vector in m.
 pub type P2 = [f32; 2];
 
@@ -71,6 +73,33 @@ impl Obstacle {
             Obstacle::Disc { center, radius } => Shape::Disc { center, radius },
         }
     }
+}
+
+/// One wall: an axis-aligned box in m.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Wall {
+    /// Centre in m.
+    pub center: P2,
+    /// Half extents in m.
+    pub half: P2,
+}
+
+/// The four walls enclosing the interior `[0, width] × [0, height]`, `wall_thickness` thick
+/// and overlapping at the corners, in the order −x, +x, −y, +y (the order of [`wall_gaps`]).
+pub fn walls(arena: &ArenaConfig) -> [Wall; 4] {
+    let (w, h, t) = (arena.width, arena.height, arena.wall_thickness);
+    [
+        Wall { center: [-0.5 * t, 0.5 * h], half: [0.5 * t, 0.5 * h + t] },
+        Wall { center: [w + 0.5 * t, 0.5 * h], half: [0.5 * t, 0.5 * h + t] },
+        Wall { center: [0.5 * w, -0.5 * t], half: [0.5 * w + t, 0.5 * t] },
+        Wall { center: [0.5 * w, h + 0.5 * t], half: [0.5 * w + t, 0.5 * t] },
+    ]
+}
+
+/// Distances in m from the point `p` to each wall's inner face, in [`walls`] order.
+#[inline]
+pub fn wall_gaps(p: P2, width: f32, height: f32) -> [f32; 4] {
+    [p[0], width - p[0], p[1], height - p[1]]
 }
 
 /// Distance in m from a disc at `p` of radius `r` to the nearest wall of a

@@ -14,20 +14,24 @@
 pub mod arena;
 pub mod bench;
 pub mod error;
+pub mod events;
 pub mod geometry;
 pub mod kind;
+pub mod kinematics;
 pub mod metrics;
 pub mod obs;
 pub mod output;
 pub mod record;
 pub mod rewards;
 pub mod rng;
+pub mod robot;
 pub mod scenario;
 #[doc(hidden)]
 pub mod testing;
 pub mod vec_arena;
 
-pub use arena::{Arena, Layout, Robot};
+pub use arena::{Arena, Layout};
+pub use robot::{ObserverIdx, Robot, RobotId, RobotSet, RunnerIdx};
 pub use error::SimError;
 pub use kind::{RobotKind, Team};
 pub use metrics::Metric;

@@ -1,9 +1,10 @@
 //! Episode metrics (DESIGN §5, paper §IV-B), accumulated step by step in Rust.
 
-use crate::arena::{KindOffsets, Robot};
+use crate::events::{StepEvents, WALL_IDS};
 use crate::geometry::{dist, P2};
 use crate::kind::{RobotKind, Team};
-use crate::rewards::{RewardScratch, WALL_IDS};
+use crate::rewards::Rewards;
+use crate::robot::{RobotSet, RunnerIdx};
 use crate::scenario::ScenarioConfig;
 
 /// The metrics reported for each finished episode, in buffer order.
@@ -134,8 +135,8 @@ pub struct MetricsState {
 
 impl MetricsState {
     /// State sized for the scenario.
-    pub fn new(cfg: &ScenarioConfig, offsets: &KindOffsets) -> Self {
-        let n = offsets[RobotKind::COUNT];
+    pub fn new(cfg: &ScenarioConfig) -> Self {
+        let n = cfg.robots.total();
         let runners = cfg.robots.count(RobotKind::Runner);
         let w = cfg.metrics.equilibrium_steps as usize;
         let max_obstacles = cfg
@@ -182,20 +183,19 @@ impl MetricsState {
     pub fn update(
         &mut self,
         cfg: &ScenarioConfig,
-        robots: &[Robot],
-        offsets: &KindOffsets,
-        rewards: &RewardScratch,
+        robots: &RobotSet,
+        events: &StepEvents,
+        rewards: &Rewards,
         movers: &[(P2, P2, f32)],
     ) -> bool {
         let m = &cfg.metrics;
         self.steps += 1;
-        if rewards.catch_pairs() > 0 {
+        if !events.catches().is_empty() {
             self.catch_steps += 1;
         }
-        let catchers = &robots[offsets[0]..offsets[1]];
-        let runners = &robots[offsets[3]..offsets[4]];
+        let (catchers, runners) = (robots.catchers(), robots.runners());
         for (r, c) in self.ever_caught.iter_mut().enumerate() {
-            *c |= rewards.caught(r);
+            *c |= events.caught(RunnerIdx(r));
         }
 
         // Equilibrium: runners still over the window, catchers near runners all along.
@@ -221,29 +221,29 @@ impl MetricsState {
             self.success_step = Some(self.steps);
         }
 
-        for (o, f) in self.follow_steps.iter_mut().enumerate() {
-            if rewards.observer_target(o).1 <= m.follow_radius {
+        for (f, target) in self.follow_steps.iter_mut().zip(events.observers()) {
+            if target.dist <= m.follow_radius {
                 *f += 1;
             }
         }
-        if rewards.all_covered() {
+        if events.coverage().all_covered {
             self.covered_steps += 1;
         }
 
         // Contact onsets.
         self.robot_now.clear();
-        for &(i, j) in rewards.robot_contacts() {
-            self.robot_now.set(i as usize, j as usize);
-            if !self.robot_prev.set(i as usize, j as usize) {
+        for &(i, j) in events.robot_contacts() {
+            self.robot_now.set(i.0, j.0);
+            if !self.robot_prev.set(i.0, j.0) {
                 self.robot_collisions += 1;
             }
         }
         std::mem::swap(&mut self.robot_prev, &mut self.robot_now);
         self.obstacle_now.clear();
-        for &(i, k) in rewards.obstacle_contacts() {
+        for &(i, k) in events.obstacle_contacts() {
             if (k as usize) < self.partners {
-                self.obstacle_now.set(i as usize, k as usize);
-                if !self.obstacle_prev.set(i as usize, k as usize) {
+                self.obstacle_now.set(i.0, k as usize);
+                if !self.obstacle_prev.set(i.0, k as usize) {
                     self.obstacle_collisions += 1;
                 }
             }
@@ -252,7 +252,7 @@ impl MetricsState {
 
         // Moving-obstacle approaches by the catching team's ground robots.
         let eps = cfg.rewards.safety_distance;
-        for (i, robot) in robots.iter().enumerate() {
+        for (i, robot) in robots.all().iter().enumerate() {
             if !robot.kind.is_ground() || robot.kind.team() != Team::Catching {
                 continue;
             }
@@ -282,11 +282,6 @@ impl MetricsState {
     /// Whether the success rule has held at some step of this episode.
     pub fn success(&self) -> bool {
         self.success_step.is_some()
-    }
-
-    /// Steps in which some catcher was within the catch radius of a runner.
-    pub fn catch_steps(&self) -> u32 {
-        self.catch_steps
     }
 
     /// Writes the metrics in [`Metric::ALL`] order into `out` (length [`Metric::COUNT`]).

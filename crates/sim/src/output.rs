@@ -7,10 +7,7 @@ use crate::obs::{self, ObsRows};
 use crate::rewards::RewardTerm;
 use crate::scenario::ScenarioConfig;
 
-/// Fields of a robot's true state row: `x, y, z` (m), `theta` (rad), `vx, vy, vz` (m/s).
-pub const STATE_FIELDS: [&str; 7] = ["x", "y", "z", "theta", "vx", "vy", "vz"];
-/// Length of a robot's true state row.
-pub const STATE_DIM: usize = STATE_FIELDS.len();
+pub use crate::obs::{STATE_DIM, STATE_FIELDS};
 
 /// Outputs of one robot kind for every env.
 #[derive(Clone, Debug)]
@@ -277,12 +274,11 @@ impl RawOutput {
 impl EnvOutput<'_> {
     /// Writes the arena's current state, rewards and flags (`zero_rewards` after a reset).
     pub(crate) fn write_step(&mut self, arena: &Arena, zero_rewards: bool) {
-        let offsets = arena.offsets();
         let robots = arena.robots();
         for kind in RobotKind::ALL {
             let k = kind as usize;
-            for (i, idx) in (offsets[k]..offsets[k + 1]).enumerate() {
-                let r = &robots[idx];
+            for (i, id) in robots.ids(kind).enumerate() {
+                let r = &robots[id];
                 self.state[k][i * STATE_DIM..(i + 1) * STATE_DIM]
                     .copy_from_slice(&[r.pos[0], r.pos[1], r.z, r.theta, r.vel[0], r.vel[1], r.vel[2]]);
                 self.alive[k][i] = r.alive;
@@ -291,8 +287,8 @@ impl EnvOutput<'_> {
                     terms.fill(0.0);
                     self.reward[k][i] = 0.0;
                 } else {
-                    terms.copy_from_slice(arena.rewards().terms(idx));
-                    self.reward[k][i] = arena.reward(idx);
+                    terms.copy_from_slice(arena.rewards().terms(id));
+                    self.reward[k][i] = arena.reward(id);
                 }
             }
         }

@@ -32,10 +32,11 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 use crate::arena::Arena;
-use crate::geometry::{Obstacle, P2};
+use crate::geometry::{walls, Obstacle, Wall, P2};
 use crate::kind::{RobotKind, Team};
 use crate::metrics::Metric;
 use crate::output::StepOutput;
+use crate::robot::{RobotId, RobotSet};
 use crate::scenario::ScenarioConfig;
 use crate::vec_arena::VecArena;
 
@@ -292,7 +293,7 @@ impl EpisodeRecorder {
         }
         for kind in RobotKind::ALL {
             let n = self.cfg.robots.count(kind);
-            if arena.robots_of(kind).len() != n || out.kind(kind).robots != n {
+            if arena.robots().of(kind).len() != n || out.kind(kind).robots != n {
                 return Err(RecordError::Mismatch(format!(
                     "the recorder was made for {n} robots of kind `{kind}`, the arena or output has {}",
                     out.kind(kind).robots
@@ -327,7 +328,7 @@ impl EpisodeRecorder {
         f.robots.clear();
         for kind in RobotKind::ALL {
             let k = out.kind(kind);
-            for (j, r) in arena.robots_of(kind).iter().enumerate() {
+            for (j, r) in arena.robots().of(kind).iter().enumerate() {
                 f.robots.push(RobotSnap {
                     pos: r.pos,
                     z: r.z,
@@ -394,8 +395,8 @@ impl Drop for EpisodeRecorder {
 
 struct GridChannel {
     channel: u16,
-    /// Robot index in [`Arena::robots`] order.
-    robot: usize,
+    /// The robot.
+    robot: RobotId,
     size: usize,
     cell: f32,
     kind: RobotKind,
@@ -406,9 +407,7 @@ struct SceneInfo {
     /// Per robot in [`Arena::robots`] order: kind and agent name.
     robots: Vec<(RobotKind, String)>,
     radius: [f32; RobotKind::COUNT],
-    width: f32,
-    height: f32,
-    wall: f32,
+    walls: [Wall; 4],
 }
 
 struct Writer {
@@ -457,10 +456,9 @@ impl Writer {
         let scene = channel(SCHEMA_SCENE, &schema::scene_update(), TOPIC_SCENE)?;
         let tf = channel(SCHEMA_TF, &schema::frame_transform(), TOPIC_TF)?;
         let step = channel(SCHEMA_STEP, &schema::step_info(), TOPIC_STEP)?;
-        let mut offsets = [0usize; RobotKind::COUNT + 1];
+        let set = RobotSet::new(cfg);
         let mut robots = Vec::new();
-        for (i, kind) in RobotKind::ALL.into_iter().enumerate() {
-            offsets[i + 1] = offsets[i] + cfg.robots.count(kind);
+        for kind in RobotKind::ALL {
             robots.extend((0..cfg.robots.count(kind)).map(|j| (kind, agent_name(kind, j))));
         }
         let grid_schema = schema::grid();
@@ -470,7 +468,7 @@ impl Writer {
             let topic = format!("{TOPIC_GRID_PREFIX}{}", agent_name(kind, j));
             grid_channels.push(GridChannel {
                 channel: channel(SCHEMA_GRID, &grid_schema, &topic)?,
-                robot: offsets[kind as usize] + j,
+                robot: set.id(kind, j),
                 size: g.size as usize,
                 cell: g.cell,
                 kind,
@@ -494,9 +492,7 @@ impl Writer {
             info: SceneInfo {
                 robots,
                 radius: RobotKind::ALL.map(|k| cfg.robots.radius(k)),
-                width: cfg.arena.width,
-                height: cfg.arena.height,
-                wall: cfg.arena.wall_thickness,
+                walls: walls(&cfg.arena),
             },
             sequence: 0,
             messages: 0,
@@ -567,7 +563,7 @@ impl Writer {
         for g in 0..self.grids.len() {
             let ch = &self.grids[g];
             let (n, cell, kind, channel) = (ch.size, ch.cell, ch.kind, ch.channel);
-            let r = f.robots[ch.robot];
+            let r = f.robots[ch.robot.0];
             let cells = &f.grids[offset..offset + n * n];
             offset += n * n;
             // Grid rows are written last row first: the sensor's rows run forward → back and
@@ -582,7 +578,7 @@ impl Writer {
             let ([x, y, z], yaw) = grid_pose(kind, r.theta, r.z, n, cell);
             let grid = fox::Grid {
                 timestamp: stamp,
-                frame_id: &self.info.robots[ch.robot].1,
+                frame_id: &self.info.robots[ch.robot.0].1,
                 pose: fox::Pose { position: fox::V3::new(x, y, z), orientation: fox::Quat::yaw(yaw) },
                 column_count: n as u32,
                 cell_size: fox::V2 { x: f64::from(cell), y: f64::from(cell) },
@@ -641,19 +637,13 @@ impl SceneInfo {
         const WALL_HEIGHT: f32 = 0.5;
         const OBSTACLE_HEIGHT: f32 = 1.0;
         const ROBOT_HEIGHT: f32 = 0.3;
-        let (w, h, t) = (self.width, self.height, self.wall);
         let wall_color = Color::rgba(0.45, 0.45, 0.5, 1.0);
         let obstacle_color = Color::rgba(0.55, 0.42, 0.3, 1.0);
         let mut arena = fox::Entity::new(stamp, "arena");
-        for (cx, cy, hx, hy) in [
-            (-0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
-            (w + 0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
-            (0.5 * w, -0.5 * t, 0.5 * w + t, 0.5 * t),
-            (0.5 * w, h + 0.5 * t, 0.5 * w + t, 0.5 * t),
-        ] {
+        for wall in &self.walls {
             arena.cubes.push(fox::Cube {
-                pose: Pose::at(cx, cy, 0.5 * WALL_HEIGHT, 0.0),
-                size: V3::new(2.0 * hx, 2.0 * hy, WALL_HEIGHT),
+                pose: Pose::at(wall.center[0], wall.center[1], 0.5 * WALL_HEIGHT, 0.0),
+                size: V3::new(2.0 * wall.half[0], 2.0 * wall.half[1], WALL_HEIGHT),
                 color: wall_color,
             });
         }

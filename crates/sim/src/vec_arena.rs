@@ -7,8 +7,8 @@ use rayon::prelude::*;
 use crate::arena::Arena;
 use crate::error::SimError;
 use crate::kind::RobotKind;
-use crate::output::StepOutput;
-use crate::rng::episode_rng;
+use crate::output::{EnvOutput, StepOutput};
+use crate::rng::episode_rngs;
 use crate::scenario::ScenarioConfig;
 
 /// What happens when an env's episode ends.
@@ -116,12 +116,7 @@ impl VecArena {
                 if restart {
                     slot.episodes = 0;
                 }
-                reset_slot(slot, base, e)?;
-                out.write_step(&slot.arena, true);
-                if observe {
-                    slot.arena.observe(&mut out.obs);
-                }
-                Ok(())
+                slot.start_episode(base, e, &mut out, observe)
             })
         })?;
         Ok(&self.out)
@@ -161,13 +156,8 @@ impl VecArena {
                 *out.episode_done = false;
                 out.metrics.fill(f32::NAN);
                 if slot.needs_reset {
-                    reset_slot(slot, base, e)?;
-                    out.write_step(&slot.arena, true);
-                    if observe {
-                        slot.arena.observe(&mut out.obs);
-                    }
                     *out.reset = true;
-                    return Ok(());
+                    return slot.start_episode(base, e, &mut out, observe);
                 }
                 *out.reset = false;
                 let env_actions = RobotKind::ALL.map(|kind| {
@@ -220,20 +210,24 @@ impl VecArena {
         crate::obs::ObsSpec::new(&self.cfg)
     }
 
-    /// The options.
-    pub fn options(&self) -> VecArenaOptions {
-        self.options
-    }
-
     /// Arena `e` (for inspection).
     pub fn arena(&self, e: usize) -> &Arena {
         &self.slots[e].arena
     }
 }
 
-fn reset_slot(slot: &mut Slot, seed: u64, e: usize) -> Result<(), SimError> {
-    let rng = episode_rng(seed, e as u64, slot.episodes);
-    slot.episodes += 1;
-    slot.needs_reset = false;
-    slot.arena.reset(rng, e)
+impl Slot {
+    /// Starts env `e`'s next episode under base seed `seed` and writes its first state into
+    /// `out` (zero rewards; observations unless `observe` is false).
+    fn start_episode(&mut self, seed: u64, e: usize, out: &mut EnvOutput<'_>, observe: bool) -> Result<(), SimError> {
+        let rngs = episode_rngs(seed, e as u64, self.episodes);
+        self.episodes += 1;
+        self.needs_reset = false;
+        self.arena.reset(rngs, e)?;
+        out.write_step(&self.arena, true);
+        if observe {
+            self.arena.observe(&mut out.obs);
+        }
+        Ok(())
+    }
 }

@@ -2,8 +2,10 @@
 
 use rapier2d::prelude::*;
 
-use super::{MoverStart, Robot};
-use crate::geometry::{Obstacle, P2};
+use super::layout::MoverStart;
+use crate::geometry::{walls, Obstacle, P2};
+use crate::kinematics::{Command, Twist};
+use crate::robot::{Robot, RobotId};
 use crate::scenario::ScenarioConfig;
 
 /// Density of moving obstacles relative to robots: heavy enough to keep their course.
@@ -18,6 +20,8 @@ pub(super) struct Physics {
     /// `(position m, velocity m/s, radius m)` of each moving obstacle after the last step.
     movers: Vec<(P2, P2, f32)>,
     mover_speed: f32,
+    /// Scratch: each robot's position at the start of the step, in m.
+    start: Vec<P2>,
 }
 
 impl Physics {
@@ -28,6 +32,7 @@ impl Physics {
             mover_bodies: Vec::new(),
             movers: Vec::new(),
             mover_speed: cfg.arena.moving_obstacles.speed,
+            start: vec![[0.0; 2]; cfg.robots.total()],
         }
     }
 
@@ -46,19 +51,14 @@ impl Physics {
         world.integration_parameters.dt = h;
         // NOTE: speculative contacts must reach as far as two bodies can close in one
         // sub-step, or a body driven into a wall every step settles inside it.
-        let fastest = robots.iter().map(|r| r.max_speed).fold(0.0f32, f32::max);
+        let fastest = robots.iter().map(|r| r.max_speed()).fold(0.0f32, f32::max);
         let closing = 2.0 * fastest.max(self.mover_speed) * h;
         world.integration_parameters.normalized_prediction_distance = closing + 0.02;
-        let (w, h, t) = (a.width, a.height, a.wall_thickness);
-        // Walls enclose the interior [0, w] × [0, h], overlapping at the corners.
-        for (cx, cy, hx, hy) in [
-            (-0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
-            (w + 0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
-            (0.5 * w, -0.5 * t, 0.5 * w + t, 0.5 * t),
-            (0.5 * w, h + 0.5 * t, 0.5 * w + t, 0.5 * t),
-        ] {
+        for wall in walls(a) {
             world.insert_collider(
-                ColliderBuilder::cuboid(hx, hy).translation(Vector::new(cx, cy)).friction(0.0),
+                ColliderBuilder::cuboid(wall.half[0], wall.half[1])
+                    .translation(Vector::new(wall.center[0], wall.center[1]))
+                    .friction(0.0),
                 None,
             );
         }
@@ -111,15 +111,14 @@ impl Physics {
 
     /// Advances the ground robots and moving obstacles by one decision step.
     ///
-    /// `commands[i]` is `(v m/s, ω rad/s, _)` for ground robot `i`; headings integrate
-    /// analytically (rotations are locked in rapier), velocities follow the heading at the
-    /// middle of each sub-step, and contacts are resolved by rapier.
-    pub(super) fn advance(&mut self, cfg: &ScenarioConfig, robots: &mut [Robot], commands: &[[f32; 3]]) {
+    /// `commands[i]` is ground robot `i`'s [`Twist`]; headings integrate analytically
+    /// (rotations are locked in rapier), velocities follow the heading at the middle of each
+    /// sub-step ([`Twist::substep`]), and contacts are resolved by rapier.
+    pub(super) fn advance(&mut self, cfg: &ScenarioConfig, robots: &mut [Robot], commands: &[Command]) {
         let h = self.world.integration_parameters.dt;
         let dt = cfg.arena.dt;
-        for r in robots.iter_mut().filter(|r| r.kind.is_ground()) {
-            // NOTE: `vel` holds the start position during the step; it is replaced below.
-            r.vel = [r.pos[0], r.pos[1], 0.0];
+        for (start, r) in self.start.iter_mut().zip(robots.iter()) {
+            *start = r.pos;
         }
         for _ in 0..cfg.arena.substeps {
             for ((r, c), handle) in robots.iter_mut().zip(commands).zip(&self.bodies) {
@@ -127,10 +126,12 @@ impl Physics {
                 if !r.alive {
                     continue;
                 }
-                let mid = r.theta + 0.5 * c[1] * h;
-                r.theta = crate::geometry::wrap_angle(r.theta + c[1] * h);
-                let body = &mut self.world.bodies[*handle];
-                body.set_linvel(Vector::new(c[0] * mid.cos(), c[0] * mid.sin()), true);
+                let twist = match *c {
+                    Command::Twist(t) => t,
+                    Command::Stop | Command::Velocity(_) => Twist::default(),
+                };
+                let v = twist.substep(&mut r.theta, h);
+                self.world.bodies[*handle].set_linvel(Vector::new(v[0], v[1]), true);
             }
             for &handle in &self.mover_bodies {
                 let body = &mut self.world.bodies[handle];
@@ -142,10 +143,9 @@ impl Physics {
             }
             self.world.step();
         }
-        for (r, handle) in robots.iter_mut().zip(&self.bodies) {
+        for ((r, handle), old) in robots.iter_mut().zip(&self.bodies).zip(&self.start) {
             let Some(handle) = handle else { continue };
             let p = self.world.bodies[*handle].translation();
-            let old = [r.vel[0], r.vel[1]];
             r.pos = [p.x, p.y];
             r.vel = if r.alive { [(p.x - old[0]) / dt, (p.y - old[1]) / dt, 0.0] } else { [0.0; 3] };
         }
@@ -157,9 +157,9 @@ impl Physics {
         }
     }
 
-    /// Takes robot `i` out of the physics (a removed runner).
-    pub(super) fn disable(&mut self, i: usize) {
-        if let Some(Some(handle)) = self.bodies.get(i) {
+    /// Takes robot `id` out of the physics (a removed runner).
+    pub(super) fn disable(&mut self, id: RobotId) {
+        if let Some(Some(handle)) = self.bodies.get(id.0) {
             if let Some(body) = self.world.bodies.get_mut(*handle) {
                 body.set_enabled(false);
             }

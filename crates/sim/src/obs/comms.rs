@@ -12,10 +12,11 @@
 
 use rand::RngExt;
 
-use crate::arena::{KindOffsets, Robot};
+use super::context::ObsContext;
 use crate::geometry::{dist, P2};
 use crate::kind::RobotKind;
 use crate::rng::SimRng;
+use crate::robot::{RobotId, RobotSet, RunnerIdx};
 use crate::scenario::{RunnerPositions, ScenarioConfig};
 
 /// What one robot knows about one runner.
@@ -53,13 +54,13 @@ fn in_window(c: P2, theta: f32, half: f32, p: P2) -> bool {
 
 impl Comms {
     /// State sized for the scenario.
-    pub fn new(cfg: &ScenarioConfig, offsets: &KindOffsets) -> Self {
+    pub fn new(cfg: &ScenarioConfig) -> Self {
         let runners = cfg.robots.count(RobotKind::Runner);
         let observers = cfg.robots.count(RobotKind::Observer);
         let slots = cfg.comms.latency_steps as usize + 1;
         Self {
             runners,
-            known: vec![Known::default(); offsets[RobotKind::COUNT] * runners],
+            known: vec![Known::default(); cfg.robots.total() * runners],
             history: vec![None; slots * observers * runners],
             slots,
             component: vec![0; cfg.robots.count(RobotKind::Communication)],
@@ -73,14 +74,15 @@ impl Comms {
     }
 
     /// What robot `i` knows about runner `r`.
-    pub fn known(&self, i: usize, r: usize) -> Known {
-        self.known[i * self.runners + r]
+    pub fn known(&self, i: RobotId, r: RunnerIdx) -> Known {
+        self.known[i.0 * self.runners + r.0]
     }
 
-    /// Updates every robot's knowledge after the physics of step `step`.
-    pub fn update(&mut self, cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, step: u32, rng: &mut SimRng) {
+    /// Updates every robot's knowledge of `ctx`'s state (after a reset or step).
+    pub fn update(&mut self, ctx: &ObsContext<'_>, rng: &mut SimRng) {
+        let (cfg, robots, step) = (ctx.cfg, ctx.robots, ctx.step);
         let nr = self.runners;
-        let runners = &robots[offsets[3]..offsets[4]];
+        let runners = robots.runners();
         let c = &cfg.comms;
         // Removed runners are forgotten by everyone.
         for (r, runner) in runners.iter().enumerate() {
@@ -90,34 +92,33 @@ impl Comms {
                 }
             }
         }
-        let learn = |known: &mut [Known], i: usize, r: usize, pos: P2, at: u32| {
-            let k = &mut known[i * nr + r];
+        let learn = |known: &mut [Known], i: RobotId, r: usize, pos: P2, at: u32| {
+            let k = &mut known[i.0 * nr + r];
             if !k.valid || k.step <= at {
                 *k = Known { pos, step: at, valid: true };
             }
         };
         // Runners know their teammates.
-        for i in offsets[3]..offsets[4] {
+        for (me, i) in robots.ids(RobotKind::Runner).enumerate() {
             for (r, runner) in runners.iter().enumerate() {
-                if runner.alive && i != offsets[3] + r {
+                if runner.alive && me != r {
                     learn(&mut self.known, i, r, runner.pos, step);
                 }
             }
         }
         if c.runner_positions == RunnerPositions::None {
-            for i in offsets[0]..offsets[3] {
+            for i in robots.catching_team_ids() {
                 for r in 0..nr {
-                    self.known[i * nr + r].valid = false;
+                    self.known[i.0 * nr + r].valid = false;
                 }
             }
             return;
         }
         // Observers detect runners in their footprint (world-aligned square).
-        let observers = offsets[1]..offsets[2];
         let slot = step as usize % self.slots;
-        let no = observers.len();
+        let no = robots.count(RobotKind::Observer);
         let half_obs = 0.5 * cfg.robots.observer.grid.size as f32 * cfg.robots.observer.grid.cell;
-        for (o, i) in observers.clone().enumerate() {
+        for (o, i) in robots.ids(RobotKind::Observer).enumerate() {
             for (r, runner) in runners.iter().enumerate() {
                 let seen = runner.alive && in_window(robots[i].pos, 0.0, half_obs, runner.pos);
                 self.history[slot * no * nr + o * nr + r] = seen.then_some(runner.pos);
@@ -127,7 +128,7 @@ impl Comms {
             }
         }
         // Catchers and comm robots: their own window, then given positions or relayed reports.
-        let receivers = (offsets[0]..offsets[1]).chain(offsets[2]..offsets[3]);
+        let receivers = robots.ids(RobotKind::Catcher).chain(robots.ids(RobotKind::Communication));
         for i in receivers.clone() {
             let g = cfg.robots.grid(robots[i].kind);
             let half = 0.5 * g.size as f32 * g.cell;
@@ -142,12 +143,12 @@ impl Comms {
         if c.runner_positions == RunnerPositions::Given || step < c.latency_steps || no == 0 {
             return;
         }
-        self.link_comm_robots(cfg, robots, offsets);
+        self.link_comm_robots(cfg, robots);
         let sent = step - c.latency_steps;
         let old = sent as usize % self.slots;
-        for (o, oi) in observers.enumerate() {
+        for (o, oi) in robots.ids(RobotKind::Observer).enumerate() {
             for i in receivers.clone() {
-                if !self.reachable(cfg, robots, offsets, oi, i) {
+                if !self.reachable(cfg, robots, oi, i) {
                     continue;
                 }
                 let d = dist(robots[oi].pos, robots[i].pos);
@@ -167,8 +168,8 @@ impl Comms {
     }
 
     /// Labels linked communication robots with a shared component id.
-    fn link_comm_robots(&mut self, cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets) {
-        let comm = offsets[2]..offsets[3];
+    fn link_comm_robots(&mut self, cfg: &ScenarioConfig, robots: &RobotSet) {
+        let comm = robots.comm_robots();
         for (k, c) in self.component.iter_mut().enumerate() {
             *c = k as u16;
         }
@@ -178,7 +179,7 @@ impl Comms {
             changed = false;
             for a in 0..comm.len() {
                 for b in a + 1..comm.len() {
-                    if dist(robots[comm.start + a].pos, robots[comm.start + b].pos) <= cfg.comms.range {
+                    if dist(comm[a].pos, comm[b].pos) <= cfg.comms.range {
                         let m = self.component[a].min(self.component[b]);
                         if self.component[a] != m || self.component[b] != m {
                             self.component[a] = m;
@@ -192,20 +193,18 @@ impl Comms {
     }
 
     /// Whether a report can travel from robot `from` to robot `to` now.
-    fn reachable(&self, cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, from: usize, to: usize) -> bool {
+    fn reachable(&self, cfg: &ScenarioConfig, robots: &RobotSet, from: RobotId, to: RobotId) -> bool {
         if dist(robots[from].pos, robots[to].pos) <= cfg.comms.direct_range {
             return true;
         }
         let c2 = cfg.comms.range;
-        let comm = offsets[2]..offsets[3];
-        for a in comm.clone() {
-            if dist(robots[from].pos, robots[a].pos) > c2 {
+        let comm = robots.comm_robots();
+        for (a, ra) in comm.iter().enumerate() {
+            if dist(robots[from].pos, ra.pos) > c2 {
                 continue;
             }
-            for b in comm.clone() {
-                if self.component[a - comm.start] == self.component[b - comm.start]
-                    && dist(robots[to].pos, robots[b].pos) <= c2
-                {
+            for (b, rb) in comm.iter().enumerate() {
+                if self.component[a] == self.component[b] && dist(robots[to].pos, rb.pos) <= c2 {
                     return true;
                 }
             }

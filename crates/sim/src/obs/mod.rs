@@ -1,19 +1,31 @@
 //! Observations: grid sensors, vector observations, entity lists, the global state.
 
 mod comms;
+mod context;
 mod spec;
 
 pub use comms::{Comms, Known};
+pub use context::ObsContext;
 pub use spec::*;
 
 use corral_sensors::{Category, GridPose, GridSpec, ItemId, Scene, Shape, NORTH_UP};
 use rand::RngExt;
 
-use crate::arena::{KindOffsets, Robot};
-use crate::geometry::{dist, Obstacle, P2};
+use crate::geometry::{dist, walls, Obstacle, P2};
 use crate::kind::RobotKind;
 use crate::rng::{standard_normal, SimRng};
+use crate::robot::{Robot, RobotId, RobotSet, RunnerIdx};
 use crate::scenario::ScenarioConfig;
+
+/// The robot whose runner list is being written, with what it believes of its own pose.
+#[derive(Clone, Copy)]
+struct Viewer {
+    id: RobotId,
+    /// Its (possibly noisy) position in m.
+    own: P2,
+    /// Heading of its sensor frame in rad.
+    theta: f32,
+}
 
 /// Mutable rows of one env's observation buffers, per kind.
 pub struct ObsRows<'a> {
@@ -42,13 +54,13 @@ pub struct Sensors {
     specs: [GridSpec; RobotKind::COUNT],
     runner_cap: usize,
     /// Scratch: `(distance, runner)` of the known runners of one robot.
-    order: Vec<(f32, usize)>,
+    order: Vec<(f32, RunnerIdx)>,
 }
 
 impl Sensors {
     /// Sensors sized for the scenario.
-    pub fn new(cfg: &ScenarioConfig, offsets: &KindOffsets) -> Self {
-        let n = offsets[RobotKind::COUNT];
+    pub fn new(cfg: &ScenarioConfig) -> Self {
+        let n = cfg.robots.total();
         let specs = RobotKind::ALL.map(|k| {
             let g = cfg.robots.grid(k);
             GridSpec { size: g.size as usize, cell: g.cell }
@@ -56,7 +68,7 @@ impl Sensors {
         Self {
             scene: Scene::with_capacity(4 + cfg.arena.obstacles.count as usize, n + cfg.arena.moving_obstacles.count as usize),
             items: vec![None; n],
-            comms: Comms::new(cfg, offsets),
+            comms: Comms::new(cfg),
             specs,
             runner_cap: runner_capacity(cfg),
             order: Vec::with_capacity(cfg.robots.count(RobotKind::Runner)),
@@ -65,16 +77,9 @@ impl Sensors {
 
     /// New episode: static geometry (walls, obstacles) goes into the scene once.
     pub fn reset(&mut self, cfg: &ScenarioConfig, obstacles: &[Obstacle]) {
-        let a = &cfg.arena;
-        let (w, h, t) = (a.width, a.height, a.wall_thickness);
         self.scene.clear_static();
-        for (cx, cy, hx, hy) in [
-            (-0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
-            (w + 0.5 * t, 0.5 * h, 0.5 * t, 0.5 * h + t),
-            (0.5 * w, -0.5 * t, 0.5 * w + t, 0.5 * t),
-            (0.5 * w, h + 0.5 * t, 0.5 * w + t, 0.5 * t),
-        ] {
-            self.scene.push_static(Shape::Box { center: [cx, cy], half_extents: [hx, hy], angle: 0.0 }, Category::Wall);
+        for wall in walls(&cfg.arena) {
+            self.scene.push_static(Shape::Box { center: wall.center, half_extents: wall.half, angle: 0.0 }, Category::Wall);
         }
         for o in obstacles {
             self.scene.push_static(o.shape(), Category::StaticObstacle);
@@ -82,46 +87,33 @@ impl Sensors {
         self.comms.reset();
     }
 
-    /// The communication model's state.
-    pub fn comms(&self) -> &Comms {
-        &self.comms
-    }
-
-    /// Computes every observation of the current state into `rows`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn observe(
-        &mut self,
-        cfg: &ScenarioConfig,
-        robots: &[Robot],
-        offsets: &KindOffsets,
-        movers: &[(P2, P2, f32)],
-        step: u32,
-        rng: &mut SimRng,
-        rows: &mut ObsRows<'_>,
-    ) {
-        self.comms.update(cfg, robots, offsets, step, rng);
+    /// Computes every observation of `ctx`'s state into `rows`, drawing noise from `rng`.
+    pub fn observe(&mut self, ctx: &ObsContext<'_>, rng: &mut SimRng, rows: &mut ObsRows<'_>) {
+        let (cfg, robots) = (ctx.cfg, ctx.robots);
+        self.comms.update(ctx, rng);
         self.scene.clear_dynamic();
-        for m in movers {
+        for m in ctx.movers {
             self.scene.push_dynamic(Shape::Disc { center: m.0, radius: m.2 }, Category::MovingObstacle);
         }
-        for (item, r) in self.items.iter_mut().zip(robots) {
+        for (item, r) in self.items.iter_mut().zip(robots.all()) {
             *item = r
                 .alive
                 .then(|| self.scene.push_dynamic(Shape::Disc { center: r.pos, radius: r.radius }, r.kind.category()));
         }
-        let size = cfg.arena.width.max(cfg.arena.height);
-        let time = step as f32 / cfg.episode.max_steps as f32;
+        let size = ctx.size();
+        let time = ctx.step as f32 / cfg.episode.max_steps as f32;
         let noise = cfg.randomization.localisation_noise;
         let drop = cfg.randomization.sensor_noise;
+        let cap = self.runner_cap;
         for kind in RobotKind::ALL {
             let k = kind as usize;
             let spec = self.specs[k];
             let cells = spec.size * spec.size;
-            for (j, i) in (offsets[k]..offsets[k + 1]).enumerate() {
-                let r = &robots[i];
+            for (j, id) in robots.ids(kind).enumerate() {
+                let r = &robots[id];
                 let theta = if kind.is_ground() { r.theta } else { NORTH_UP };
                 let grid = &mut rows.grid[k][j * cells..(j + 1) * cells];
-                self.scene.render(&spec, GridPose { x: r.pos[0], y: r.pos[1], theta }, self.items[i], grid);
+                self.scene.render(&spec, GridPose { x: r.pos[0], y: r.pos[1], theta }, self.items[id.0], grid);
                 if drop > 0.0 {
                     for cell in grid.iter_mut().filter(|c| **c != 0) {
                         if rng.random::<f32>() < drop {
@@ -137,57 +129,43 @@ impl Sensors {
                 let v = &mut rows.vec[k][j * VEC_DIM..(j + 1) * VEC_DIM];
                 v[..POSE_DIM].copy_from_slice(&pose_row(r, own, size));
                 v[POSE_DIM] = time;
-                self.write_runners(cfg, robots, offsets, i, own, theta, step, size, noise, rng, rows, k, j);
+                let out = &mut rows.runners[k][j * cap * RUNNER_DIM..(j + 1) * cap * RUNNER_DIM];
+                let mask = &mut rows.runners_mask[k][j * cap..(j + 1) * cap];
+                self.write_runners(ctx, Viewer { id, own, theta }, rng, out, mask);
             }
         }
-        write_team(cfg, robots, offsets, size, rows);
-        write_state(robots, size, time, rows.state);
+        write_team(cfg, robots, size, rows);
+        write_state(robots.all(), size, time, rows.state);
     }
 
-    /// Runner entries of robot `i` (row `j` of kind `k`), nearest first when over capacity.
-    #[allow(clippy::too_many_arguments)]
-    fn write_runners(
-        &mut self,
-        cfg: &ScenarioConfig,
-        robots: &[Robot],
-        offsets: &KindOffsets,
-        i: usize,
-        own: P2,
-        theta: f32,
-        step: u32,
-        size: f32,
-        noise: f32,
-        rng: &mut SimRng,
-        rows: &mut ObsRows<'_>,
-        k: usize,
-        j: usize,
-    ) {
-        let cap = self.runner_cap;
-        let nr = offsets[4] - offsets[3];
-        let out = &mut rows.runners[k][j * cap * RUNNER_DIM..(j + 1) * cap * RUNNER_DIM];
-        let mask = &mut rows.runners_mask[k][j * cap..(j + 1) * cap];
+    /// The viewer's runner entries (`out`, `mask`: its rows), nearest first when over capacity.
+    fn write_runners(&mut self, ctx: &ObsContext<'_>, viewer: Viewer, rng: &mut SimRng, out: &mut [f32], mask: &mut [bool]) {
+        let (cap, size) = (self.runner_cap, ctx.size());
+        let noise = ctx.cfg.randomization.localisation_noise;
+        let at = ctx.robots[viewer.id].pos;
         out.fill(0.0);
         mask.fill(false);
         self.order.clear();
-        for r in 0..nr {
-            let known = self.comms.known(i, r);
+        for r in ctx.robots.runner_indices() {
+            let known = self.comms.known(viewer.id, r);
             if known.valid {
-                self.order.push((dist(robots[i].pos, known.pos), r));
+                self.order.push((dist(at, known.pos), r));
             }
         }
         if self.order.len() > cap {
             self.order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         }
-        let (s, c) = theta.sin_cos();
+        let (s, c) = viewer.theta.sin_cos();
+        let own = viewer.own;
         for (slot, &(_, r)) in self.order.iter().take(cap).enumerate() {
-            let known = self.comms.known(i, r);
+            let known = self.comms.known(viewer.id, r);
             let mut p = known.pos;
             if noise > 0.0 {
                 p[0] += noise * standard_normal(rng);
                 p[1] += noise * standard_normal(rng);
             }
             let d = [p[0] - own[0], p[1] - own[1]];
-            let age = (step - known.step) as f32 * cfg.arena.dt;
+            let age = (ctx.step - known.step) as f32 * ctx.cfg.arena.dt;
             out[slot * RUNNER_DIM..(slot + 1) * RUNNER_DIM].copy_from_slice(&[
                 p[0] / size,
                 p[1] / size,
@@ -206,19 +184,19 @@ const POSE_DIM: usize = 8;
 
 /// A robot's pose row at position `pos`: positions over `size`, velocities over its max speed.
 fn pose_row(r: &Robot, pos: P2, size: f32) -> [f32; POSE_DIM] {
-    let vmax = r.max_speed.max(1e-6);
+    let vmax = r.max_speed().max(1e-6);
     let (s, c) = r.theta.sin_cos();
     [pos[0] / size, pos[1] / size, r.z / size, c, s, r.vel[0] / vmax, r.vel[1] / vmax, r.vel[2] / vmax]
 }
 
 /// Team entries of the communication robots: every catching-team robot, in buffer order.
-fn write_team(cfg: &ScenarioConfig, robots: &[Robot], offsets: &KindOffsets, size: f32, rows: &mut ObsRows<'_>) {
+fn write_team(cfg: &ScenarioConfig, robots: &RobotSet, size: f32, rows: &mut ObsRows<'_>) {
     let k = RobotKind::Communication as usize;
     let cap = team_capacity(cfg, RobotKind::Communication);
-    for j in 0..offsets[k + 1] - offsets[k] {
+    for j in 0..robots.count(RobotKind::Communication) {
         let out = &mut rows.team[k][j * cap * TEAM_DIM..(j + 1) * cap * TEAM_DIM];
         let mask = &mut rows.team_mask[k][j * cap..(j + 1) * cap];
-        for (slot, r) in robots[offsets[0]..offsets[3]].iter().enumerate() {
+        for (slot, r) in robots.catching_team().iter().enumerate() {
             let row = &mut out[slot * TEAM_DIM..(slot + 1) * TEAM_DIM];
             row[..POSE_DIM].copy_from_slice(&pose_row(r, r.pos, size));
             for (x, kind) in row[POSE_DIM..].iter_mut().zip([RobotKind::Catcher, RobotKind::Observer, RobotKind::Communication]) {

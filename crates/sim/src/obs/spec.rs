@@ -5,7 +5,6 @@ use serde::Serialize;
 
 use crate::kind::RobotKind;
 use crate::metrics::Metric;
-use crate::output::STATE_FIELDS;
 use crate::rewards::RewardTerm;
 use crate::scenario::ScenarioConfig;
 
@@ -31,6 +30,11 @@ pub const TEAM_FIELDS: [&str; 11] =
     ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "is_catcher", "is_observer", "is_communication"];
 /// Length of a team entry.
 pub const TEAM_DIM: usize = TEAM_FIELDS.len();
+
+/// Fields of a robot's true state row: `x, y, z` (m), `theta` (rad), `vx, vy, vz` (m/s).
+pub const STATE_FIELDS: [&str; 7] = ["x", "y", "z", "theta", "vx", "vy", "vz"];
+/// Length of a robot's true state row.
+pub const STATE_DIM: usize = STATE_FIELDS.len();
 
 /// Fields per robot of the global state; the state ends with one `time` field.
 pub const STATE_ROBOT_FIELDS: [&str; 9] = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "alive"];
@@ -119,7 +123,7 @@ pub fn runner_capacity(cfg: &ScenarioConfig) -> usize {
 /// Capacity of the team list of `kind` (communication robots see the whole catching team).
 pub fn team_capacity(cfg: &ScenarioConfig, kind: RobotKind) -> usize {
     if kind == RobotKind::Communication {
-        RobotKind::ALL.iter().filter(|k| k.team() == crate::Team::Catching).map(|&k| cfg.robots.count(k)).sum()
+        RobotKind::ALL.iter().filter(|k| k.team() == crate::kind::Team::Catching).map(|&k| cfg.robots.count(k)).sum()
     } else {
         0
     }
@@ -187,7 +191,7 @@ impl ObsSpec {
             metrics: Metric::ALL.iter().map(|m| m.name()).collect(),
             state_fields: STATE_FIELDS.to_vec(),
             global_state_dim: global_state_dim(cfg),
-            teams: crate::Team::ALL.iter().map(|t| t.name()).collect(),
+            teams: crate::kind::Team::ALL.iter().map(|t| t.name()).collect(),
         }
     }
 

@@ -30,12 +30,12 @@ fn catcher_cannot_pass_through_obstacle() {
         let square_on = matches!(obstacle, Obstacle::Box { angle, .. } if angle == 0.0);
         let mut arena = Scene::new().with(Catcher, at(4.0, 10.0, 0.0)).obstacle(obstacle).build(&cfg);
         let worst = min_gap_while_driving(&mut arena, 100, [&[1.0, 0.0], &[], &[], &[]], |a| {
-            let c = a.robots_of(Catcher)[0];
+            let c = a.robots().of(Catcher)[0];
             obstacle.signed_distance(c.pos) - c.radius
         });
         assert!(worst > -SLOP, "catcher penetrated {obstacle:?} by {}", -worst);
         if square_on {
-            assert!(arena.robots_of(Catcher)[0].pos[0] < 10.0, "catcher ended up behind the obstacle");
+            assert!(arena.robots().of(Catcher)[0].pos[0] < 10.0, "catcher ended up behind the obstacle");
         }
     }
 }
@@ -46,7 +46,7 @@ fn catcher_cannot_pass_through_wall() {
     for theta in [0.0f32, 1.2, 2.5, -2.0] {
         let mut arena = Scene::new().with(Catcher, at(10.0, 10.0, theta)).build(&cfg);
         let worst = min_gap_while_driving(&mut arena, 100, [&[1.0, 0.0], &[], &[], &[]], |a| {
-            let c = a.robots_of(Catcher)[0];
+            let c = a.robots().of(Catcher)[0];
             corral_sim::geometry::wall_gap(c.pos, c.radius, 20.0, 20.0)
         });
         assert!(worst > -SLOP, "heading {theta}: catcher penetrated the wall by {}", -worst);
@@ -62,7 +62,7 @@ fn catcher_cannot_pass_through_another_robot() {
         .with(Runner, at(10.0, 10.0, 1.0))
         .build(&cfg);
     let worst = min_gap_while_driving(&mut arena, 100, [&[1.0, 0.0], &[], &[], &[0.0, 0.0]], |a| {
-        let r = a.robots();
+        let r = a.robots().all();
         let mut g = f32::INFINITY;
         for i in 0..r.len() {
             for j in i + 1..r.len() {
@@ -79,7 +79,7 @@ fn robots_spinning_and_driving_randomly_never_overlap_anything() {
     use rand::{RngExt, SeedableRng};
     let cfg = ScenarioConfig::from_file(crate::repo_path("scenarios/smoke-all.toml")).expect("loads");
     let mut arena = Arena::new(std::sync::Arc::new(cfg.clone()));
-    arena.reset(corral_sim::rng::episode_rng(3, 0, 0), 0).expect("reset");
+    arena.reset(corral_sim::rng::episode_rngs(3, 0, 0), 0).expect("reset");
     let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(9);
     for _ in 0..300 {
         let acts: Vec<Vec<f32>> = RobotKind::ALL
@@ -87,7 +87,7 @@ fn robots_spinning_and_driving_randomly_never_overlap_anything() {
             .map(|&k| (0..cfg.robots.count(k) * k.act_dim()).map(|_| rng.random_range(-3.0..3.0)).collect())
             .collect();
         arena.step([&acts[0], &acts[1], &acts[2], &acts[3]]);
-        for r in arena.robots().iter().filter(|r| r.kind.is_ground()) {
+        for r in arena.robots().all().iter().filter(|r| r.kind.is_ground()) {
             let wall = corral_sim::geometry::wall_gap(r.pos, r.radius, 20.0, 20.0);
             assert!(wall > -SLOP, "{} in wall by {}", r.kind, -wall);
             for o in arena.obstacles() {
@@ -108,7 +108,7 @@ fn observers_fly_over_obstacles() {
     let wall = Obstacle::Box { center: [10.0, 10.0], half: [0.5, 5.0], angle: 0.0 };
     let mut arena = Scene::new().with(Observer, up(4.0, 10.0, 5.0)).obstacle(wall).build(&cfg);
     drive(&mut arena, 30, [&[], &[1.0, 0.0, 0.0], &[], &[]]);
-    let o = arena.robots_of(Observer)[0];
+    let o = arena.robots().of(Observer)[0];
     assert!(o.pos[0] > 15.0, "observer was stopped by a ground obstacle at x = {}", o.pos[0]);
 }
 

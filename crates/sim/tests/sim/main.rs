@@ -11,7 +11,7 @@ use std::sync::Arc;
 
 use corral_sim::arena::{Layout, MoverStart, RobotStart};
 use corral_sim::geometry::Obstacle;
-use corral_sim::rng::episode_rng;
+use corral_sim::rng::episode_rngs;
 use corral_sim::{Arena, RobotKind, ScenarioConfig};
 pub use corral_sim::testing::repo_path;
 
@@ -73,7 +73,7 @@ impl Scene {
     pub fn build(self, cfg: &ScenarioConfig) -> Arena {
         let mut arena = Arena::new(Arc::new(cfg.clone()));
         let layout = Layout { robots: self.robots, obstacles: self.obstacles, movers: self.movers, speed_scale: 1.0 };
-        arena.reset_with_layout(&layout, episode_rng(0, 0, 0)).unwrap_or_else(|e| panic!("{e}"));
+        arena.reset_with_layout(&layout, episode_rngs(0, 0, 0)).unwrap_or_else(|e| panic!("{e}"));
         arena
     }
 }

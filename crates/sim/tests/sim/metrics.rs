@@ -37,7 +37,7 @@ fn no_equilibrium_when_the_runner_keeps_moving() {
     // Runner and catcher drive side by side: the catcher stays near but the runner moves 2 m/s.
     for _ in 0..60 {
         drive(&mut arena, 1, [&[1.0, 0.0], &[], &[], &[1.0, 0.0]]);
-        if arena.robots_of(Runner)[0].pos[0] > 17.0 {
+        if arena.robots().of(Runner)[0].pos[0] > 17.0 {
             break;
         }
     }

@@ -3,12 +3,12 @@
 use corral_sim::geometry::Obstacle;
 use corral_sim::RewardTerm::*;
 use corral_sim::RobotKind::*;
-use corral_sim::Team;
+use corral_sim::{ObserverIdx, RobotId, RunnerIdx, Team};
 
 use super::*;
 
 fn term(arena: &Arena, kind: RobotKind, i: usize, t: corral_sim::RewardTerm) -> f32 {
-    arena.reward_term(arena.offsets()[kind as usize] + i, t)
+    arena.reward_term(arena.robots().id(kind, i), t)
 }
 
 #[test]
@@ -25,7 +25,7 @@ fn catch_term_counts_catcher_runner_pairs_and_runners_pay_it() {
     assert_eq!(term(&arena, Catcher, 1, Catch), 0.0);
     assert_eq!(term(&arena, Runner, 0, Evade), -0.5);
     assert_eq!(term(&arena, Runner, 1, Evade), -0.5);
-    assert_eq!(arena.rewards().catch_pairs(), 2);
+    assert_eq!(arena.events().catches().len(), 2);
 }
 
 #[test]
@@ -72,7 +72,7 @@ fn observer_distance_term_uses_its_assigned_runner() {
     // arena size = 20 m; observer 0 is 3 m from runner 1, observer 1 is 1 m from runner 0.
     assert!((term(&arena, Observer, 0, ObserverDistance) + 2.0 * 3.0 / 20.0).abs() < 1e-5);
     assert!((term(&arena, Observer, 1, ObserverDistance) + 2.0 * 1.0 / 20.0).abs() < 1e-5);
-    assert_eq!(arena.rewards().observer_target(0).0, 1);
+    assert_eq!(arena.events().observer(ObserverIdx(0)).runner, Some(RunnerIdx(1)));
 }
 
 #[test]
@@ -88,7 +88,7 @@ fn comm_terms_sum_distances_and_penalise_robots_out_of_range() {
     let want = -(3.0 + 8.0 + 4.0) / 20.0;
     assert!((term(&arena, Communication, 0, CommDistance) - want).abs() < 1e-5);
     assert!((term(&arena, Communication, 0, CommCoverage) + 0.1).abs() < 1e-6);
-    assert!(!arena.rewards().all_covered());
+    assert!(!arena.events().coverage().all_covered);
 }
 
 #[test]
@@ -100,8 +100,8 @@ fn team_reward_is_the_sum_of_its_robots() {
         .with(Runner, at(5.0, 6.8, 0.0))
         .build(&cfg);
     drive(&mut arena, 1, IDLE);
-    let catching: f32 = (0..2).map(|i| arena.reward(i)).sum();
+    let catching: f32 = (0..2).map(|i| arena.reward(RobotId(i))).sum();
     assert_eq!(arena.rewards().team(Team::Catching), catching);
-    assert_eq!(arena.rewards().team(Team::Runner), arena.reward(2));
+    assert_eq!(arena.rewards().team(Team::Runner), arena.reward(RobotId(2)));
     assert!(catching != 0.0);
 }

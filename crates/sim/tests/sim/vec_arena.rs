@@ -172,7 +172,7 @@ fn caught_runners_stay_by_default_and_leave_when_configured() {
             .with(RobotKind::Runner, at(15.0, 15.0, 0.0))
             .build(&cfg);
         drive(&mut arena, 1, IDLE);
-        let alive: Vec<bool> = arena.robots_of(RobotKind::Runner).iter().map(|r| r.alive).collect();
+        let alive: Vec<bool> = arena.robots().of(RobotKind::Runner).iter().map(|r| r.alive).collect();
         assert_eq!(alive, vec![!remove, true], "remove_caught_runners = {remove}");
         assert!(!arena.terminated(), "one runner still in play");
     }
@@ -184,4 +184,31 @@ fn removing_every_runner_terminates() {
     let mut arena = Scene::new().with(RobotKind::Catcher, at(5.0, 5.0, 0.0)).with(RobotKind::Runner, at(6.5, 5.0, 0.0)).build(&cfg);
     drive(&mut arena, 1, IDLE);
     assert!(arena.terminated() && !arena.truncated());
+}
+
+#[test]
+fn observation_noise_does_not_change_the_dynamics() {
+    // Action noise draws from the dynamics stream; sensor, localisation and comm-drop noise
+    // from the sensing stream: computing (noisy) observations or not leaves the motion alone.
+    let mut cfg = scenario("smoke-all");
+    cfg.randomization.action_noise = 0.3;
+    cfg.randomization.localisation_noise = 0.2;
+    cfg.randomization.sensor_noise = 0.2;
+    cfg.comms.drop_per_metre = 0.05;
+    let run = |skip_observations: bool| {
+        let opts = VecArenaOptions { threads: Some(1), skip_observations, ..Default::default() };
+        let mut v = VecArena::new(cfg.clone(), 3, 21, opts).expect("builds");
+        let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(4);
+        let mut states = Vec::new();
+        for _ in 0..60 {
+            let a = random_actions(&cfg, 3, &mut rng);
+            let out = step(&mut v, &a).expect("steps");
+            for k in RobotKind::ALL {
+                states.extend(out.kind(k).state.iter().map(|x| x.to_bits()));
+                states.extend(out.kind(k).reward.iter().map(|x| x.to_bits()));
+            }
+        }
+        states
+    };
+    assert_eq!(run(false), run(true));
 }
