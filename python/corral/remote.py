@@ -1,7 +1,7 @@
 """``RemoteVecEnv``: the ``VecEnv`` interface over one or more ``corral-server`` instances.
 
 Each server (``corral-server serve --id ID``) owns a batch of arenas and answers on the
-zenoh keys ``corral/v1/<ID>/{spec,reset,step}``. With several server ids the envs are
+zenoh keys ``corral/v1/<ID>/{spec,status,reset,step,release}``. With several server ids the envs are
 concatenated in the order given (server ``k``'s envs follow server ``k-1``'s), requests go
 to every server before any reply is awaited, so the servers step concurrently, and server
 ``k`` is reset with ``seed + k``.
@@ -28,6 +28,17 @@ Waiting: by default the client polls for replies, yielding its core between poll
 virtual machine, a large share of a step's overhead on loopback. ``poll=False`` sleeps
 instead and leaves the core idle while the server steps.
 
+One client drives a server at a time (the server's **lease**). Each ``RemoteVecEnv`` has a
+client id (``client_id``, random by default: ``<host>-<pid>-<8 hex digits>``) that its requests
+name, and holds the liveliness token ``corral/v1/<ID>/client/<client id>`` while it is open.
+Its first ``reset`` binds each server's lease to it; while it drives, the resets and steps of
+every other client are refused with a :class:`LeaseError` naming the driver and since when,
+and change nothing. The lease ends with :meth:`RemoteVecEnv.close`, when the client's token
+disappears (its process died or its link broke), or when another client resets after the
+driver made no request for the server's lease timeout. ``takeover=True`` makes this client's
+resets take the lease from any driver; the old driver gets a :class:`LeaseError` on its next
+request. :meth:`RemoteVecEnv.status` says who drives. Monitors of ``…/obs`` need no lease.
+
 By default the session only connects to ``tcp/127.0.0.1:7450`` (the server's default
 endpoint), opens no listening socket and does no multicast scouting; pass ``connect=[...]``
 or a zenoh JSON5 ``zenoh_config`` file for other hosts or a ``zenohd`` router.
@@ -39,6 +50,9 @@ import functools
 import json
 import mmap
 import os
+import re
+import secrets
+import socket
 import struct
 import time
 from typing import Any, Mapping, Sequence
@@ -55,6 +69,35 @@ _DTYPES = {"F32": np.float32, "U8": np.uint8, "BOOL": np.bool_, "U32": np.uint32
 
 class RemoteError(RuntimeError):
     """A server answered with an error, or did not answer in time."""
+
+
+class LeaseError(RemoteError):
+    """Another client drives the server (or took this client's lease over): nothing changed.
+
+    ``server`` is the server id, ``driver`` the client id of the client that drives now
+    (``None`` when nobody does), ``since`` when it took the lease (UTC, ISO 8601), ``code``
+    ``"held"`` (another client drives), ``"lost"`` (this client's lease ended without its
+    asking: ``ended`` says how, ``"taken_over"``, ``"expired"`` or ``"token_lost"``) or
+    ``"none"`` (this client holds no lease: reset first).
+    """
+
+    def __init__(self, message: str, server: str, lease: Mapping[str, Any]) -> None:
+        super().__init__(message)
+        self.server = server
+        self.driver: str | None = lease.get("driver")
+        self.since: str | None = lease.get("since")
+        self.code: str = str(lease.get("code", ""))
+        self.ended: str | None = lease.get("ended")
+
+
+#: A client id: what the server accepts in ``client=<id>`` and in a liveliness key.
+_CLIENT_ID = re.compile(r"[A-Za-z0-9_.-]{1,64}")
+
+
+def default_client_id() -> str:
+    """``<host>-<pid>-<8 random hex digits>``: unique, and says which process drives."""
+    host = re.sub(r"[^A-Za-z0-9_.-]", "-", socket.gethostname())[:40] or "host"
+    return f"{host}-{os.getpid()}-{secrets.token_hex(4)}"
 
 
 def decode_safetensors(buf: bytes) -> tuple[dict[str, np.ndarray], dict[str, str]]:
@@ -125,9 +168,16 @@ class RemoteVecEnv(BatchedEnv):
         copy: bool = False,
         slots: bool | None = None,
         poll: bool = True,
+        client_id: str | None = None,
+        takeover: bool = False,
     ) -> None:
         import zenoh
 
+        self.client_id = default_client_id() if client_id is None else str(client_id)
+        if not _CLIENT_ID.fullmatch(self.client_id):
+            raise ValueError(f"client_id {self.client_id!r} must be 1 to 64 characters of A-Z a-z 0-9 - _ .")
+        #: This client's resets take the lease from any other driver.
+        self.takeover = bool(takeover)
         if isinstance(server_ids, str):
             server_ids = [server_ids]
         self.server_ids = list(server_ids)
@@ -142,6 +192,10 @@ class RemoteVecEnv(BatchedEnv):
         self._copy = copy
         self._session = zenoh.open(_zenoh_config(zenoh_config, connect))
         self._closed = False
+        # NOTE: the servers end this client's lease at once when its token disappears.
+        self._tokens = [
+            self._session.liveliness().declare_token(f"corral/v1/{s}/client/{self.client_id}") for s in self.server_ids
+        ]
         specs = [self._wait_spec(s) for s in self.server_ids]
         first = specs[0]
         for sid, s in zip(self.server_ids, specs):
@@ -162,13 +216,25 @@ class RemoteVecEnv(BatchedEnv):
             None if slots is False else _Slots.open(sid, s.get("slots"), required=bool(slots))
             for sid, s in zip(self.server_ids, specs)
         ]
+        # PERF: selectors and attachments are made once; every request names this client.
+        params = [f"client={self.client_id}" + (";out=slot" if sl else "") for sl in self._slots]
+        takeover_param = ";takeover=true" if self.takeover else ""
+        self._selectors = {
+            op: [f"corral/v1/{sid}/{op}?{p}" + (takeover_param if op == "reset" else "") for sid, p in zip(self.server_ids, params)]
+            for op in ("reset", "step")
+        }
+        self._attachments = [p.encode() for p in params]
+        #: The attachment of the server's publications of outputs served to this client.
+        self._me = f"client={self.client_id}".encode()
         if mode == "stream":
             self._pubs = [self._session.declare_publisher(f"corral/v1/{s}/act") for s in self.server_ids]
             self._subs = [
                 self._session.declare_subscriber(f"corral/v1/{s}/{'ready' if sl else 'obs'}")
                 for s, sl in zip(self.server_ids, self._slots)
             ]
-            self._errs = [self._session.declare_subscriber(f"corral/v1/{s}/errors") for s in self.server_ids]
+            self._errs = [
+                self._session.declare_subscriber(f"corral/v1/{s}/errors/{self.client_id}") for s in self.server_ids
+            ]
             # NOTE: a put before the server's act subscriber is known here would be lost.
             deadline = time.monotonic() + self.timeout
             for sid, pub in zip(self.server_ids, self._pubs):
@@ -221,12 +287,44 @@ class RemoteVecEnv(BatchedEnv):
         """Per server: whether outputs are read from its shared-memory output slots."""
         return [s is not None for s in self._slots]
 
+    def status(self) -> list[dict[str, Any]]:
+        """Per server: ``{"server", "envs", "steps", "lease": {"driver": None | {"client",
+        "since", "since_unix_s", "steps", "idle_s", "expired"}, "timeout_s"}}``."""
+        self._check_open()
+        pending = [self._session.get(f"corral/v1/{sid}/status", timeout=self.timeout) for sid in self.server_ids]
+        out = []
+        for sid, replies in zip(self.server_ids, pending):
+            reply = next(iter(replies), None)
+            if reply is None:
+                raise RemoteError(f"server {sid!r} did not answer on corral/v1/{sid}/status within {self.timeout} s")
+            if reply.ok is None:
+                raise _server_error(sid, reply.err.payload.to_string())
+            out.append(json.loads(reply.ok.payload.to_string()))
+        return out
+
     def close(self) -> None:
+        """Releases this client's leases, then closes the zenoh session."""
         if not self._closed:
             self._closed = True
-            self._session.close()
-            # NOTE: the mappings stay alive while outputs handed out still view them.
-            self._slots = [None] * len(self._slots)
+            try:
+                self._release_all()
+            finally:
+                for token in self._tokens:
+                    token.undeclare()
+                self._session.close()
+                # NOTE: the mappings stay alive while outputs handed out still view them.
+                self._slots = [None] * len(self._slots)
+
+    def _release_all(self) -> None:
+        """Asks every server to end this client's lease; a server that does not answer in a
+        few seconds frees it anyway once this session's token is gone."""
+        wait = min(self.timeout, 5.0)
+        pending = [
+            self._session.get(f"corral/v1/{sid}/release?client={self.client_id}", timeout=wait) for sid in self.server_ids
+        ]
+        for replies in pending:
+            for _ in replies:
+                break
 
     # ------------------------------------------------------------- helpers
 
@@ -248,8 +346,8 @@ class RemoteVecEnv(BatchedEnv):
     def _query_all(self, op: str, payloads: list[bytes]) -> list[dict[str, np.ndarray]]:
         # NOTE: every query is sent before any reply is awaited, so the servers work concurrently.
         pending = [
-            self._session.get(f"corral/v1/{sid}/{op}" + ("?out=slot" if sl else ""), payload=p, timeout=self.timeout)
-            for sid, p, sl in zip(self.server_ids, payloads, self._slots)
+            self._session.get(selector, payload=p, timeout=self.timeout)
+            for selector, p in zip(self._selectors[op], payloads)
         ]
         results: list[dict[str, np.ndarray] | None] = [None] * len(pending)
         deadline = time.monotonic() + self.timeout + 1.0
@@ -275,11 +373,8 @@ class RemoteVecEnv(BatchedEnv):
         return results  # type: ignore[return-value]
 
     def _stream_all(self, payloads: list[bytes]) -> list[dict[str, np.ndarray]]:
-        for pub, p, sl in zip(self._pubs, payloads, self._slots):
-            if sl is not None:
-                pub.put(p, attachment=b"out=slot")
-            else:
-                pub.put(p)
+        for pub, p, attachment in zip(self._pubs, payloads, self._attachments):
+            pub.put(p, attachment=attachment)
         results = []
         for k, sid in enumerate(self.server_ids):
             deadline = time.monotonic() + self.timeout
@@ -289,6 +384,10 @@ class RemoteVecEnv(BatchedEnv):
                     raise _server_error(sid, err.payload.to_string())
                 sample = self._subs[k].try_recv()
                 if sample is not None:
+                    # NOTE: outputs served to other clients (a takeover's reset) are not ours.
+                    mine = sample.attachment is not None and sample.attachment.to_bytes() == self._me
+                    if not mine:
+                        continue
                     tensors, step = self._read(k, sample.payload)
                     if step > self.last_step[k]:
                         self.last_step[k] = step
@@ -381,8 +480,21 @@ class _Slots:
 
 
 def _server_error(sid: str, text: str) -> Exception:
+    """The exception for server ``sid``'s error reply ``text``: a :class:`LeaseError` when the
+    lease refused the request, else a ``ValueError`` (a bad request)."""
     try:
-        message = json.loads(text).get("error", text)
+        body = json.loads(text)
+        message, lease = body.get("error", text), body.get("lease")
     except (ValueError, AttributeError):
-        message = text
+        message, lease = text, None
+    if isinstance(lease, dict):
+        code, driver = lease.get("code"), lease.get("driver")
+        if code == "held":
+            hint = ("; wait until its lease ends (its close(), its process exiting, or another reset after its "
+                    "idle timeout) or take it over with RemoteVecEnv(..., takeover=True)")
+        elif code == "lost" and driver is not None:
+            hint = "; a reset with takeover=True takes it back"
+        else:
+            hint = ""
+        return LeaseError(f"server {sid!r}: {message}{hint}", sid, lease)
     return ValueError(f"server {sid!r}: {message}")

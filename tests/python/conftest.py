@@ -1,5 +1,7 @@
 """Shared fixtures of the Python tests."""
 
+import socket
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -23,3 +25,32 @@ def server_bin() -> str:
         return find_server()
     except RuntimeError as e:
         pytest.fail(str(e))
+
+
+def free_port() -> int:
+    """A TCP port on loopback that nothing listens on (now)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def start_server(server_bin):
+    """``start(sid, scenario, envs, seed, extra)`` starts ``corral-server serve`` on a free
+    loopback port and returns its endpoint; the servers are stopped after the test."""
+    procs = []
+
+    def start(sid, scenario="smoke-all", envs=3, seed=7, extra=()):
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        cmd = [server_bin, "serve", "--scenario", str(SCENARIOS / f"{scenario}.toml"), "--envs", str(envs),
+               "--id", sid, "--seed", str(seed), "--listen", endpoint, "--threads", "1", *extra]
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        return endpoint
+
+    yield start
+    for p in procs:
+        p.terminate()
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()

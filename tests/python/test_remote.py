@@ -1,46 +1,18 @@
 """corral.RemoteVecEnv against real corral-server processes on loopback."""
 
-import socket
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import corral
 import corral.remote
-from conftest import SCENARIOS
+from conftest import SCENARIOS, free_port
 
 zenoh = pytest.importorskip("zenoh", reason="the eclipse-zenoh package is not installed")
 
 from corral.remote import RemoteVecEnv  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def start_server(server_bin):
-    procs = []
-
-    def start(sid, scenario="smoke-all", envs=3, seed=7, extra=()):
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        cmd = [server_bin, "serve", "--scenario", str(SCENARIOS / f"{scenario}.toml"), "--envs", str(envs),
-               "--id", sid, "--seed", str(seed), "--listen", endpoint, "--threads", "1", *extra]
-        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        return endpoint
-
-    yield start
-    for p in procs:
-        p.terminate()
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
 
 
 def random_actions(env, rng):
@@ -99,6 +71,7 @@ def test_slot_outputs_are_read_only_views_of_the_mapping_and_copy_keeps_them(sta
     # A slot is written again two steps later: outputs handed out are overwritten, as in VecEnv.
     assert steps[0]["catcher/grid"] is steps[2]["catcher/grid"]
     assert steps[0]["catcher/grid"] is not steps[1]["catcher/grid"]
+    remote.close()  # one client drives a server at a time
     kept = RemoteVecEnv("views", connect=[endpoint], timeout=20, copy=True)
     kept.reset(seed=7)
     first = flat(*kept.step(kept.zero_actions()))
@@ -108,7 +81,6 @@ def test_slot_outputs_are_read_only_views_of_the_mapping_and_copy_keeps_them(sta
     assert first["catcher/grid"].flags.owndata
     for k in snapshot:
         assert same_bits(first[k], snapshot[k]), k
-    remote.close()
     kept.close()
 
 

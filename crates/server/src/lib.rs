@@ -1,7 +1,10 @@
 //! The Corral env server: zenoh serving, wire format, and the CLI's subcommands.
 
 pub mod bench;
+pub mod lease;
+mod outputs;
 pub mod record;
+mod request;
 pub mod serve;
 pub mod slots;
 pub mod validate;

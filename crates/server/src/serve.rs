@@ -1,18 +1,36 @@
 //! `corral-server serve`: a `VecArena` served over Eclipse Zenoh.
 //!
-//! Key space (`<id>` = server id): queryables `corral/v1/<id>/spec`, `…/reset`, `…/step`
-//! (one queryable on `corral/v1/<id>/**` dispatching on the last segment, so unknown keys
-//! get an error reply), publishers `…/obs` (every step's output; congestion control
-//! `Drop`, so slow monitors never stall query-driven stepping; streamed steps publish with
-//! `Block`, as the streaming learner waits for them), `…/stats` (throughput every 2 s) and
-//! `…/errors` (errors of streamed requests), subscriber `…/act` (streaming mode: each
-//! complete action batch is stepped and its output published on `…/obs`), `…/ready` (slot
-//! replies of streamed steps, see below), and the liveliness token `corral/v1/<id>`.
+//! Key space (`<id>` = server id): queryables `corral/v1/<id>/spec`, `…/status`, `…/reset`,
+//! `…/step`, `…/release` (one queryable on `corral/v1/<id>/**` dispatching on the last
+//! segment, so unknown keys get an error reply), publishers `…/obs` (every step's output;
+//! congestion control `Drop`, so slow monitors never stall query-driven stepping; streamed
+//! steps publish with `Block`, as the streaming learner waits for them), `…/stats`
+//! (throughput every 2 s) and `…/errors/<client>` (errors of that client's streamed
+//! requests; `…/errors` for samples that name no valid client), subscriber `…/act`
+//! (streaming mode: each complete action batch is stepped and its output published on
+//! `…/obs`), `…/ready` (slot replies of streamed steps, see below), the liveliness token
+//! `corral/v1/<id>`, and a liveliness subscriber on the clients' tokens
+//! `corral/v1/<id>/client/<client>`.
 //!
-//! Requests: `spec` takes no payload and replies JSON; `reset` takes an optional JSON
-//! payload `{"seed": u64, "mask": [bool; envs]}`; `step` takes an action batch (see
+//! Requests: `spec` and `status` take no payload and reply JSON; `reset` takes an optional
+//! JSON payload `{"seed": u64, "mask": [bool; envs]}`; `step` takes an action batch (see
 //! [`crate::wire`]). `reset` and `step` reply with the batched output. Bad requests get an
 //! error reply (`reply_err`, JSON `{"error": "..."}`) and leave the state as it was.
+//!
+//! One client drives at a time ([`crate::lease`]): `reset`, `step` and `…/act` samples name
+//! their client with the parameter `client=<id>` (query parameter, or in the act sample's
+//! attachment, e.g. `client=<id>;out=slot`). The first reset binds the lease to its client;
+//! requests of other clients get an error reply whose JSON also holds `"lease": {"code":
+//! "held", "driver", "since", ...}` and change nothing. The lease ends with a `release` query
+//! (`release?client=<id>`, what `RemoteVecEnv.close()` sends), when the driver's liveliness
+//! token disappears, or, once the driver has been idle for `--lease-timeout` seconds, when
+//! another client resets. A reset with `takeover=true` takes the lease from any driver; the
+//! old driver's next request gets `"code": "lost"`. Publications on `…/obs` and `…/ready`
+//! carry the attachment `client=<id>` of the client they were served to (a streaming client
+//! takes only its own). Monitors (`…/obs`, `…/stats`, `spec`,
+//! `status`) need no lease. `status` replies `{"server", "envs", "steps", "lease": {"driver":
+//! null | {"client", "since", "since_unix_s", "steps", "idle_s", "expired"}, "timeout_s"}}`;
+//! the spec holds the same `"lease"` object as it was when the spec was asked.
 //!
 //! Same-host clients: unless shared memory is off (`--no-shm`), the server writes outputs
 //! into the output slots of [`crate::slots`] on request and the spec describes them
@@ -31,11 +49,13 @@ use anyhow::Context;
 use corral_sim::{ScenarioConfig, VecArena, VecArenaOptions};
 use zenoh::bytes::ZBytes;
 use zenoh::qos::CongestionControl;
-use zenoh::query::Query;
-use zenoh::sample::Sample;
-use zenoh::shm::{GarbageCollect, PosixShmProviderBackend, ShmProvider, ShmProviderBuilder, ZShmMut};
+use zenoh::query::{Parameters, Query};
+use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
 
+use crate::lease::{Claim, ClientId, Grant, Lease, LeaseError, Now};
+use crate::outputs::Outputs;
+use crate::request::{client_of, takeover_of, Out, Refusal};
 use crate::slots::OutputSlots;
 use crate::wire::{self, WireError};
 
@@ -47,10 +67,6 @@ pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7450";
 pub const RX_BUFFER_BYTES: usize = 16 << 20;
 /// Seconds between two `…/stats` messages.
 const STATS_PERIOD: Duration = Duration::from_secs(2);
-/// Step outputs the shared-memory pool holds at once (replies and monitors still reading).
-const SHM_OUTPUTS: usize = 8;
-/// Largest shared-memory pool, in bytes.
-const MAX_SHM_POOL_BYTES: usize = 1 << 30;
 
 /// Network settings shared by the serving subcommands.
 #[derive(clap::Args, Debug, Clone)]
@@ -101,6 +117,12 @@ impl ZenohArgs {
 
 /// Arguments of `serve`.
 #[derive(clap::Args, Debug, Clone)]
+#[command(after_help = "One client drives the arenas at a time. `reset`, `step` and `act` name their \
+client (`client=<id>`); the first reset binds the lease to its client and other clients' requests get \
+an error naming the driver. The lease ends on `release` (RemoteVecEnv.close()), when the driver's \
+liveliness token corral/v1/<id>/client/<client> disappears, or after --lease-timeout seconds without a \
+request from the driver once another client resets; a reset with `takeover=true` takes it at once. \
+Monitors of …/obs and …/stats need no lease; `corral/v1/<id>/status` says who drives.")]
 pub struct ServeArgs {
     #[command(flatten)]
     pub scenario: crate::ScenarioArgs,
@@ -116,78 +138,28 @@ pub struct ServeArgs {
     /// Simulation worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Seconds the driving client may go without a request before another client's reset
+    /// takes its lease (it keeps driving while nobody else asks).
+    #[arg(long, value_name = "SECONDS", default_value = "30", value_parser = positive_seconds)]
+    pub lease_timeout: Duration,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
+}
+
+/// A positive, finite number of seconds.
+fn positive_seconds(s: &str) -> Result<Duration, String> {
+    let v: f64 = s.trim().parse().map_err(|e| format!("{s:?} is not a number of seconds: {e}"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("expected a positive number of seconds, got {s}"));
+    }
+    Duration::try_from_secs_f64(v).map_err(|e| format!("{s} seconds: {e}"))
 }
 
 enum Msg {
     Query(Query),
     Act(Sample),
-}
-
-/// Where an encoded output lives: zenoh shared memory (same-host peers read it in place) or
-/// the heap (the pool is full or shared memory is off).
-enum OutBuf {
-    Shm(ZShmMut),
-    Heap(Vec<u8>),
-}
-
-impl AsMut<[u8]> for OutBuf {
-    fn as_mut(&mut self) -> &mut [u8] {
-        match self {
-            OutBuf::Shm(b) => b.as_mut(),
-            OutBuf::Heap(v) => v.as_mut(),
-        }
-    }
-}
-
-impl From<OutBuf> for ZBytes {
-    fn from(b: OutBuf) -> ZBytes {
-        match b {
-            OutBuf::Shm(b) => b.into(),
-            OutBuf::Heap(v) => v.into(),
-        }
-    }
-}
-
-/// Allocates output buffers from a shared-memory pool, falling back to the heap.
-struct Outputs {
-    pool: Option<ShmProvider<PosixShmProviderBackend>>,
-    /// The pool was full once (logged once).
-    warned: bool,
-}
-
-impl Outputs {
-    /// A pool for [`SHM_OUTPUTS`] outputs of `bytes` each, when shared memory is enabled.
-    fn new(config: &zenoh::Config, bytes: usize) -> Outputs {
-        let enabled = config.get_json("transport/shared_memory/enabled").map(|v| v != "false").unwrap_or(true);
-        if !enabled {
-            return Outputs { pool: None, warned: false };
-        }
-        let size = (bytes * SHM_OUTPUTS).clamp(1 << 20, MAX_SHM_POOL_BYTES);
-        let pool = match ShmProviderBuilder::default_backend(size).wait() {
-            Ok(p) => Some(p),
-            Err(e) => {
-                tracing::warn!("no shared-memory pool of {size} bytes ({e}); outputs go over the links");
-                None
-            }
-        };
-        Outputs { pool, warned: false }
-    }
-
-    fn alloc(&mut self, len: usize) -> OutBuf {
-        if let Some(pool) = &self.pool {
-            match pool.alloc(len).with_policy::<GarbageCollect>().wait() {
-                Ok(b) => return OutBuf::Shm(b),
-                Err(e) if !self.warned => {
-                    self.warned = true;
-                    tracing::warn!("shared-memory pool exhausted ({e:?}); this output goes over the heap");
-                }
-                Err(_) => {}
-            }
-        }
-        OutBuf::Heap(vec![0; len])
-    }
+    /// A change of a client's liveliness token `corral/v1/<id>/client/<client>`.
+    Liveliness(Sample),
 }
 
 /// Served state: the arenas and the bookkeeping of requests.
@@ -195,8 +167,11 @@ struct Server {
     id: String,
     cfg: Arc<ScenarioConfig>,
     envs: VecArena,
-    /// A reset has been requested since start (a step before it is an error).
-    reset_done: bool,
+    /// Who drives the arenas (only a reset binds it, so a driver has reset).
+    lease: Lease,
+    /// The session, for the per-client `…/errors/<client>` keys.
+    session: zenoh::Session,
+    /// Outputs served since start (resets and steps), as in `…/obs` and `…/stats`.
     steps: u64,
     env_steps_since_stats: u64,
     /// `…/obs` for query-driven steps: congestion control `Drop` (monitors never stall stepping).
@@ -205,31 +180,14 @@ struct Server {
     obs_stream: zenoh::pubsub::Publisher<'static>,
     /// `…/ready`: slot replies of streamed steps asked with `out=slot`.
     ready: zenoh::pubsub::Publisher<'static>,
+    /// `…/errors`: errors of act samples that name no valid client.
     errors: zenoh::pubsub::Publisher<'static>,
     outputs: Outputs,
     /// Same-host output slots (absent when shared memory is off or the file failed).
     slots: Option<OutputSlots>,
-    /// The last step's output for `…/obs` (`true`: on the streaming publisher), sent after
-    /// the reply.
-    pending_obs: Option<(bool, ZBytes)>,
-}
-
-/// Where a request wants its output: in the reply, or in an output slot.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Out {
-    Reply,
-    Slot,
-}
-
-impl Out {
-    /// `out=slot` (query parameter or attachment) or nothing.
-    fn parse(value: Option<&str>) -> Result<Out, WireError> {
-        match value {
-            None | Some("reply") => Ok(Out::Reply),
-            Some("slot") => Ok(Out::Slot),
-            Some(v) => Err(WireError(format!("unknown output destination out={v:?}; expected reply or slot"))),
-        }
-    }
+    /// The last step's output for `…/obs` (`true`: on the streaming publisher) and the
+    /// attachment naming its client, sent after the reply.
+    pending_obs: Option<(bool, ZBytes, String)>,
 }
 
 impl Server {
@@ -242,25 +200,67 @@ impl Server {
             "scenario_toml": self.cfg.to_toml_string(),
             "spec": self.envs.spec(),
             "slots": self.slots.as_ref().map(OutputSlots::describe),
+            "lease": self.lease.status_json(Now::system()),
         })
         .to_string()
     }
 
-    fn reset(&mut self, payload: &[u8], out: Out) -> Result<ZBytes, WireError> {
+    fn status_json(&self) -> String {
+        serde_json::json!({
+            "server": self.id,
+            "envs": self.envs.num_envs(),
+            "steps": self.steps,
+            "lease": self.lease.status_json(Now::system()),
+        })
+        .to_string()
+    }
+
+    /// Checks `client`'s claim with the lease; the grant is committed once the arenas changed.
+    fn claim(&self, client: &ClientId, claim: Claim) -> Result<(Grant, Now), LeaseError> {
+        let now = Now::system();
+        Ok((self.lease.check(client, claim, now)?, now))
+    }
+
+    /// Records a served request; says so when it moved the lease.
+    fn commit(&mut self, client: &ClientId, claim: Claim, grant: Grant, now: Now) {
+        if grant == Grant::Bind {
+            match self.lease.driver() {
+                Some(old) if old.client != *client => {
+                    tracing::warn!("client {client} takes the lease from client {}", old.client)
+                }
+                _ => tracing::info!("client {client} drives"),
+            }
+        }
+        self.lease.commit(client, claim, grant, now);
+    }
+
+    fn reset(&mut self, client: &ClientId, takeover: bool, payload: &[u8], out: Out) -> Result<ZBytes, Refusal> {
         #[derive(serde::Deserialize)]
         #[serde(deny_unknown_fields)]
         struct Reset {
             seed: Option<u64>,
             mask: Option<Vec<bool>>,
         }
+        let claim = Claim::Reset { takeover };
+        let (grant, now) = self.claim(client, claim)?;
         let req: Reset = if payload.is_empty() {
             Reset { seed: None, mask: None }
         } else {
             serde_json::from_slice(payload).map_err(|e| WireError(format!("invalid reset request: {e}")))?
         };
         self.envs.reset(req.seed, req.mask.as_deref()).map_err(|e| WireError(e.to_string()))?;
-        self.reset_done = true;
-        self.finish_step(false, out)
+        self.commit(client, claim, grant, now);
+        Ok(self.finish_step(client, false, out)?)
+    }
+
+    /// Ends `client`'s lease at its request: `{"released": bool, "lease": {...}}`.
+    fn release(&mut self, client: &ClientId) -> ZBytes {
+        let released = self.lease.release(client);
+        if released {
+            tracing::info!("client {client} released the lease");
+        }
+        let reply = serde_json::json!({ "released": released, "lease": self.lease.status_json(Now::system()) });
+        ZBytes::from(reply.to_string())
     }
 
     /// `out`, if this server can put outputs there.
@@ -273,27 +273,28 @@ impl Server {
         }
     }
 
-    fn step(&mut self, payload: &[u8], streamed: bool, out: Out) -> Result<ZBytes, WireError> {
-        if !self.reset_done {
-            return Err(WireError("step before reset: send a reset request first".into()));
-        }
+    fn step(&mut self, client: &ClientId, payload: &[u8], streamed: bool, out: Out) -> Result<ZBytes, Refusal> {
+        let (grant, now) = self.claim(client, Claim::Step)?;
         let actions = wire::decode_actions(payload, &self.cfg, self.envs.num_envs())?;
         let t = Instant::now();
         self.envs
             .step([&actions[0], &actions[1], &actions[2], &actions[3]])
             .map_err(|e| WireError(e.to_string()))?;
         tracing::debug!("stepped {} envs in {:?}", self.envs.num_envs(), t.elapsed());
+        self.commit(client, Claim::Step, grant, now);
         self.env_steps_since_stats += self.envs.num_envs() as u64;
-        self.finish_step(streamed, out)
+        Ok(self.finish_step(client, streamed, out)?)
     }
 
     /// Writes the current output where `out` says and returns the reply: the encoded output,
     /// or for `Out::Slot` a JSON `{"token", "slot", "step", "server", "envs", "version"}` naming
     /// the slot it is in (streamed steps also publish it on `…/ready`). The output is queued
     /// for `…/obs` ([`Server::publish_obs`], after the reply) when a subscriber matches, and
-    /// always for streamed steps that want it there.
-    fn finish_step(&mut self, streamed: bool, out: Out) -> Result<ZBytes, WireError> {
+    /// always for streamed steps that want it there. Publications carry the attachment
+    /// `client=<id>` of the client served, so streaming clients take only their own outputs.
+    fn finish_step(&mut self, client: &ClientId, streamed: bool, out: Out) -> Result<ZBytes, WireError> {
         self.steps += 1;
+        let attachment = format!("client={}", client.as_str());
         let slot_reply = match (out, &mut self.slots) {
             (Out::Slot, Some(slots)) => {
                 let slot = slots.write(self.envs.output(), self.steps)?;
@@ -324,12 +325,12 @@ impl Server {
             None
         };
         if let (true, Some(bytes)) = (listening, &encoded) {
-            self.pending_obs = Some((must_publish, bytes.clone()));
+            self.pending_obs = Some((must_publish, bytes.clone(), attachment.clone()));
         }
         match (slot_reply, encoded) {
             (Some(reply), _) => {
                 if streamed {
-                    if let Err(e) = self.ready.put(reply.clone()).wait() {
+                    if let Err(e) = self.ready.put(reply.clone()).attachment(attachment).wait() {
                         tracing::warn!("publishing on ready failed: {e}");
                     }
                 }
@@ -342,9 +343,9 @@ impl Server {
 
     /// Publishes the output queued by the last step on `…/obs`.
     fn publish_obs(&mut self) {
-        if let Some((stream, bytes)) = self.pending_obs.take() {
+        if let Some((stream, bytes, attachment)) = self.pending_obs.take() {
             let publisher = if stream { &self.obs_stream } else { &self.obs };
-            if let Err(e) = publisher.put(bytes).wait() {
+            if let Err(e) = publisher.put(bytes).attachment(attachment).wait() {
                 tracing::warn!("publishing on obs failed: {e}");
             }
         }
@@ -355,18 +356,26 @@ impl Server {
         let op = key.rsplit('/').next().unwrap_or("").to_string();
         let started = Instant::now();
         let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-        let out = self.destination(Out::parse(q.parameters().get("out")));
-        let result = if payload.len() > MAX_REQUEST_BYTES {
-            Err(WireError(format!(
-                "request of {} bytes exceeds the limit of {MAX_REQUEST_BYTES} bytes",
-                payload.len()
-            )))
+        let params = q.parameters();
+        let out = self.destination(Out::parse(params.get("out")));
+        let client = |what: &str| client_of(params, what).map_err(Refusal::from);
+        let result: Result<ZBytes, Refusal> = if payload.len() > MAX_REQUEST_BYTES {
+            Err(WireError(format!("request of {} bytes exceeds the limit of {MAX_REQUEST_BYTES} bytes", payload.len()))
+                .into())
         } else {
             match op.as_str() {
                 "spec" => Ok(ZBytes::from(self.spec_json())),
-                "reset" => out.and_then(|out| self.reset(&payload, out)),
-                "step" => out.and_then(|out| self.step(&payload, false, out)),
-                _ => Err(WireError(format!("unknown key `{key}`: this server answers spec, reset and step"))),
+                "status" => Ok(ZBytes::from(self.status_json())),
+                "reset" => client("a reset").and_then(|c| {
+                    let takeover = takeover_of(params)?;
+                    self.reset(&c, takeover, &payload, out?)
+                }),
+                "step" => client("a step").and_then(|c| self.step(&c, &payload, false, out?)),
+                "release" => client("a release").map(|c| self.release(&c)),
+                _ => Err(WireError(format!(
+                    "unknown key `{key}`: this server answers spec, status, reset, step and release"
+                ))
+                .into()),
             }
         };
         let handled = started.elapsed();
@@ -378,8 +387,8 @@ impl Server {
                 sent
             }
             Err(e) => {
-                tracing::info!("{key}: {e}");
-                q.reply_err(serde_json::json!({ "error": e.0 }).to_string()).wait()
+                tracing::info!("{key}: {}", e.error);
+                q.reply_err(e.to_json()).wait()
             }
         };
         if let Err(e) = sent {
@@ -392,23 +401,51 @@ impl Server {
     fn handle_act(&mut self, sample: Sample) {
         let payload = sample.payload().to_bytes();
         let attachment = sample.attachment().map(|a| a.to_bytes());
-        let out = self.destination(match attachment.as_deref() {
-            None => Ok(Out::Reply),
-            Some(a) => match std::str::from_utf8(a).ok().and_then(|a| a.strip_prefix("out=")) {
-                Some(v) => Out::parse(Some(v)),
-                None => Err(WireError("the act attachment must be out=slot or out=reply".into())),
-            },
-        });
-        let result = if payload.len() > MAX_REQUEST_BYTES {
-            Err(WireError(format!("action batch of {} bytes exceeds the limit", payload.len())))
-        } else {
-            out.and_then(|out| self.step(&payload, true, out).map(|_| ()))
+        let text = match attachment.as_deref().map(std::str::from_utf8) {
+            None => Ok(""),
+            Some(Ok(t)) => Ok(t),
+            Some(Err(_)) => Err(WireError("the act attachment must be text: client=<id>[;out=slot]".into())),
+        };
+        let params = Parameters::from(text.as_ref().copied().unwrap_or(""));
+        let client = client_of(&params, "an act sample");
+        let result: Result<(), Refusal> = match (text, &client) {
+            (Err(e), _) => Err(e.into()),
+            (_, Err(e)) => Err(e.clone().into()),
+            _ if payload.len() > MAX_REQUEST_BYTES => {
+                Err(WireError(format!("action batch of {} bytes exceeds the limit", payload.len())).into())
+            }
+            (_, Ok(c)) => self
+                .destination(Out::parse(params.get("out")))
+                .map_err(Refusal::from)
+                .and_then(|out| self.step(c, &payload, true, out).map(|_| ())),
         };
         if let Err(e) = result {
-            tracing::info!("act: {e}");
-            let _ = self.errors.put(serde_json::json!({ "error": e.0 }).to_string()).wait();
+            tracing::info!("act: {}", e.error);
+            let sent = match &client {
+                Ok(c) => self
+                    .session
+                    .put(format!("corral/v1/{}/errors/{}", self.id, c.as_str()), e.to_json())
+                    .congestion_control(CongestionControl::Block)
+                    .wait(),
+                Err(_) => self.errors.put(e.to_json()).wait(),
+            };
+            if let Err(e) = sent {
+                tracing::warn!("publishing on errors failed: {e}");
+            }
         }
         self.publish_obs();
+    }
+
+    /// A client's liveliness token disappeared: its lease, if it drove, ends at once.
+    fn handle_liveliness(&mut self, sample: Sample) {
+        if sample.kind() != SampleKind::Delete {
+            return;
+        }
+        let key = sample.key_expr().as_str();
+        let Some(client) = key.rsplit('/').next().and_then(|c| ClientId::parse(c).ok()) else { return };
+        if self.lease.token_lost(&client, Now::system()) {
+            tracing::warn!("client {client} lost its liveliness token: the lease is free");
+        }
     }
 }
 
@@ -422,7 +459,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     let envs = VecArena::new(cfg.clone(), args.envs, args.seed, opts)?;
     let config = args.zenoh.config()?;
     let outputs = Outputs::new(&config, wire::encode_output(envs.output(), &args.id, 0)?.len());
-    let slots = if outputs.pool.is_some() {
+    let slots = if outputs.shared() {
         OutputSlots::create(&args.id, envs.output())
             .map_err(|e| tracing::warn!("no output slots ({e}); same-host clients get outputs over zenoh"))
             .ok()
@@ -440,13 +477,22 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the queryable: {e}"))?;
+    let tx_a = tx.clone();
     let _act = session
         .declare_subscriber(format!("{base}/act"))
         .callback(move |s| {
-            let _ = tx.send(Msg::Act(s));
+            let _ = tx_a.send(Msg::Act(s));
         })
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the act subscriber: {e}"))?;
+    let _clients = session
+        .liveliness()
+        .declare_subscriber(format!("{base}/client/*"))
+        .callback(move |s| {
+            let _ = tx.send(Msg::Liveliness(s));
+        })
+        .wait()
+        .map_err(|e| anyhow::anyhow!("declaring the liveliness subscriber: {e}"))?;
     let publisher = |suffix: &str, cc: CongestionControl| {
         session
             .declare_publisher(format!("{base}/{suffix}"))
@@ -477,7 +523,8 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         id: args.id.clone(),
         cfg: Arc::new(cfg),
         envs,
-        reset_done: false,
+        lease: Lease::new(args.lease_timeout),
+        session: session.clone(),
         steps: 0,
         env_steps_since_stats: 0,
         obs,
@@ -499,6 +546,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(Msg::Query(q)) => server.handle_query(q),
             Ok(Msg::Act(s)) => server.handle_act(s),
+            Ok(Msg::Liveliness(s)) => server.handle_liveliness(s),
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }

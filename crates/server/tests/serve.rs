@@ -1,134 +1,15 @@
 //! The zenoh server end to end on loopback: round trips, parity, monitors, bad input, sockets.
 
-use std::net::TcpListener;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use corral_server::wire;
-use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
+use corral_sim::testing::repo_path;
+use corral_sim::{RobotKind, VecArena, VecArenaOptions};
 use safetensors::SafeTensors;
 use zenoh::Wait;
-use corral_sim::testing::repo_path;
 
-
-fn scenario() -> String {
-    repo_path("scenarios/smoke-all.toml")
-}
-const ENVS: usize = 2;
-const SEED: u64 = 5;
-
-/// A server process on a free loopback port, killed on drop.
-struct Served {
-    child: Child,
-    endpoint: String,
-    id: String,
-}
-
-impl Drop for Served {
-    fn drop(&mut self) {
-        stop(&mut self.child);
-    }
-}
-
-/// SIGTERM (so the server removes its slot file), then SIGKILL if it is still up after 5 s.
-fn stop(child: &mut Child) {
-    let _ = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while Instant::now() < deadline {
-        if let Ok(Some(_)) = child.try_wait() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    let _ = child.kill();
-    let _ = child.wait();
-}
-
-fn serve(id: &str) -> Served {
-    serve_with(id, &[])
-}
-
-fn serve_with(id: &str, extra: &[&str]) -> Served {
-    let port = TcpListener::bind("127.0.0.1:0").expect("free port").local_addr().expect("addr").port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let child = Command::new(env!("CARGO_BIN_EXE_corral-server"))
-        .args(["serve", "--scenario", &scenario(), "--envs", &ENVS.to_string(), "--seed", &SEED.to_string()])
-        .args(["--id", id, "--listen", &endpoint, "--threads", "1"])
-        .args(extra)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("server starts");
-    Served { child, endpoint, id: id.to_string() }
-}
-
-fn client(endpoint: &str) -> zenoh::Session {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").expect("mode");
-    c.insert_json5("connect/endpoints", &format!("[\"{endpoint}\"]")).expect("connect");
-    c.insert_json5("listen/endpoints", "[]").expect("listen");
-    c.insert_json5("scouting/multicast/enabled", "false").expect("scouting");
-    zenoh::open(c).wait().expect("client session")
-}
-
-/// `Ok(payload)` or `Err(error text)` of a query; panics on time-out.
-fn ask(s: &zenoh::Session, key: &str, payload: Vec<u8>) -> Result<Vec<u8>, String> {
-    let replies = s.get(key).payload(payload).timeout(Duration::from_secs(10)).wait().expect("get");
-    let reply = replies.recv().unwrap_or_else(|_| panic!("no reply on {key}"));
-    match reply.result() {
-        Ok(sample) => Ok(sample.payload().to_bytes().into_owned()),
-        Err(e) => Err(e.payload().try_to_string().map(|s| s.into_owned()).unwrap_or_default()),
-    }
-}
-
-fn wait_ready(s: &zenoh::Session, id: &str) -> serde_json::Value {
-    let start = Instant::now();
-    loop {
-        let replies = s.get(format!("corral/v1/{id}/spec")).timeout(Duration::from_secs(1)).wait().expect("get");
-        if let Ok(reply) = replies.recv() {
-            if let Ok(sample) = reply.result() {
-                return serde_json::from_slice(&sample.payload().to_bytes()).expect("spec is JSON");
-            }
-        }
-        assert!(start.elapsed() < Duration::from_secs(30), "server {id} did not come up");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-/// Names of the tensors (and header fields) that differ between two encoded outputs.
-fn differences(a: &[u8], b: &[u8]) -> Vec<String> {
-    let (ta, tb) = (SafeTensors::deserialize(a).expect("a parses"), SafeTensors::deserialize(b).expect("b parses"));
-    let mut out: Vec<String> = ta
-        .names()
-        .into_iter()
-        .filter(|n| tb.tensor(n).map(|t| t.data() != ta.tensor(n).expect("a").data()).unwrap_or(true))
-        .map(str::to_string)
-        .collect();
-    let meta = |x: &[u8]| SafeTensors::read_metadata(x).expect("header").1.metadata().clone();
-    if meta(a) != meta(b) {
-        out.push(format!("header {:?} vs {:?}", meta(a), meta(b)));
-    }
-    out
-}
-
-fn cfg() -> ScenarioConfig {
-    ScenarioConfig::from_file(scenario()).expect("scenario")
-}
-
-fn actions(step: usize) -> Vec<u8> {
-    let cfg = cfg();
-    let batch: Vec<_> = RobotKind::ALL
-        .iter()
-        .filter(|k| cfg.robots.count(**k) > 0)
-        .map(|&k| {
-            let shape = vec![ENVS, cfg.robots.count(k), k.act_dim()];
-            let n: usize = shape.iter().product();
-            let data = (0..n).map(|i| (((i * 7 + step * 3) % 17) as f32 / 8.0) - 1.0).collect();
-            (k, shape, data)
-        })
-        .collect();
-    wire::encode_actions(&batch).expect("encodes")
-}
+mod common;
+use common::*;
 
 #[test]
 fn spec_reset_step_round_trip_and_parity_with_in_process() {
@@ -140,19 +21,19 @@ fn spec_reset_step_round_trip_and_parity_with_in_process() {
     assert_eq!(spec["spec"]["scenario"], "smoke-all_v1");
 
     let mut local = VecArena::new(cfg(), ENVS, SEED, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("local");
-    let reply = ask(&s, "corral/v1/roundtrip/reset", br#"{"seed": 5}"#.to_vec()).expect("reset works");
+    let reply = ask(&s, "corral/v1/roundtrip/reset?client=t", br#"{"seed": 5}"#.to_vec()).expect("reset works");
     local.reset(Some(SEED), None).expect("local reset");
     let expected = wire::encode_output(local.output(), "roundtrip", 1).expect("encode");
     assert_eq!(differences(&reply, &expected), Vec::<String>::new(), "reset output differs from in-process");
     for t in 0..25 {
         let payload = actions(t);
-        let reply = ask(&s, "corral/v1/roundtrip/step", payload.clone()).expect("step works");
+        let reply = ask(&s, "corral/v1/roundtrip/step?client=t", payload.clone()).expect("step works");
         let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
         local.step([&a[0], &a[1], &a[2], &a[3]]).expect("local step");
         let expected = wire::encode_output(local.output(), "roundtrip", t as u64 + 2).expect("encode");
         assert_eq!(differences(&reply, &expected), Vec::<String>::new(), "step {t}: remote differs from in-process");
     }
-    let last = ask(&s, "corral/v1/roundtrip/step", actions(0)).expect("step");
+    let last = ask(&s, "corral/v1/roundtrip/step?client=t", actions(0)).expect("step");
     let st = SafeTensors::deserialize(&last).expect("parses");
     assert_eq!(st.tensor("observer/grid").expect("grid").shape(), &[ENVS, 1, 24, 24]);
 }
@@ -162,10 +43,10 @@ fn every_bad_request_gets_an_error_and_the_server_keeps_serving() {
     let srv = serve("bad");
     let s = client(&srv.endpoint);
     wait_ready(&s, &srv.id);
-    let step = "corral/v1/bad/step";
+    let step = "corral/v1/bad/step?client=t";
     let e = ask(&s, step, actions(0)).expect_err("step before reset");
     assert!(e.contains("step before reset"), "{e}");
-    ask(&s, "corral/v1/bad/reset", Vec::new()).expect("reset with no payload");
+    ask(&s, "corral/v1/bad/reset?client=t", Vec::new()).expect("reset with no payload");
     let good = ask(&s, step, actions(1)).expect("good step");
 
     let mut cases: Vec<(&str, Vec<u8>, &str)> = vec![
@@ -199,12 +80,24 @@ fn every_bad_request_gets_an_error_and_the_server_keeps_serving() {
         let e = ask(&s, step, payload).expect_err(what);
         assert!(e.contains(want), "{what}: {e}");
     }
-    let e = ask(&s, "corral/v1/bad/reset", b"{\"sed\": 1}".to_vec()).expect_err("unknown field");
+    let e = ask(&s, "corral/v1/bad/reset?client=t", b"{\"sed\": 1}".to_vec()).expect_err("unknown field");
     assert!(e.contains("sed"), "{e}");
-    let e = ask(&s, "corral/v1/bad/reset", b"{\"mask\": [true]}".to_vec()).expect_err("mask length");
+    let e = ask(&s, "corral/v1/bad/reset?client=t", b"{\"mask\": [true]}".to_vec()).expect_err("mask length");
     assert!(e.contains("mask"), "{e}");
     let e = ask(&s, "corral/v1/bad/teleport", Vec::new()).expect_err("unknown key");
     assert!(e.contains("unknown key"), "{e}");
+    let e = ask(&s, "corral/v1/bad/reset", Vec::new()).expect_err("no client id");
+    assert!(e.contains("must name its client"), "{e}");
+    let e = ask(&s, "corral/v1/bad/step?client=a*b", actions(1)).expect_err("bad client id");
+    assert!(e.contains("client id"), "{e}");
+    let e = ask(&s, "corral/v1/bad/reset?client=t;takeover=maybe", Vec::new()).expect_err("bad takeover");
+    assert!(e.contains("expected true or false"), "{e}");
+    let errors = s.declare_subscriber("corral/v1/bad/errors").wait().expect("subscribe");
+    std::thread::sleep(Duration::from_millis(300));
+    s.put("corral/v1/bad/act", actions(1)).wait().expect("put");
+    let sample = errors.recv_timeout(Duration::from_secs(10)).expect("recv").expect("an error for the anonymous act");
+    let e = sample.payload().try_to_string().expect("text").into_owned();
+    assert!(e.contains("an act sample must name its client"), "{e}");
     let e = ask(&s, step, vec![0u8; corral_server::serve::MAX_REQUEST_BYTES + 1]).expect_err("too big");
     assert!(e.contains("exceeds the limit"), "{e}");
 
@@ -226,8 +119,8 @@ fn monitor_subscribed_to_obs_receives_steps_and_streaming_steps() {
     wait_ready(&s, &srv.id);
     let sub = s.declare_subscriber("corral/v1/monitor/obs").wait().expect("subscribe");
     std::thread::sleep(Duration::from_millis(300));
-    ask(&s, "corral/v1/monitor/reset", Vec::new()).expect("reset");
-    ask(&s, "corral/v1/monitor/step", actions(0)).expect("step");
+    ask(&s, "corral/v1/monitor/reset?client=t", Vec::new()).expect("reset");
+    ask(&s, "corral/v1/monitor/step?client=t", actions(0)).expect("step");
     let mut seen = Vec::new();
     let deadline = Instant::now() + Duration::from_secs(10);
     while seen.len() < 2 && Instant::now() < deadline {
@@ -239,7 +132,7 @@ fn monitor_subscribed_to_obs_receives_steps_and_streaming_steps() {
     }
     assert_eq!(seen, vec!["1".to_string(), "2".to_string()], "monitor saw the reset and the step");
     // Streaming: publish an action batch on …/act; the output arrives on …/obs.
-    s.put("corral/v1/monitor/act", actions(1)).wait().expect("put");
+    s.put("corral/v1/monitor/act", actions(1)).attachment("client=t").wait().expect("put");
     let sample = sub.recv_timeout(Duration::from_secs(10)).expect("recv").expect("a streamed step");
     let bytes = sample.payload().to_bytes();
     let (_, meta) = SafeTensors::read_metadata(&bytes).expect("header");
@@ -350,7 +243,7 @@ fn output_slots_hold_the_in_process_outputs_bit_for_bit() {
 
     let mut local = VecArena::new(cfg(), ENVS, SEED, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("local");
     assert_eq!(info["layout"], wire::output_layout(local.output()).0);
-    let reply = ask(&s, "corral/v1/slots/reset?out=slot", br#"{"seed": 5}"#.to_vec()).expect("reset to a slot");
+    let reply = ask(&s, "corral/v1/slots/reset?client=t;out=slot", br#"{"seed": 5}"#.to_vec()).expect("reset to a slot");
     let msg: serde_json::Value = serde_json::from_slice(&reply).expect("slot reply is JSON");
     assert_eq!((msg["step"].as_u64(), msg["token"].as_str()), (Some(1), Some(token.as_str())));
     local.reset(Some(SEED), None).expect("local reset");
@@ -358,7 +251,7 @@ fn output_slots_hold_the_in_process_outputs_bit_for_bit() {
     assert!(SlotFile::read(&info).slot(slot) == local_data(&local).as_slice(), "reset output differs");
     for t in 0..6 {
         let payload = actions(t);
-        let reply = ask(&s, "corral/v1/slots/step?out=slot", payload.clone()).expect("step to a slot");
+        let reply = ask(&s, "corral/v1/slots/step?client=t;out=slot", payload.clone()).expect("step to a slot");
         let msg: serde_json::Value = serde_json::from_slice(&reply).expect("JSON");
         let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
         local.step([&a[0], &a[1], &a[2], &a[3]]).expect("local step");
@@ -367,7 +260,7 @@ fn output_slots_hold_the_in_process_outputs_bit_for_bit() {
     }
     // A request without out=slot still gets the whole output in the reply.
     let payload = actions(9);
-    let full = ask(&s, "corral/v1/slots/step", payload.clone()).expect("step");
+    let full = ask(&s, "corral/v1/slots/step?client=t", payload.clone()).expect("step");
     let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
     local.step([&a[0], &a[1], &a[2], &a[3]]).expect("local step");
     // The reset and six steps came before: this is batched step 8.
@@ -378,7 +271,7 @@ fn output_slots_hold_the_in_process_outputs_bit_for_bit() {
     let ready = s.declare_subscriber("corral/v1/slots/ready").wait().expect("subscribe");
     std::thread::sleep(Duration::from_millis(300));
     let payload = actions(10);
-    s.put("corral/v1/slots/act", payload.clone()).attachment("out=slot").wait().expect("put");
+    s.put("corral/v1/slots/act", payload.clone()).attachment("client=t;out=slot").wait().expect("put");
     let sample = ready.recv_timeout(Duration::from_secs(10)).expect("recv").expect("a ready message");
     let msg: serde_json::Value = serde_json::from_slice(&sample.payload().to_bytes()).expect("JSON");
     let a = wire::decode_actions(&payload, &cfg(), ENVS).expect("decode");
@@ -393,16 +286,16 @@ fn a_server_without_shared_memory_has_no_slots_and_says_so() {
     let s = client(&srv.endpoint);
     let spec = wait_ready(&s, &srv.id);
     assert!(spec["slots"].is_null(), "{}", spec["slots"]);
-    let e = ask(&s, "corral/v1/noshm/reset?out=slot", Vec::new()).expect_err("no slots");
+    let e = ask(&s, "corral/v1/noshm/reset?client=t;out=slot", Vec::new()).expect_err("no slots");
     assert!(e.contains("no output slots"), "{e}");
-    let e = ask(&s, "corral/v1/noshm/step", actions(0)).expect_err("the refused reset left no trace");
+    let e = ask(&s, "corral/v1/noshm/step?client=t", actions(0)).expect_err("the refused reset left no trace");
     assert!(e.contains("step before reset"), "{e}");
-    ask(&s, "corral/v1/noshm/reset", Vec::new()).expect("reset");
-    let e = ask(&s, "corral/v1/noshm/step?out=slot", actions(0)).expect_err("no slots");
+    ask(&s, "corral/v1/noshm/reset?client=t", Vec::new()).expect("reset");
+    let e = ask(&s, "corral/v1/noshm/step?client=t;out=slot", actions(0)).expect_err("no slots");
     assert!(e.contains("no output slots"), "{e}");
-    let e = ask(&s, "corral/v1/noshm/step?out=teleport", actions(0)).expect_err("bad destination");
+    let e = ask(&s, "corral/v1/noshm/step?client=t;out=teleport", actions(0)).expect_err("bad destination");
     assert!(e.contains("unknown output destination"), "{e}");
-    ask(&s, "corral/v1/noshm/step", actions(0)).expect("a plain step still works");
+    ask(&s, "corral/v1/noshm/step?client=t", actions(0)).expect("a plain step still works");
 }
 
 #[test]
