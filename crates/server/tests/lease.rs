@@ -186,14 +186,5 @@ fn a_monitor_receives_obs_throughout_refusals_and_a_takeover() {
     }
     ask(&s, "corral/v1/watch/reset?client=b;takeover=true", Vec::new()).expect("b takes over");
     ask(&s, "corral/v1/watch/step?client=b", actions(9)).expect("b steps");
-    let mut seen = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while seen.len() < 6 && Instant::now() < deadline {
-        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(200)) {
-            let bytes = sample.payload().to_bytes();
-            let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("header");
-            seen.push(meta.metadata().clone().unwrap_or_default()["step"].clone());
-        }
-    }
-    assert_eq!(seen, ["1", "2", "3", "4", "5", "6"], "every served output, none of the refused ones");
+    assert_eq!(obs_steps(&sub, 6), ["1", "2", "3", "4", "5", "6"], "every served output, none of the refused ones");
 }

@@ -1,6 +1,6 @@
 //! The zenoh server end to end on loopback: round trips, parity, monitors, bad input, sockets.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use corral_server::wire;
 use corral_sim::testing::repo_path;
@@ -121,15 +121,7 @@ fn monitor_subscribed_to_obs_receives_steps_and_streaming_steps() {
     std::thread::sleep(Duration::from_millis(300));
     ask(&s, "corral/v1/monitor/reset?client=t", Vec::new()).expect("reset");
     ask(&s, "corral/v1/monitor/step?client=t", actions(0)).expect("step");
-    let mut seen = Vec::new();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while seen.len() < 2 && Instant::now() < deadline {
-        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(200)) {
-            let bytes = sample.payload().to_bytes();
-            let (_, meta) = SafeTensors::read_metadata(&bytes).expect("header");
-            seen.push(meta.metadata().clone().unwrap_or_default()["step"].clone());
-        }
-    }
+    let seen = obs_steps(&sub, 2);
     assert_eq!(seen, vec!["1".to_string(), "2".to_string()], "monitor saw the reset and the step");
     // Streaming: publish an action batch on …/act; the output arrives on …/obs.
     s.put("corral/v1/monitor/act", actions(1)).attachment("client=t").wait().expect("put");

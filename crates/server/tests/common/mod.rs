@@ -11,6 +11,8 @@ use corral_server::wire;
 use corral_sim::testing::repo_path;
 use corral_sim::{RobotKind, ScenarioConfig};
 use safetensors::SafeTensors;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::sample::Sample;
 use zenoh::Wait;
 
 pub fn scenario() -> String {
@@ -144,4 +146,19 @@ pub fn refusal(s: &zenoh::Session, key: &str, payload: Vec<u8>) -> serde_json::V
 pub fn ask_json(s: &zenoh::Session, key: &str) -> serde_json::Value {
     let reply = ask(s, key, Vec::new()).unwrap_or_else(|e| panic!("{key}: {e}"));
     serde_json::from_slice(&reply).expect("reply is JSON")
+}
+
+/// The `step` metadata of the next `n` outputs an `…/obs` subscription receives (fewer if
+/// they do not come within 10 s).
+pub fn obs_steps(sub: &FifoChannelHandler<Sample>, n: usize) -> Vec<String> {
+    let mut seen = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while seen.len() < n && Instant::now() < deadline {
+        if let Ok(Some(sample)) = sub.recv_timeout(Duration::from_millis(200)) {
+            let bytes = sample.payload().to_bytes();
+            let (_, meta) = SafeTensors::read_metadata(&bytes).expect("header");
+            seen.push(meta.metadata().clone().unwrap_or_default()["step"].clone());
+        }
+    }
+    seen
 }
