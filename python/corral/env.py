@@ -55,6 +55,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from corral import _core
+from corral.spec import Spec
 
 #: Robot kinds in buffer order.
 KINDS = ("catcher", "observer", "communication", "runner")
@@ -140,6 +141,8 @@ class BatchedEnv:
     calls the subclass's ``close``)."""
 
     spec: dict[str, Any]
+    #: `spec` parsed once (`corral.spec.Spec`).
+    layout: Spec
     kinds: tuple[str, ...]
     counts: dict[str, int]
     act_dims: dict[str, int]
@@ -188,12 +191,12 @@ class VecEnv(BatchedEnv):
         self._copy = bool(copy)
         self._arena = _core.VecArena(self.scenario, self.num_envs, int(seed), threads, autoreset)
         self.spec: dict[str, Any] = json.loads(self._arena.spec_json())
+        self.layout = Spec.parse(self.spec)
         self.metadata: Mapping[str, Any] = MappingProxyType({"autoreset_mode": autoreset})
-        counts = dict(self.scenario.counts)
         #: Kinds present in the scenario, in buffer order.
-        self.kinds: tuple[str, ...] = tuple(k for k in KINDS if counts[k] > 0)
-        self.counts: dict[str, int] = {k: counts[k] for k in self.kinds}
-        self.act_dims: dict[str, int] = {k["kind"]: k["act_dim"] for k in self.spec["kinds"]}
+        self.kinds: tuple[str, ...] = tuple(self.layout.kinds)
+        self.counts: dict[str, int] = {k: lay.count for k, lay in self.layout.kinds.items()}
+        self.act_dims: dict[str, int] = {k.kind: k.act_dim for k in self.layout.all_kinds}
         buf = dict(self._arena.buffers())
         flat = {f"{k}/{field}": a for k, fields in buf.pop("kinds").items() for field, a in fields.items()}
         flat.update(buf)

@@ -1,8 +1,9 @@
 """`corral eval <checkpoint> --episodes N --steps S`: deterministic-action evaluation of a
 trained checkpoint with the DESIGN §5 metrics (mean, SD) as JSON.
 
-The scenario and overrides come from the training config stored in the checkpoint
-(`--scenario` replaces the file); `--steps` sets `episode.max_steps`. Learned kinds play
+The scenario and overrides (those of the checkpoint's curriculum stage, then the
+config's own) come from the training config stored in the checkpoint, read through the
+same typed loader as `corral train` (`--scenario` replaces the file); `--steps` sets `episode.max_steps`. Learned kinds play
 `tanh(mean)`. Runners: the checkpoint's own runner policy when it trained one, else the
 training config's scripted runner; `--runner walk|random|flee` picks a scripted one and
 `--runner PATH` the runner policy of another checkpoint.
@@ -13,7 +14,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from typing import Any
+
+import corral
+from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
+from corral.learner.evaluation import json_safe, run_episodes, summarize
+from corral.training.config import FleeConfig, TrainConfig, policy_config
+from corral.training.sources import build_sources
 
 
 def evaluate(
@@ -27,43 +35,42 @@ def evaluate(
     device: str = "cpu",
 ) -> dict[str, Any]:
     """Runs the evaluation; returns the JSON-ready report."""
-    import corral
-    from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
-    from corral.learner.evaluation import run_episodes, summarize
-    from corral.learner.run_config import build_sources
-
     extra = read_checkpoint(checkpoint)["extra"]
-    cfg = extra.get("config")
+    cfg = None if extra.get("config") is None else TrainConfig.from_dict(extra["config"])
     if cfg is None and scenario is None:
         raise ValueError(f"{checkpoint}: no training config inside; pass --scenario")
-    overrides = dict(cfg.get("overrides", {})) if cfg else {}
+    overrides: dict[str, Any] = {}
+    if cfg is not None:
+        stage = cfg.stages[int(extra.get("curriculum", {}).get("index", len(cfg.stages) - 1))]
+        overrides = {**stage.overrides, **cfg.overrides}
     if steps is not None:
         overrides["episode.max_steps"] = int(steps)
-    sc = corral.load_scenario(scenario or cfg["scenario"], **overrides)
+    sc = corral.load_scenario(scenario or cfg.scenario, **overrides)
     env = corral.VecEnv(sc, min(num_envs, episodes), seed=seed)
     spec = env.spec
     learner = learner_from_checkpoint(checkpoint, spec, device)
-    policies = dict(cfg.get("policies", {})) if cfg else {}
+    policies = {} if cfg is None else dict(cfg.policies)
     sources = build_sources(spec, {k: v for k, v in policies.items() if k not in learner.actors}, seed, device)
     for kind in learner.actors:
         sources[kind] = learner.snapshot(kind, deterministic=True)
     if runner is not None and "runner" in env.kinds:
         if runner in ("walk", "random", "flee"):
-            opts = policies.get("runner", {}) if runner == "flee" and policies.get("runner", {}).get("policy") == "flee" else {}
-            opts = {k: v for k, v in opts.items() if k != "policy"}
-            sources.update(build_sources(spec, {"runner": {"policy": runner, **opts}}, seed, device))
+            own = policies.get("runner")
+            opts = asdict(own) if runner == "flee" and isinstance(own, FleeConfig) else {"policy": runner}
+            sources.update(build_sources(spec, {"runner": policy_config("runner", opts)}, seed, device))
         else:
             sources["runner"] = policy_from_checkpoint(runner, spec, "runner", device, deterministic=True, seed=seed)
     missing = [k for k in env.kinds if k not in sources]
     if missing:
         raise ValueError(f"no policy for kinds {missing}: the checkpoint does not train them; pass --runner")
     result = run_episodes(env, sources, episodes, seed=seed)
+    own_runner = policies.get("runner")
     return {
         "checkpoint": str(checkpoint),
         "scenario": sc.id,
         "episodes": int(result["metrics"].shape[0]),
         "max_steps": int(sc.to_dict()["episode"]["max_steps"]),
-        "runner": runner or policies.get("runner", {}).get("policy", "learned"),
+        "runner": runner or (own_runner.policy if own_runner is not None else "learned"),
         "metrics": summarize(result["metrics"], result["metric_names"]),
     }
 
@@ -88,8 +95,6 @@ def main(argv: list[str] | None = None) -> int:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     report = evaluate(args.checkpoint, args.episodes, args.steps, args.runner, args.scenario, args.seed, args.envs,
                       args.device)
-    from corral.learner.evaluation import json_safe
-
     print(json.dumps(json_safe(report), indent=2, allow_nan=False))
     return 0
 

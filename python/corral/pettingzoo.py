@@ -39,11 +39,11 @@ class ParallelEnv(_ParallelEnv):
         self.render_mode = None
         self.scenario = load_scenario(scenario)
         self._env = VecEnv(self.scenario, 1, seed=seed, threads=1, copy=True, autoreset="disabled")
-        self._spec = {k["kind"]: k for k in self._env.spec["kinds"]}
+        self._spec = self._env.layout.kinds
         self.possible_agents: list[str] = []
         self._slot: dict[str, tuple[str, int]] = {}
         for kind in self._env.kinds:
-            prefix = self._spec[kind]["agent_prefix"]
+            prefix = self._spec[kind].agent_prefix
             for i in range(self._env.counts[kind]):
                 name = f"{prefix}_{i}"
                 self.possible_agents.append(name)
@@ -55,20 +55,20 @@ class ParallelEnv(_ParallelEnv):
     def observation_space(self, agent: str) -> spaces.Space:
         kind, _ = self._lookup(agent)
         s = self._spec[kind]
-        n = s["grid_size"]
+        n = s.grid_size
         parts: dict[str, spaces.Space] = {
             "grid": spaces.Box(0, 255, (n, n), np.uint8),
-            "vec": spaces.Box(-np.inf, np.inf, (len(s["vec_fields"]),), np.float32),
+            "vec": spaces.Box(-np.inf, np.inf, (s.vec_dim,), np.float32),
         }
-        for e in s["entities"]:
-            parts[e["name"]] = spaces.Box(-np.inf, np.inf, (e["capacity"], len(e["fields"])), np.float32)
-            parts[e["name"] + "_mask"] = spaces.MultiBinary(e["capacity"])
+        for e in s.entities:
+            parts[e.name] = spaces.Box(-np.inf, np.inf, (e.capacity, e.fields), np.float32)
+            parts[e.name + "_mask"] = spaces.MultiBinary(e.capacity)
         return spaces.Dict(parts)
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Space:
         kind, _ = self._lookup(agent)
-        return spaces.Box(-1.0, 1.0, (self._spec[kind]["act_dim"],), np.float32)
+        return spaces.Box(-1.0, 1.0, (self._spec[kind].act_dim,), np.float32)
 
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
         """Starts an episode (``seed`` reseeds; ``None`` continues with the next episode)."""
@@ -87,7 +87,7 @@ class ParallelEnv(_ParallelEnv):
         for agent, a in actions.items():
             kind, i = self._slot[agent]
             arr = np.asarray(a, dtype=np.float32)
-            want = (self._spec[kind]["act_dim"],)
+            want = (self._spec[kind].act_dim,)
             if arr.shape != want:
                 raise ValueError(f"action of {agent!r}: expected shape {want}, got {arr.shape}")
             batch[kind][0, i] = arr

@@ -45,7 +45,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.env import KINDS, BatchedEnv, check_actions, nest_outputs
+from corral.env import BatchedEnv, check_actions, nest_outputs
+from corral.spec import Spec
 
 #: Endpoint ``corral-server serve`` listens on by default.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7450"
@@ -152,10 +153,10 @@ class RemoteVecEnv(BatchedEnv):
         self.envs_per_server = [int(s["envs"]) for s in specs]
         self.num_envs = sum(self.envs_per_server)
         self.metadata = {"autoreset_mode": "next_step"}
-        kinds = {k["kind"]: k for k in self.spec["kinds"]}
-        self.kinds = tuple(k for k in KINDS if kinds[k]["count"] > 0)
-        self.counts = {k: kinds[k]["count"] for k in self.kinds}
-        self.act_dims = {k: kinds[k]["act_dim"] for k in self.kinds}
+        self.layout = Spec.parse(self.spec)
+        self.kinds = tuple(self.layout.kinds)
+        self.counts = {k: lay.count for k, lay in self.layout.kinds.items()}
+        self.act_dims = {k: lay.act_dim for k, lay in self.layout.kinds.items()}
         self.last_step: list[int] = [0] * len(self.server_ids)
         #: Per server: the output slots' tensors (views of the mapped file), or ``None``.
         self._slots: list[_Slots | None] = [

@@ -14,9 +14,12 @@ from typing import Any, Mapping
 import numpy as np
 
 KINDS = ("catcher", "observer", "communication", "runner")
+TEAMS = ["catching", "runner"]
 TEAM_OF = {"catcher": 0, "observer": 0, "communication": 0, "runner": 1}
 CATEGORIES = ["wall", "static_obstacle", "moving_obstacle", "catcher", "observer", "communication", "runner"]
 VEC_FIELDS = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "time"]
+STATE_ROBOT_FIELDS = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "alive"]
+STATE_FIELDS = ["x", "y", "z", "theta", "vx", "vy", "vz"]
 RUNNER_FIELDS = ["x", "y", "forward", "left", "distance", "age_s"]
 TEAM_FIELDS = VEC_FIELDS[:8] + ["is_catcher", "is_observer", "is_communication"]
 REWARD_TERMS = ["catch", "collision", "observer_distance", "comm_distance", "comm_coverage", "evade"]
@@ -56,8 +59,10 @@ class FakeVecEnv:
             "kinds": [self._kind_spec(k) for k in KINDS],
             "reward_terms": REWARD_TERMS,
             "metrics": METRICS,
-            "global_state_dim": self.total * 9 + 1,
-            "teams": ["catching", "runner"],
+            "state_fields": STATE_FIELDS,
+            "global_state_dim": self.total * len(STATE_ROBOT_FIELDS) + 1,
+            "state_robot_fields": STATE_ROBOT_FIELDS,
+            "teams": TEAMS,
         }
         self._episode = np.zeros(num_envs, dtype=np.int64)
         self._rng = np.random.default_rng(seed)
@@ -69,6 +74,7 @@ class FakeVecEnv:
             ents.append({"name": "team", "capacity": self.team_cap, "fields": TEAM_FIELDS})
         return {
             "kind": kind,
+            "team": TEAMS[TEAM_OF[kind]],
             "agent_prefix": kind,
             "count": self.counts[kind],
             "act_dim": 3 if kind == "observer" else 2,

@@ -28,4 +28,5 @@ def test_bad_scenario_is_a_clear_error():
 
 def test_help_lists_the_subcommands():
     out = subprocess.run([sys.executable, "-m", "corral.cli", "--help"], capture_output=True, text=True, check=True)
-    assert "bench" in out.stdout
+    listed = set(out.stdout.split("{", 1)[1].split("}", 1)[0].split(","))
+    assert listed == {"train", "eval", "bench", "bench-remote", "bench-learner"}

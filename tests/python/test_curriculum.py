@@ -1,6 +1,6 @@
-"""Curriculum (`corral.curriculum`): advance rules, checkpointed position, weights carried
-over a stage that adds a robot kind, every shipped config loading, and a short end-to-end
-run through three stages with self-play freezing and a resume."""
+"""Curriculum (`corral.training.curriculum`): advance rules, checkpointed position, weights
+and Adam moments carried over a stage that adds a robot kind, every shipped config loading,
+and a short end-to-end run through three stages with self-play freezing and a resume."""
 
 from __future__ import annotations
 
@@ -12,11 +12,10 @@ import pytest
 import torch
 
 import corral
-from corral.curriculum import Curriculum, Stage, carry_over
 from corral.learner import Collector, FleePolicy, PocaConfig, PocaLearner, read_checkpoint
-from corral.learner.run_config import TrainConfig, load_train_config
-from corral.selfplay import SelfPlayConfig
-from corral.train import train
+from corral.training import SelfPlayConfig, Stage, TrainConfig, load_train_config, train
+from corral.training.curriculum import Curriculum
+from corral.training.sources import carry_over
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 NAMES = ["success", "catch_steps"]
@@ -93,20 +92,31 @@ def test_stage_that_adds_kinds_keeps_the_trained_weights_of_the_others(scenarios
     for k, v in new.actors["observer"].state_dict().items():
         assert torch.equal(v, fresh_obs[k])  # new kinds start fresh
     assert new.value_norm["catching"].state_dict() == old.value_norm["catching"].state_dict()
+    # Adam moments and step counts of every parameter that carries over; none for new ones
+    for group, name in (("actors", "catcher"), ("critics", "catching")):
+        theirs = dict(getattr(old, group)[name].named_parameters())
+        for key, p in getattr(new, group)[name].named_parameters():
+            if key in theirs and theirs[key].shape == p.shape:
+                mine, prev = new.optimizer.state[p], old.optimizer.state[theirs[key]]
+                assert mine.keys() == prev.keys() == {"step", "exp_avg", "exp_avg_sq"}, key
+                assert all(torch.equal(mine[k], prev[k]) for k in mine), key
+                assert float(mine["step"]) == 1.0
+    assert all(p not in new.optimizer.state for p in new.actors["observer"].parameters())
+    assert torch.equal(new.sample_generator.get_state(), old.sample_generator.get_state())
     col = Collector(big, new, 16, {"runner": FleePolicy(big.spec)})
     col.reset(seed=0)
     stats = new.update(col.collect())  # the critic takes the larger team
-    assert all(np.isfinite(v) for v in stats.values() if isinstance(v, float) and not np.isnan(v))
+    # every loss, entropy, KL and grad norm is finite (explained variance is NaN for constant returns)
+    assert all(np.isfinite(v) for k, v in stats.items() if not k.endswith("explained_variance")), stats
 
 
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.name)
 def test_every_shipped_config_loads_with_every_stage_scenario(path):
     cfg = load_train_config(path)
     assert Path(cfg.scenario).exists()
-    if cfg.selfplay is not None:
-        SelfPlayConfig.from_dict(cfg.selfplay)
-    cur = Curriculum.from_config(cfg.curriculum)
-    for stage in cur.stages:
+    assert cfg.selfplay is None or isinstance(cfg.selfplay, SelfPlayConfig)
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg  # the stored form reads back the same
+    for stage in Curriculum(cfg.stages).stages:
         corral.load_scenario(cfg.scenario, **{**stage.overrides, **cfg.overrides})
     text = path.read_text()
     if path.name != "demo.toml":
@@ -115,7 +125,7 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
 
 def test_ablation_overrides_extend_the_paper_config():
     paper = load_train_config(CONFIGS / "paper.toml")
-    assert [s["name"][0] for s in paper.curriculum] == list("1112233")
+    assert [s.name[0] for s in paper.curriculum] == list("1112233")
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
     assert load_train_config(CONFIGS / "no-location.toml").overrides == {"comms.runner_positions": "none"}
@@ -162,7 +172,7 @@ def test_short_pipeline_runs_three_stages_freezes_the_runners_and_resumes(scenar
     assert max(runner_steps) == 3 * batch  # no runner snapshot after T
     assert max(s["step"] for s in sp["pools"]["catching"]) == 6 * batch
     assert {s["id"] for s in sp["pools"]["runner"]} >= {frozen_id}
-    assert summary["teams_trained_last"] == ["catching"]
+    assert summary["teams_trained"] == ["catching"]
     assert "success" in summary["stages"][-1]["final_train_metrics"]
     assert "catching" in summary["stages"][0]["elo"]
     index = json.loads((out / "selfplay" / "runner" / "index.json").read_text())

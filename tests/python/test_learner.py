@@ -222,11 +222,11 @@ def test_grid_encoder_or_pool_keeps_a_single_set_bit_and_is_cheap_for_100x100():
     pooled = or_pool(g, 4)
     assert pooled.shape == (1, 25, 25) and pooled[0, 24, 0] == 1 << 6 and int(pooled.sum()) == 1 << 6
     for n in (1, 8, 10, 16, 40, 100):
-        enc = build(lambda n=n: GridEncoder(n, 32), torch.Generator().manual_seed(0))
+        enc = build(lambda n=n: GridEncoder(n, 32, categories=7), torch.Generator().manual_seed(0))
         assert enc(torch.zeros(5, n, n, dtype=torch.uint8)).shape == (5, 32)
     # Multiply-adds per 100 x 100 grid with the default config, counted from the layers.
     cfg = PocaConfig()
-    enc = build(lambda: GridEncoder(100, cfg.hidden, cfg.grid_channels, cfg.grid_target), torch.Generator())
+    enc = build(lambda: GridEncoder(100, cfg.hidden, cfg.grid_channels, cfg.grid_target, categories=7), torch.Generator())
     macs = []
 
     def count(module, inputs, output):
@@ -400,8 +400,11 @@ def test_checkpoint_refuses_another_architecture(tmp_path):
     other = PocaLearner(env.spec, PocaConfig(hidden=16, embed=32, heads=2))
     with pytest.raises(ValueError, match="hidden"):
         load_checkpoint(path, other)
+    torch.save({"format": "something-else/v9"}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a corral-poca/v1 checkpoint.*something-else/v9"):
+        load_checkpoint(tmp_path / "other.pt", learner)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError, match="junk.pt"):
         load_checkpoint(tmp_path / "junk.pt", learner)
 
 

@@ -1,5 +1,6 @@
 """End-to-end tests of `corral train` on the real env: the catchers learn to catch on a
-smoke scenario, and a resumed run continues bit-for-bit."""
+smoke scenario; config errors name the key and the file. (Resume and the shared loop:
+`test_training.py`.)"""
 
 from __future__ import annotations
 
@@ -7,12 +8,11 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 import corral
-from corral.learner import PocaLearner, RandomPolicy, read_checkpoint
-from corral.learner.run_config import TrainConfig, load_train_config
-from corral.train import final_evaluation, main, train
+from corral.learner import PocaLearner, RandomPolicy
+from corral.training import TrainConfig, load_train_config, train
+from corral.training.summary import final_evaluation
 
 # The learning smoke setup (scenarios/smoke-learn.toml: 2 catchers, 1 runner, 10 m arena),
 # the runner fleeing at half speed from the catchers it sees (its own grid).
@@ -55,30 +55,6 @@ def test_trained_catchers_catch_3x_more_than_untrained_and_beat_random(scenarios
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["env_steps"] == summary["env_steps"]
 
 
-def test_resumed_run_continues_bit_for_bit(scenarios, tmp_path, monkeypatch):
-    small = {"hidden": 16, "embed": 16, "heads": 2, "epochs": 1, "num_minibatches": 2}
-    common = dict(seed=3, num_envs=2, num_steps=8, checkpoint_every=2, eval_episodes=1, learner=small,
-                  overrides={"episode.max_steps": 10})
-    full = _config(scenarios, tmp_path / "full", total_steps=64, **common)
-    train(full, tmp_path / "full", progress=False)
-
-    # The same run stopped after 2 updates (a "kill" after a checkpoint), then resumed.
-    part = _config(scenarios, tmp_path / "part", total_steps=32, **common)
-    train(part, tmp_path / "part", progress=False)
-    saved = json.loads((tmp_path / "part" / "config.json").read_text())
-    saved["total_steps"] = 64
-    (tmp_path / "part" / "config.json").write_text(json.dumps(saved))
-    assert main(["--resume", str(tmp_path / "part"), "--quiet"]) == 0
-
-    a = read_checkpoint(tmp_path / "full" / "checkpoint.pt")
-    b = read_checkpoint(tmp_path / "part" / "checkpoint.pt")
-    assert a["extra"]["env_steps"] == b["extra"]["env_steps"] == 64
-    for group in ("actors", "critics"):
-        for key, value in a["learner"][group].items():
-            assert torch.equal(value, b["learner"][group][key]), key
-    assert torch.equal(a["learner"]["sample_generator"], b["learner"]["sample_generator"])
-
-
 def test_training_config_errors_name_the_key(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text('scenario = "x.toml"\nnum_envz = 4\n')
@@ -90,3 +66,13 @@ def test_training_config_errors_name_the_key(tmp_path):
     path.write_text('scenario = "x.toml"\n[policies.runner]\npolicy = "chase"\n')
     with pytest.raises(ValueError, match="chase"):
         load_train_config(path)
+    cases = {
+        '[policies.runner]\npolicy = "flee"\nsped = 0.5\n': r"\[policies.runner\].*'sped'",
+        '[selfplay]\nfreeze = 10\n': r"\[selfplay\].*'freeze'",
+        '[[curriculum]]\nname = "a"\nstep = 10\n': r"'a'.*'step'",
+    }
+    for body, words in cases.items():
+        path.write_text('scenario = "x.toml"\n' + body)
+        with pytest.raises(ValueError, match=words) as err:
+            load_train_config(path)
+        assert str(path) in str(err.value)

@@ -48,12 +48,17 @@ def random_actions(env, rng):
 
 
 def flat(obs, rewards, term, trunc, info):
-    out = {"terminated": term, "truncated": trunc, "metrics": info["metrics"], "global_state": info["global_state"],
-           "reset": info["reset"], "team_reward": info["team_reward"]}
-    for k, o in obs.items():
-        out.update({f"{k}/{key}": v for key, v in o.items()})
-        out[f"{k}/reward"] = rewards[k]
-        out[f"{k}/alive"] = info["alive"][k]
+    """Every array of a step's outputs by path (`catcher/grid`, `info/reward_terms/runner`, ...)."""
+    out = {}
+
+    def walk(prefix, value):
+        if isinstance(value, dict):
+            for key, v in value.items():
+                walk(f"{prefix}/{key}" if prefix else key, v)
+        else:
+            out[prefix] = value
+
+    walk("", {**obs, "reward": rewards, "terminated": term, "truncated": trunc, "info": info})
     return out
 
 
@@ -81,6 +86,9 @@ def test_remote_matches_in_process_bitwise(start_server, mode, slots, poll):
         a = random_actions(local, rng)
         r = flat(*remote.step(a))
         l = flat(*local.step(a))
+        assert r.keys() == l.keys()
+        for key in ("info/reward_terms/runner", "info/state/catcher", "info/episode_step", "info/episode_done"):
+            assert key in l, key
         for key in l:
             assert same_bits(r[key], l[key]), f"step {t}: {key} differs"
     remote.close()
@@ -204,8 +212,7 @@ def test_unreachable_server_is_a_clear_error():
 
 def test_train_runs_through_remote_servers(start_server, tmp_path):
     pytest.importorskip("torch", reason="torch (the learn extra) is not installed")
-    from corral.learner.run_config import TrainConfig
-    from corral.train import train
+    from corral.training import TrainConfig, train
 
     endpoint = start_server("trainer", scenario="smoke-learn", envs=4, seed=0)
     cfg = TrainConfig.from_dict({
@@ -217,3 +224,34 @@ def test_train_runs_through_remote_servers(start_server, tmp_path):
     summary = train(cfg, tmp_path, progress=False, remote=["trainer"], connect=[endpoint])
     assert summary["env_steps"] >= 64
     assert (tmp_path / "summary.json").exists() and (tmp_path / "checkpoint.pt").exists()
+
+
+def test_curriculum_selfplay_run_on_remote_servers_equals_the_in_process_run(start_server, tmp_path):
+    """Each stage trains on the server serving its scenario; the rollouts are bitwise those
+    of in-process envs, so the run ends with the same weights."""
+    torch = pytest.importorskip("torch", reason="torch (the learn extra) is not installed")
+    from corral.learner import read_checkpoint
+    from corral.training import TrainConfig, train
+
+    torch.set_num_threads(1)
+    stage1 = {"robots.observer.count": 0, "robots.communication.count": 0, "episode.max_steps": 20}
+    stage2 = {"episode.max_steps": 20}
+    values = {
+        "scenario": str(SCENARIOS / "smoke-all.toml"), "seed": 1, "num_envs": 2, "num_steps": 8,
+        "total_steps": 64, "eval_episodes": 1, "checkpoint_every": 3, "threads": 1, "env_threads": 1,
+        "learner": {"hidden": 16, "embed": 16, "heads": 2, "epochs": 1, "num_minibatches": 1},
+        "selfplay": {"save_steps": 16, "freeze_step": 48},
+        "curriculum": [{"name": "a", "steps": 32, "overrides": stage1}, {"name": "b", "overrides": stage2}],
+    }
+    sets = lambda ov: [x for k, v in ov.items() for x in ("--set", f"{k}={v}")]  # noqa: E731
+    endpoints = [start_server("stage-b", envs=2, extra=sets(stage2)), start_server("stage-a", envs=2, extra=sets(stage1))]
+    remote = train(TrainConfig.from_dict({**values, "output": str(tmp_path / "r")}), tmp_path / "r", progress=False,
+                   remote=["stage-b", "stage-a"], connect=endpoints)
+    local = train(TrainConfig.from_dict({**values, "output": str(tmp_path / "l")}), tmp_path / "l", progress=False)
+    assert [s["name"] for s in remote["stages"]] == ["a", "b"] and remote["teams_trained"] == ["catching"]
+    a, b = (read_checkpoint(tmp_path / d / "checkpoint.pt")["learner"] for d in ("r", "l"))
+    for group in ("actors", "critics"):
+        assert a[group].keys() == b[group].keys()
+        for key in a[group]:
+            assert torch.equal(a[group][key], b[group][key]), key
+    assert remote["final_metrics"] == local["final_metrics"]

@@ -1,4 +1,4 @@
-"""Self-play pool (`corral.selfplay`): the time-constrained schedule on the real env, the
+"""Self-play pool (`corral.training.selfplay`): the time-constrained schedule on the real env, the
 sampling distributions Ω and gates G on a fake pool, persistence and resume, Elo, and the
 per-episode-per-env opponent assignment."""
 
@@ -10,12 +10,12 @@ import torch
 
 import corral
 from corral.learner import Collector, PocaConfig, PocaLearner
-from corral.selfplay import (
+from corral.training.config import SelfPlayConfig
+from corral.training.selfplay import (
     EpisodeHooks,
     Menagerie,
     PoolPolicy,
     SelfPlay,
-    SelfPlayConfig,
     elo_update,
     expected_score,
     outcome,
@@ -23,6 +23,7 @@ from corral.selfplay import (
 )
 
 TINY = PocaConfig(hidden=16, embed=16, heads=2, epochs=1, num_minibatches=1)
+KIND_TEAM = {"catcher": "catching", "observer": "catching", "communication": "catching", "runner": "runner"}
 
 
 def _fake_pool(n: int, window: int = 100, gate: str = "all") -> Menagerie:
@@ -77,18 +78,41 @@ def test_menagerie_persists_weights_metadata_and_drops_gated_files(tmp_path):
     assert [s.step for s in back.snapshots] == [100, 200]
     assert back.snapshots[-1].elo == 1202.0 and back.snapshots[-1].wins == 4
     torch.testing.assert_close(back.snapshots[0].weights["catcher"]["w"], torch.arange(3.0) + 1)
+    assert (tmp_path / "catching" / "000000.pt").exists()  # a checkpoint may still name it
+    back.prune_files()
     assert not (tmp_path / "catching" / "000000.pt").exists()
+    assert sorted(f.name for f in (tmp_path / "catching").glob("*.pt")) == ["000001.pt", "000002.pt"]
+
+
+def test_state_dict_restores_the_pools_of_the_checkpoint_not_of_later_inserts(tmp_path):
+    cfg = SelfPlayConfig(gate="window", window=2)
+    sp = SelfPlay(cfg, KIND_TEAM, tmp_path / "sp", seed=0)
+    actors = {"catcher": torch.nn.Linear(2, 2), "runner": torch.nn.Linear(2, 2)}
+    sp.maybe_snapshot(0, actors, force=True)
+    sp.maybe_snapshot(10, actors, force=True)
+    state = sp.state_dict()  # the checkpoint
+    sp.prune_files()
+    before = {s: [x.meta() for x in p.snapshots] for s, p in sp.pools.items()}
+    for step in (20, 30):  # inserts after the checkpoint drop ids 0 and 1 from the pools
+        sp.maybe_snapshot(step, actors, force=True)
+    sp.pools["runner"].latest().elo = 999.0
+    again = SelfPlay(cfg, KIND_TEAM, tmp_path / "sp", seed=0)
+    again.load_state_dict(state)
+    assert {s: [x.meta() for x in p.snapshots] for s, p in again.pools.items()} == before
+    assert again.pools["runner"].next_id == 2
+    w = again.pools["catching"].get(0).weights["catcher"]
+    assert all(torch.equal(w[k], v) for k, v in actors["catcher"].state_dict().items())
 
 
 def test_selfplay_resume_restores_pools_elo_and_schedule_state(tmp_path):
     cfg = SelfPlayConfig(schedule="alternate", sampler="ghost", team_change=100, swap_steps=10, window=4)
-    sp = SelfPlay(cfg, tmp_path / "sp", seed=3)
+    sp = SelfPlay(cfg, KIND_TEAM, tmp_path / "sp", seed=3)
     actors = {"catcher": torch.nn.Linear(2, 2), "runner": torch.nn.Linear(2, 2)}
     sp.maybe_snapshot(0, actors, force=True)
     sp.live_elo["catching"] = 1234.5
     ids = sp.opponent_ids("runner", 5)
     state = sp.state_dict()
-    again = SelfPlay(cfg, tmp_path / "sp", seed=99)
+    again = SelfPlay(cfg, KIND_TEAM, tmp_path / "sp", seed=99)
     again.load_state_dict(state)
     assert {s: len(p) for s, p in again.pools.items()} == {"catching": 1, "runner": 1}
     assert again.live_elo["catching"] == 1234.5
@@ -148,7 +172,7 @@ def test_time_constrained_schedule_newest_opponents_then_frozen_runner(scenarios
     env = corral.VecEnv(corral.load_scenario(str(scenarios / "smoke-2v1.toml")), 4, seed=0, threads=1)
     batch = 4 * 16
     cfg = SelfPlayConfig(save_steps=batch, freeze_step=3 * batch)
-    sp = SelfPlay(cfg, seed=0)
+    sp = SelfPlay(cfg, KIND_TEAM, seed=0)
     sp.metric_names = list(env.metric_names)
     learner = PocaLearner(env.spec, TINY, seed=0, teams=sp.learning(0))
     collector = Collector(EpisodeHooks(env, [sp.observe]), learner, 16)
@@ -189,7 +213,7 @@ def test_alternate_schedule_swaps_learning_team_and_a_frozen_side_plays_one_snap
     torch.set_num_threads(1)
     env = corral.VecEnv(corral.load_scenario(str(scenarios / "smoke-all.toml")), 8, seed=0, threads=1)
     cfg = SelfPlayConfig(schedule="alternate", sampler="ghost", team_change=1000, swap_steps=500, candidates=3, window=4)
-    sp = SelfPlay(cfg, seed=0)
+    sp = SelfPlay(cfg, KIND_TEAM, seed=0)
     learner = PocaLearner(env.spec, TINY, seed=0)
     for step in (0, 100, 200):
         sp.maybe_snapshot(step, learner.actors, force=True)

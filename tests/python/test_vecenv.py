@@ -1,5 +1,6 @@
 """corral.VecEnv: spec, shapes, zero-copy outputs, GIL release, bad input, parity with Rust."""
 
+import json
 import threading
 import time
 
@@ -40,6 +41,12 @@ def test_spec_shapes_and_dtypes_match_the_outputs():
             if array is not None:
                 assert array.dtype == np.dtype(b["dtype"]) and array.shape == (3, *b["shape"]), (kind, name)
     assert info["global_state"].shape == (3, env.spec["global_state_dim"])
+    robots = sum(k["count"] for k in env.spec["kinds"])
+    assert env.spec["global_state_dim"] == robots * len(env.spec["state_robot_fields"]) + 1
+    assert env.layout.robot_states(info["global_state"]).shape == (3, robots, len(env.spec["state_robot_fields"]))
+    assert {k["kind"]: k["team"] for k in env.spec["kinds"]} == {
+        "catcher": "catching", "observer": "catching", "communication": "catching", "runner": "runner"}
+    assert env.layout.num_categories == len(corral.categories())
     _, rewards, terminated, truncated, info = env.step(env.zero_actions())
     assert rewards["catcher"].shape == (3, 3) and rewards["catcher"].dtype == np.float32
     assert terminated.dtype == np.bool_ and truncated.shape == (3,)
@@ -73,9 +80,12 @@ def test_copy_mode_hands_out_fresh_arrays():
     env = corral.VecEnv(PAPER, 2, seed=3, copy=True)
     obs0, _ = env.reset()
     obs1, *_ = env.step(random_actions(env, np.random.default_rng(0)))
+    kept = obs0["catcher"]["vec"].copy()
     assert obs1["catcher"]["vec"] is not obs0["catcher"]["vec"]
     assert not np.shares_memory(obs1["catcher"]["vec"], obs0["catcher"]["vec"])
-    assert obs1["catcher"]["vec"].flags.owndata or obs1["catcher"]["vec"].base is not None
+    assert not np.array_equal(obs1["catcher"]["vec"], kept)  # the robots moved
+    np.testing.assert_array_equal(obs0["catcher"]["vec"], kept)  # the step left the old array alone
+    assert obs1["catcher"]["vec"].flags.writeable  # a fresh array, not a read-only view
 
 
 def test_views_outlive_a_closed_and_dropped_env():
@@ -259,10 +269,27 @@ def test_same_seed_same_episode_any_thread_count():
         assert np.array_equal(a, b)
 
 
-def test_bench_reports_both_figures():
+def test_bench_figures_are_rates_of_the_timed_steps():
+    """Each figure is env steps per second of a loop that ran inside the call, so it is at
+    least `envs * steps / (seconds of the whole call)`."""
     from corral import bench
 
-    report = bench.run(SMOKE, envs=4, steps=20, warmup=2, threads=1, repeats=1)
-    assert report["envs"] == 4 and report["threads"] == 1
-    assert report["env_steps_per_s"] > 0 and report["rust_env_steps_per_s"] > 0
-    assert report["python_over_rust"] == pytest.approx(report["env_steps_per_s"] / report["rust_env_steps_per_s"])
+    t0 = time.perf_counter()
+    report = bench.run(SMOKE, envs=16, steps=20, warmup=2, threads=1, repeats=1)
+    floor = 16 * 20 / (time.perf_counter() - t0)
+    assert report["envs"] == 16 and report["threads"] == 1 and report["steps"] == 20
+    for key in ("env_steps_per_s", "rust_env_steps_per_s", "copy_env_steps_per_s"):
+        assert report[key] > floor, (key, report[key], floor)
+
+
+def test_bench_reports_the_median_of_interleaved_repeats(monkeypatch):
+    from corral import bench
+
+    views, copies = iter([100.0, 300.0, 200.0]), iter([50.0, 10.0, 30.0])
+    monkeypatch.setattr(bench, "python_loop", lambda *a, copy, **kw: next(copies if copy else views))
+    rust = iter([1000.0, 400.0, 500.0])
+    monkeypatch.setattr(bench._core, "bench", lambda *a: json.dumps(
+        {"env_steps_per_s": next(rust), "threads": 1, "robots_per_env": 3}))
+    report = bench.run(SMOKE, envs=4, steps=20, warmup=2, threads=1, repeats=3)
+    assert (report["env_steps_per_s"], report["copy_env_steps_per_s"], report["rust_env_steps_per_s"]) == (200.0, 30.0, 500.0)
+    assert report["python_over_rust"] == 0.4 and report["agent_steps_per_s"] == 600.0

@@ -24,7 +24,7 @@ from .poca import PocaConfig, PocaLearner, RunningNorm, clipped_value_loss, poli
 from .policies import ActorPolicy, FleePolicy, PolicySource, RandomPolicy
 from .returns import GroupFlags, agent_valid, group_flags, lambda_returns
 from .rollout import Collector, RolloutBuffer, RolloutStats
-from .spec import KindLayout, TeamLayout, kind_layouts, team_layouts
+from corral.spec import KindLayout, TeamLayout, kind_layouts, team_layouts
 
 __all__ = [
     "Actor",

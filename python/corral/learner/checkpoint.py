@@ -6,19 +6,21 @@ sampling, minibatch order) and update counter; the collector's policy-source RNG
 trainer (step counters, curriculum position, config). Everything is plain tensors, numbers,
 strings, lists and dicts, so the file loads with `torch.load(weights_only=True)`.
 
-The env is not in the checkpoint: a trainer that wants bit-for-bit resume resets its envs
-with a seed derived from the step counter right after each checkpoint (the uninterrupted
-run does the same), which is what `corral train` does. Writes are atomic (temp file and
+The env is not in the checkpoint: `corral train` keeps a log of the actions since its envs
+were last reset and replays it on resume (`corral.training.replay`). Writes are atomic (temp file and
 rename): a run killed mid-write keeps its previous checkpoint.
 """
 
 from __future__ import annotations
 
 import os
+import pickle
 from pathlib import Path
 from typing import Any, Mapping
 
 import torch
+
+from .poca import PocaConfig, PocaLearner
 
 #: Checkpoint layout version; bump on incompatible changes.
 FORMAT = "corral-poca/v1"
@@ -47,7 +49,10 @@ def save_checkpoint(
 
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     """The raw checkpoint dict (CPU tensors), checked for its format tag."""
-    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    try:
+        payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as e:
+        raise ValueError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise ValueError(f"{path}: not a {FORMAT} checkpoint (format {found!r})")
@@ -67,8 +72,6 @@ def load_checkpoint(
 
 def learner_from_checkpoint(path: str | os.PathLike[str], spec: Mapping[str, Any], device: Any = "cpu") -> Any:
     """A `PocaLearner` for `spec` with the weights, config and teams of a checkpoint."""
-    from .poca import PocaConfig, PocaLearner
-
     payload = read_checkpoint(path)
     state = payload["learner"]
     learner = PocaLearner(spec, PocaConfig.from_dict(state["config"]), device=device, teams=state["teams"])

@@ -12,7 +12,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .policies import PolicySource
-from .spec import kind_layouts
+from corral.spec import kind_layouts
 
 
 def run_episodes(

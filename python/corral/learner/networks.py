@@ -12,7 +12,7 @@ Inputs are the env's observation arrays as torch tensors with one leading batch 
 
 Grid encoder (PERF): the u8 bit masks are first OR-pooled in blocks of `p × p` cells so the
 pooled side is ≤ 32 (100 → 25, 40 → 20, 16 stays 16; a category present anywhere in a block
-stays present), then expanded to 7 float channels, then two stride-2 3×3 convolutions, flattened into a linear layer. With the default (8, 16)
+stays present), then expanded to one float channel per category, then two stride-2 3×3 convolutions, flattened into a linear layer. With the default (8, 16)
 channels the 100 × 100 observer grid costs ≈ 0.25 M multiply-adds (25 → 13 → 7 cells
 per side).
 
@@ -45,7 +45,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .spec import NUM_CATEGORIES, KindLayout, TeamLayout
+from corral.spec import KindLayout, TeamLayout
 
 Obs = Mapping[str, Tensor]
 M = TypeVar("M", bound=nn.Module)
@@ -106,7 +106,7 @@ def or_pool(grid: Tensor, p: int) -> Tensor:
     return out
 
 
-def expand_bits(grid: Tensor, channels: int = NUM_CATEGORIES) -> Tensor:
+def expand_bits(grid: Tensor, channels: int) -> Tensor:
     """Bit masks to float channels: `u8 (B, N, N) -> f32 (B, C, N, N)`, channel c = bit c."""
     shifts = torch.arange(channels, device=grid.device, dtype=torch.uint8).view(1, channels, 1, 1)
     return ((grid.unsqueeze(1) >> shifts) & 1).to(torch.float32)
@@ -125,22 +125,25 @@ def masked_max(x: Tensor, mask: Tensor) -> Tensor:
 
 
 class GridEncoder(nn.Module):
-    """`u8 (B, N, N)` bit masks → `f32 (B, out_dim)` (OR-pool, two stride-2 convs)."""
+    """`u8 (B, N, N)` bit masks → `f32 (B, out_dim)` (OR-pool, two stride-2 convs); one
+    input channel per grid category (`categories`, from the spec)."""
 
     def __init__(
-        self, grid_size: int, out_dim: int, channels: tuple[int, int] = (16, 32), target: int = GRID_TARGET
+        self, grid_size: int, out_dim: int, channels: tuple[int, int] = (16, 32), target: int = GRID_TARGET,
+        *, categories: int,
     ) -> None:
         super().__init__()
+        self.categories = categories
         self.pool = max(1, -(-grid_size // target))
         n = -(-grid_size // self.pool)
-        self.conv1 = nn.Conv2d(NUM_CATEGORIES, channels[0], 3, stride=2, padding=1)
+        self.conv1 = nn.Conv2d(categories, channels[0], 3, stride=2, padding=1)
         self.conv2 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
         n = (n + 1) // 2
         n = (n + 1) // 2
         self.fc = nn.Linear(channels[1] * n * n, out_dim)
 
     def forward(self, grid: Tensor) -> Tensor:
-        x = expand_bits(or_pool(grid, self.pool))  # (B, 7, n, n)
+        x = expand_bits(or_pool(grid, self.pool), self.categories)  # (B, C, n, n)
         x = F.relu(self.conv1(x))  # (B, c1, ⌈n/2⌉, ⌈n/2⌉)
         x = F.relu(self.conv2(x))  # (B, c2, ⌈n/4⌉, ⌈n/4⌉)
         return F.relu(self.fc(x.flatten(1)))
@@ -174,7 +177,7 @@ class ObsEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.entity_names = tuple(e.name for e in layout.entities)
-        self.grid = GridEncoder(layout.grid_size, hidden, grid_channels, grid_target)
+        self.grid = GridEncoder(layout.grid_size, hidden, grid_channels, grid_target, categories=layout.num_categories)
         self.vec = nn.Linear(layout.vec_dim, vec_dim)
         self.entities = nn.ModuleDict({e.name: EntityPool(e.fields, entity_dim) for e in layout.entities})
         total = hidden + vec_dim + 2 * entity_dim * len(layout.entities)

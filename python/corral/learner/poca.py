@@ -47,7 +47,7 @@ from .networks import Actor, TeamCritic, build
 from .policies import ActorPolicy
 from .returns import agent_valid, group_flags, lambda_returns
 from .rollout import RolloutBuffer
-from .spec import TeamLayout, kind_layouts, team_layouts
+from corral.spec import TeamLayout, kind_layouts, team_layouts
 
 
 @dataclass
@@ -77,7 +77,7 @@ class PocaConfig:
     embed: int = 64
     #: Attention heads of the critic.
     heads: int = 4
-    #: Channels of the two grid convolutions (7 binary input channels).
+    #: Channels of the two grid convolutions (one binary input channel per grid category).
     grid_channels: tuple[int, int] = (8, 16)
     #: Largest grid side after the OR-pool (cells); a smaller value pools large grids more.
     grid_target: int = 32

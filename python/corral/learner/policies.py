@@ -18,14 +18,12 @@ import numpy as np
 import torch
 
 from .networks import Actor
-from .spec import global_state_rows
+from corral.spec import Spec
 
 ObsArrays = Mapping[str, np.ndarray]
 
-#: Grid bits that a scripted runner steers around: wall, static and moving obstacles.
-_OBSTACLE_BITS = 0b0000_0111
-#: Grid bit of catchers.
-_CATCHER_BIT = 3
+#: Grid categories that a scripted runner steers around.
+_OBSTACLES = ("wall", "static_obstacle", "moving_obstacle")
 
 
 @runtime_checkable
@@ -116,7 +114,7 @@ class FleePolicy:
 
     def __init__(
         self,
-        spec: Mapping[str, Any],
+        spec: "Mapping[str, Any] | Spec",
         kind: str = "runner",
         seed: int = 0,
         noise: float = 0.1,
@@ -128,17 +126,21 @@ class FleePolicy:
         if not 0.0 < speed <= 1.0:
             raise ValueError(f"speed must be in (0, 1], got {speed}")
         self.sense, self.speed = sense, speed
-        kinds = {str(k["kind"]): k for k in spec["kinds"]}
-        if kinds[kind]["act_dim"] != 2:
-            raise ValueError(f"FleePolicy drives differential-drive kinds; {kind!r} has act_dim {kinds[kind]['act_dim']}")
-        rows = global_state_rows(spec)
+        sp = Spec.parse(spec)
+        lay = sp.kinds[kind]
+        if lay.act_dim != 2:
+            raise ValueError(f"FleePolicy drives differential-drive kinds; {kind!r} has act_dim {lay.act_dim}")
+        self.spec = sp
+        rows = sp.state_rows()
         self.own_rows = rows[kind]
         self.threat_rows = rows.get("catcher")
+        self._cols = [sp.state_robot_fields.index(f) for f in ("x", "y", "cos_theta", "sin_theta", "alive")]
+        self._catcher_bit = sp.categories.index("catcher")
+        self._obstacle_bits = sum(1 << sp.categories.index(c) for c in _OBSTACLES)
         self.noise = noise
         self.walk = RandomPolicy(2, seed=seed, hold=10)
         self.rng = np.random.default_rng(seed + 1)
-        n = int(kinds[kind]["grid_size"])
-        cell = float(kinds[kind]["grid_cell"])
+        n, cell = lay.grid_size, lay.grid_cell
         idx = np.arange(n, dtype=np.float32)
         forward = (0.5 * n - idx - 0.5)[:, None] * cell  # (N, 1) metres, row 0 is ahead
         left = (0.5 * n - idx - 0.5)[None, :] * cell  # (1, N) metres, col 0 is to the left
@@ -154,26 +156,26 @@ class FleePolicy:
         grid = np.asarray(obs["grid"])  # (E, n, N, N)
         e, n = grid.shape[:2]
         if self.sense == "grid":
-            seen = ((grid >> _CATCHER_BIT) & 1).astype(np.float32)
+            seen = ((grid >> self._catcher_bit) & 1).astype(np.float32)
             away = np.einsum("enij,ijk->enk", seen, self._flee)  # (E, n, 2) forward, left
             fwd, lft = away[..., 0], away[..., 1]
             threatened = seen.any((2, 3))[..., None]  # (E, n, 1)
         else:
             if state is None or self.threat_rows is None:
                 return walk
-            st = np.asarray(state)[:, :-1].reshape(e, -1, 9)  # (E, robots, 9) x y z cos sin vx vy vz alive
-            own = st[:, self.own_rows[0] : self.own_rows[1]]  # (E, n, 9)
-            cat = st[:, self.threat_rows[0] : self.threat_rows[1]]  # (E, n_c, 9)
+            st = self.spec.robot_states(np.asarray(state))[..., self._cols]  # (E, robots, 5) x y cos sin alive
+            own = st[:, self.own_rows[0] : self.own_rows[1]]  # (E, n, 5)
+            cat = st[:, self.threat_rows[0] : self.threat_rows[1]]  # (E, n_c, 5)
             d = own[:, :, None, 0:2] - cat[:, None, :, 0:2]  # (E, n, n_c, 2) away from each catcher
             r2 = np.maximum((d * d).sum(-1, keepdims=True), 1e-6)
-            alive = cat[:, None, :, 8:9] > 0.5
+            alive = cat[:, None, :, 4:5] > 0.5
             away = np.where(alive, d / r2, 0.0).sum(2)  # (E, n, 2) world frame
-            c, s = own[..., 3], own[..., 4]
+            c, s = own[..., 2], own[..., 3]
             fwd = c * away[..., 0] + s * away[..., 1]
             lft = -s * away[..., 0] + c * away[..., 1]
             threatened = alive.any(2)  # (E, n, 1)
         norm = np.maximum(np.hypot(fwd, lft), 1e-9)
-        occupied = ((grid & _OBSTACLE_BITS) != 0).astype(np.float32)  # (E, n, N, N)
+        occupied = ((grid & self._obstacle_bits) != 0).astype(np.float32)  # (E, n, N, N)
         push = np.einsum("enij,ijk->enk", occupied, self._push)  # (E, n, 2)
         goal_f = fwd / norm + push[..., 0] + self.noise * self.rng.standard_normal((e, n))
         goal_l = lft / norm + push[..., 1] + self.noise * self.rng.standard_normal((e, n))

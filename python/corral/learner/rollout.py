@@ -4,7 +4,8 @@
 the learner's device: observations `o_0..o_T` (T + 1 rows: the last is the bootstrap obs and
 becomes row 0 of the next rollout), robots in play per obs, pre-squash and squashed actions,
 log-probabilities, per-robot rewards, team rewards and the env flags. The env may hand back
-views that its next step overwrites, so everything is copied into the buffer at once.
+read-only views that its next step overwrites, so each output is copied once, straight
+into its buffer row (through a pinned staging row when the buffer is on a GPU).
 
 `Collector` runs one batched policy forward per step per kind over all envs and robots
 (`(E·n, ...)`), asks a `PolicySource` for every kind the learner does not train, and keeps
@@ -21,17 +22,30 @@ import torch
 from torch import Tensor
 
 from .policies import PolicySource
-from .spec import KindLayout, kind_layouts
+from corral.spec import KindLayout, kind_layouts
 
 _OBS_DTYPES = {"grid": torch.uint8}
 ObsDict = Mapping[str, np.ndarray]
 
 
-def _tensor(a: np.ndarray) -> Tensor:
-    """A CPU tensor over `a` (over a copy when `a` is a read-only env view, which torch
-    refuses to wrap without a warning)."""
-    a = np.ascontiguousarray(a)
-    return torch.from_numpy(a if a.flags.writeable else a.copy())
+class _Rows:
+    """Writes numpy arrays into tensor rows with one copy: straight into the row's memory on
+    the CPU, through a pinned staging tensor of the row's shape on another device."""
+
+    def __init__(self, device: torch.device) -> None:
+        self.cpu = device.type == "cpu"
+        self.staging: dict[tuple[tuple[int, ...], torch.dtype], Tensor] = {}
+
+    def put(self, dst: Tensor, a: Any) -> None:
+        if self.cpu:
+            dst.numpy()[...] = a
+            return
+        key = (tuple(dst.shape), dst.dtype)
+        stage = self.staging.get(key)
+        if stage is None:
+            stage = self.staging[key] = torch.empty(dst.shape, dtype=dst.dtype, pin_memory=torch.cuda.is_available())
+        stage.numpy()[...] = a
+        dst.copy_(stage)
 
 
 def _obs_shape(layout: KindLayout, key: str) -> tuple[int, ...]:
@@ -77,6 +91,7 @@ class RolloutBuffer:
             self.action[name] = torch.zeros((t, e, n, lay.act_dim), device=device)
             self.logp[name] = torch.zeros((t, e, n), device=device)
             self.reward[name] = torch.zeros((t, e, n), device=device)
+        self.rows = _Rows(device)
         self.team_reward = torch.zeros((t, e, 2), device=device)  # (T, E, 2) catching, runner
         self.terminated = torch.zeros((t, e), dtype=torch.bool, device=device)
         self.truncated = torch.zeros((t, e), dtype=torch.bool, device=device)
@@ -86,11 +101,11 @@ class RolloutBuffer:
         """Copies obs row t (and who is in play; everyone when `alive` is None)."""
         for name in self.kinds:
             for key, dst in self.obs[name].items():
-                dst[t].copy_(_tensor(obs[name][key]))
+                self.rows.put(dst[t], obs[name][key])
             if alive is None:
                 self.alive[name][t].fill_(True)
             else:
-                self.alive[name][t].copy_(_tensor(alive[name]))
+                self.rows.put(self.alive[name][t], alive[name])
 
     def obs_at(self, name: str, t: int) -> dict[str, Tensor]:
         """Obs row t of a kind flattened to `(E·n, ...)` (views)."""
@@ -139,7 +154,9 @@ class Collector:
         self.buffer = RolloutBuffer(
             {k: self.all_kinds[k] for k in self.trained}, num_steps, self.num_envs, learner.device
         )
-        self._obs: dict[str, ObsDict] | None = None  # latest obs of the source-driven kinds
+        # NOTE: the latest env outputs stay views: they are read before the next env step.
+        self._obs: dict[str, ObsDict] | None = None  # latest obs of every kind
+        self._alive: dict[str, np.ndarray] = {}
         self._state: np.ndarray | None = None
         self.stats = RolloutStats()
         self._carry = False  # row T of the buffer holds the obs the next rollout starts from
@@ -148,15 +165,29 @@ class Collector:
         """Resets every env (`env.reset(seed)`, which returns `obs, info` or just `obs`);
         the next rollout starts from there."""
         out = self.env.reset(seed=seed)
-        obs, info = out if isinstance(out, tuple) else (out, None)
-        self.buffer.store_obs(0, obs, None if info is None else info.get("alive"))
-        self._obs = self._copy_source_obs(obs)
-        state = None if info is None else info.get("global_state")
-        self._state = None if state is None else np.array(state)
+        obs, info = out if isinstance(out, tuple) else (out, {})
+        alive = info.get("alive")
+        if alive is None:
+            alive = {k: np.ones((self.num_envs, lay.count), bool) for k, lay in self.all_kinds.items()}
+        self.adopt(obs, alive, info.get("global_state"))
+
+    def adopt(self, obs: Mapping[str, ObsDict], alive: Mapping[str, np.ndarray], state: np.ndarray | None) -> None:
+        """Continues from env outputs got elsewhere (another collector's `latest()`, a
+        replayed env): the next rollout starts from `obs`; no env is reset."""
+        self.buffer.store_obs(0, obs, alive)
+        self._latest(obs, alive, state)
         self._carry = False
 
-    def _copy_source_obs(self, obs: Mapping[str, ObsDict]) -> dict[str, ObsDict]:
-        return {k: {key: np.array(v) for key, v in obs[k].items()} for k in self.sources if k in obs}
+    def latest(self) -> tuple[dict[str, ObsDict], dict[str, np.ndarray], np.ndarray | None]:
+        """The env outputs the next rollout starts from: `obs`, `alive`, global state."""
+        if self._obs is None:
+            raise RuntimeError("call Collector.reset(seed) before latest()")
+        return dict(self._obs), dict(self._alive), self._state
+
+    def _latest(self, obs: Mapping[str, ObsDict], alive: Mapping[str, np.ndarray], state: np.ndarray | None) -> None:
+        self._obs = {k: obs[k] for k in self.all_kinds}
+        self._alive = {k: alive[k] for k in self.all_kinds}
+        self._state = state
 
     @torch.no_grad()
     def collect(self) -> RolloutBuffer:
@@ -183,13 +214,12 @@ class Collector:
             obs, rewards, terminated, truncated, info = self.env.step(actions)
             buf.store_obs(t + 1, obs, info["alive"])
             for kind in self.trained:
-                buf.reward[kind][t].copy_(_tensor(rewards[kind]))
-            buf.team_reward[t].copy_(_tensor(info["team_reward"]))
-            buf.terminated[t].copy_(_tensor(terminated))
-            buf.truncated[t].copy_(_tensor(truncated))
-            buf.reset[t].copy_(_tensor(info["reset"]))
-            self._obs = self._copy_source_obs(obs)
-            self._state = np.array(info["global_state"])
+                buf.rows.put(buf.reward[kind][t], rewards[kind])
+            buf.rows.put(buf.team_reward[t], info["team_reward"])
+            buf.rows.put(buf.terminated[t], terminated)
+            buf.rows.put(buf.truncated[t], truncated)
+            buf.rows.put(buf.reset[t], info["reset"])
+            self._latest(obs, info["alive"], info["global_state"])
             self._record(info)
         self.stats.env_steps += buf.num_steps * self.num_envs
         return buf

@@ -61,6 +61,8 @@ pub struct BufferSpec {
 pub struct KindSpec {
     /// Kind name.
     pub kind: &'static str,
+    /// Team the kind plays for (`catching`, `runner`).
+    pub team: &'static str,
     /// PettingZoo agent-name prefix.
     pub agent_prefix: &'static str,
     /// Robots of the kind per env.
@@ -104,6 +106,8 @@ pub struct ObsSpec {
     /// Length of the global state vector (`f32 (envs, S)`): per robot in buffer order the
     /// `STATE_ROBOT_FIELDS`, then `time`.
     pub global_state_dim: usize,
+    /// Fields of one robot's row of the global state (`STATE_ROBOT_FIELDS`).
+    pub state_robot_fields: Vec<&'static str>,
     /// Team names in team-reward order.
     pub teams: Vec<&'static str>,
 }
@@ -165,6 +169,7 @@ impl ObsSpec {
                 .collect();
                 KindSpec {
                     kind: kind.name(),
+                    team: kind.team().name(),
                     agent_prefix: kind.agent_prefix(),
                     count: cfg.robots.count(kind),
                     act_dim: kind.act_dim(),
@@ -187,6 +192,7 @@ impl ObsSpec {
             metrics: Metric::ALL.iter().map(|m| m.name()).collect(),
             state_fields: STATE_FIELDS.to_vec(),
             global_state_dim: global_state_dim(cfg),
+            state_robot_fields: STATE_ROBOT_FIELDS.to_vec(),
             teams: crate::Team::ALL.iter().map(|t| t.name()).collect(),
         }
     }

@@ -44,67 +44,17 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import torch
 
-from corral._config import from_mapping
+from corral.learner.networks import Actor
+from corral.learner.policies import ActorPolicy
+from corral.spec import Spec
 
-from .learner.networks import Actor
-from .learner.policies import ActorPolicy
-from .learner.spec import KIND_TEAM, kind_layouts
+from .config import SelfPlayConfig
 
 SIDES = ("catching", "runner")
-SCHEDULES = ("time-constrained", "alternate")
-SAMPLERS = ("latest", "ghost", "delta-uniform")
-GATES = ("window", "all")
 
 
 def other(side: str) -> str:
     return "runner" if side == "catching" else "catching"
-
-
-@dataclass
-class SelfPlayConfig:
-    """`[selfplay]` table of a training config."""
-
-    #: `time-constrained` (paper) or `alternate` (ghost trainer).
-    schedule: str = "time-constrained"
-    #: Env steps between snapshots of each learning side (default 20 000).
-    save_steps: int = 20_000
-    #: T of the time-constrained schedule: env step after which the runners freeze.
-    freeze_step: int = 1_000_000
-    #: Ω: `latest`, `ghost` or `delta-uniform`.
-    sampler: str = "latest"
-    #: G: `window` (drop the oldest beyond `window`) or `all`.
-    gate: str = "window"
-    #: Snapshots kept per side (gate `window`) and drawn from (sampler `ghost`).
-    window: int = 10
-    #: Env steps between redraws of the opponent candidates (alternate schedule).
-    swap_steps: int = 10_000
-    #: Probability of the newest snapshot under the `ghost` sampler.
-    play_against_latest_model_ratio: float = 0.5
-    #: Env steps between switches of the learning team (alternate schedule).
-    team_change: int = 100_000
-    #: Newest fraction of the pool drawn from under `delta-uniform` (0, 1].
-    delta: float = 0.5
-    #: Opponent candidates loaded at once (each env draws one of them per episode).
-    candidates: int = 4
-    #: Elo of a new policy, and the K-factor of the updates.
-    initial_elo: float = 1200.0
-    k_factor: float = 16.0
-
-    def __post_init__(self) -> None:
-        for name, allowed in (("schedule", SCHEDULES), ("sampler", SAMPLERS), ("gate", GATES)):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"[selfplay] {name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("save_steps", "window", "swap_steps", "team_change", "candidates"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"[selfplay] {name} must be >= 1, got {getattr(self, name)}")
-        if not 0.0 < self.delta <= 1.0:
-            raise ValueError(f"[selfplay] delta must be in (0, 1], got {self.delta}")
-        if not 0.0 <= self.play_against_latest_model_ratio <= 1.0:
-            raise ValueError(f"[selfplay] play_against_latest_model_ratio must be in [0, 1]")
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> "SelfPlayConfig":
-        return from_mapping(cls, values, "[selfplay]")
 
 
 # ----------------------------------------------------------------------------- pool
@@ -141,7 +91,11 @@ def elo_update(r: float, r_opp: float, score: float, k: float) -> tuple[float, f
 
 
 class Menagerie:
-    """One side's snapshots, oldest first; on disk under `folder` when given."""
+    """One side's snapshots, oldest first; on disk under `folder` when given.
+
+    The gate drops snapshots from the pool at once, but their files stay until
+    `prune_files()` (the trainer calls it after each checkpoint), so a run killed after a
+    later insert still finds every file its last checkpoint names."""
 
     def __init__(self, side: str, gate: str = "window", window: int = 10, folder: str | os.PathLike[str] | None = None) -> None:
         if side not in SIDES:
@@ -176,32 +130,49 @@ class Menagerie:
             torch.save(snap.weights, self.folder / f"{snap.id:06d}.pt")
         if self.gate == "window":
             while len(self.snapshots) > self.window:
-                dropped = self.snapshots.pop(0)
-                if self.folder is not None:
-                    (self.folder / f"{dropped.id:06d}.pt").unlink(missing_ok=True)
+                self.snapshots.pop(0)
         self.save_index()
         return snap
 
+    def index(self) -> dict[str, Any]:
+        """The pool without weights: side, next id, every snapshot's metadata."""
+        return {"side": self.side, "next_id": self.next_id, "snapshots": [s.meta() for s in self.snapshots]}
+
     def save_index(self) -> None:
+        """Writes `index.json` (atomically) when the pool has a folder."""
         if self.folder is None:
             return
         self.folder.mkdir(parents=True, exist_ok=True)
-        index = {"side": self.side, "next_id": self.next_id, "snapshots": [s.meta() for s in self.snapshots]}
         tmp = self.folder / "index.json.tmp"
-        tmp.write_text(json.dumps(index, indent=1) + "\n")
+        tmp.write_text(json.dumps(self.index(), indent=1) + "\n")
         os.replace(tmp, self.folder / "index.json")
 
+    def prune_files(self) -> None:
+        """Deletes the weight files of snapshots no longer in the pool."""
+        if self.folder is None or not self.folder.exists():
+            return
+        keep = {f"{s.id:06d}.pt" for s in self.snapshots}
+        for f in self.folder.glob("*.pt"):
+            if f.name not in keep:
+                f.unlink(missing_ok=True)
+
     @classmethod
-    def load(cls, folder: str | os.PathLike[str], gate: str = "window", window: int = 10) -> "Menagerie":
-        """The menagerie written under `folder` (its `index.json` and weight files)."""
+    def from_index(cls, index: Mapping[str, Any], folder: str | os.PathLike[str], gate: str = "window",
+                   window: int = 10) -> "Menagerie":
+        """The pool `index()` describes, its weights read from `folder`."""
         folder = Path(folder)
-        index = json.loads((folder / "index.json").read_text())
         pool = cls(index["side"], gate, window, folder)
         pool.next_id = int(index["next_id"])
         for meta in index["snapshots"]:
             w = torch.load(folder / f"{int(meta['id']):06d}.pt", map_location="cpu", weights_only=True)
             pool.snapshots.append(Snapshot(weights=w, **meta))
         return pool
+
+    @classmethod
+    def load(cls, folder: str | os.PathLike[str], gate: str = "window", window: int = 10) -> "Menagerie":
+        """The menagerie written under `folder` (its `index.json` and weight files)."""
+        folder = Path(folder)
+        return cls.from_index(json.loads((folder / "index.json").read_text()), folder, gate, window)
 
 
 # ----------------------------------------------------------------------------- Ω
@@ -317,10 +288,13 @@ class SelfPlay:
     """The schedule: which sides learn at env step `step`, the opponent sources of the
     others, snapshots every `save_steps`, Elo bookkeeping. Owns both menageries."""
 
-    def __init__(self, cfg: SelfPlayConfig, folder: str | os.PathLike[str] | None = None, seed: int = 0) -> None:
+    def __init__(self, cfg: SelfPlayConfig, kind_team: Mapping[str, str], folder: str | os.PathLike[str] | None = None,
+                 seed: int = 0) -> None:
         self.cfg = cfg
+        #: Team (side) of every robot kind, from the env spec.
+        self.kind_team = dict(kind_team)
         self.folder = None if folder is None else Path(folder)
-        self.pools = {s: self._open_pool(s) for s in SIDES}
+        self.pools = {s: Menagerie(s, cfg.gate, cfg.window, self._pool_folder(s)) for s in SIDES}
         self.live_elo = {s: cfg.initial_elo for s in SIDES}
         self.rng = np.random.default_rng(np.random.SeedSequence([seed, 0x5E1F]))
         self.last_save = {s: -1 for s in SIDES}
@@ -332,11 +306,8 @@ class SelfPlay:
         self.sources: dict[str, PoolPolicy] = {}  # kind -> the PoolPolicy of its side
         self.pool_sources: list[PoolPolicy] = []
 
-    def _open_pool(self, side: str) -> Menagerie:
-        sub = None if self.folder is None else self.folder / side
-        if sub is not None and (sub / "index.json").exists():
-            return Menagerie.load(sub, self.cfg.gate, self.cfg.window)
-        return Menagerie(side, self.cfg.gate, self.cfg.window, sub)
+    def _pool_folder(self, side: str) -> Path | None:
+        return None if self.folder is None else self.folder / side
 
     # --- schedule
 
@@ -366,7 +337,7 @@ class SelfPlay:
         actors) whose last snapshot is `save_steps` old or missing. Returns those sides."""
         done = []
         for side in SIDES:
-            kinds = {k: a for k, a in actors.items() if KIND_TEAM[k] == side}
+            kinds = {k: a for k, a in actors.items() if self.kind_team[k] == side}
             if not kinds:
                 continue
             if self.last_save[side] == step and len(self.pools[side]):
@@ -387,10 +358,10 @@ class SelfPlay:
         """`PoolPolicy` per kind of the frozen sides present in `spec`."""
         self.sources = {}
         self.pool_sources: list[PoolPolicy] = []
-        layouts = kind_layouts(spec)
+        layouts = Spec.parse(spec).kinds
         for side in SIDES:
             ids = self.opponent_ids(side, step)
-            kinds = [k for k in layouts if KIND_TEAM[k] == side]
+            kinds = [k for k in layouts if layouts[k].team == side]
             if not ids or not kinds:
                 continue
             actors: dict[str, list[Actor]] = {}
@@ -407,6 +378,18 @@ class SelfPlay:
             self.pool_sources.append(src)
             self.sources.update({k: src for k in kinds})
         return self.sources
+
+    def load_latest(self, learner: Any, old: Any) -> None:
+        """Actors of kinds `learner` trains but `old` did not: from the newest snapshot of
+        their side (a side that learns again resumes its own policy)."""
+        for kind, actor in learner.actors.items():
+            if kind in old.actors:
+                continue
+            for snap in reversed(self.pools[self.kind_team[kind]].snapshots):
+                if kind in snap.weights:
+                    with torch.no_grad():
+                        actor.load_state_dict(snap.weights[kind])
+                    break
 
     # --- outcomes
 
@@ -454,11 +437,14 @@ class SelfPlay:
                 "pools": {s: [x.meta() for x in p.snapshots] for s, p in self.pools.items()}}
 
     def state_dict(self) -> dict[str, Any]:
+        """Schedule, Elo, RNG and both pools' indexes (the weights stay in their files; see
+        `Menagerie`); writes the pools' `index.json` too."""
         for p in self.pools.values():
             p.save_index()
-        return {"live_elo": {k: float(v) for k, v in self.live_elo.items()}, "rng": self.rng.bit_generator.state, "last_save": dict(self.last_save),
-                "frozen_runner": self.frozen_runner, "candidates": {k: list(v) for k, v in self.candidates.items()},
-                "last_swap": self.last_swap}
+        return {"live_elo": {k: float(v) for k, v in self.live_elo.items()}, "rng": self.rng.bit_generator.state,
+                "last_save": dict(self.last_save), "frozen_runner": self.frozen_runner,
+                "candidates": {k: list(v) for k, v in self.candidates.items()}, "last_swap": self.last_swap,
+                "record": dict(self.record), "pools": {s: p.index() for s, p in self.pools.items()}}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.live_elo = {k: float(v) for k, v in state["live_elo"].items()}
@@ -467,3 +453,14 @@ class SelfPlay:
         self.frozen_runner = None if state["frozen_runner"] is None else int(state["frozen_runner"])
         self.candidates = {k: [int(i) for i in v] for k, v in state["candidates"].items()}
         self.last_swap = int(state["last_swap"])
+        self.record = {k: int(v) for k, v in state["record"].items()}
+        for side, index in state["pools"].items():
+            folder = self._pool_folder(side)
+            if folder is None:
+                raise ValueError("restoring a self-play pool needs the folder its weights are in")
+            self.pools[side] = Menagerie.from_index(index, folder, self.cfg.gate, self.cfg.window)
+
+    def prune_files(self) -> None:
+        """Deletes the weight files of snapshots that left the pools (after a checkpoint)."""
+        for p in self.pools.values():
+            p.prune_files()

@@ -1,0 +1,197 @@
+"""The typed env spec: `Spec.parse(env.spec)` once (`VecEnv.layout`, `RemoteVecEnv.layout`),
+then one `KindLayout` per robot kind and one `TeamLayout` per team; read by the learner, the
+PettingZoo view and `RemoteVecEnv` alike (no torch here).
+
+The env's spec dict (exported by Rust) is the single source of truth for shapes, the team
+of each kind, the grid categories and the global-state row layout; nothing here hard-codes
+a scenario. Agents of a team are ordered kind by kind in the spec's kind order (catcher,
+observer, communication for the catching team), robot index within a kind: that order is
+the agent axis `N` of every team tensor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+@dataclass(frozen=True)
+class EntityLayout:
+    """One fixed-capacity entity list of a kind's observation."""
+
+    #: List name, also the obs key (`runners`, `team`); the mask is `<name>_mask`.
+    name: str
+    #: Capacity K.
+    capacity: int
+    #: Fields per entry F.
+    fields: int
+
+
+@dataclass(frozen=True)
+class KindLayout:
+    """Observation and action shapes of one robot kind."""
+
+    #: Kind name (`catcher`, `observer`, `communication`, `runner`).
+    kind: str
+    #: PettingZoo agent-name prefix (agents are `<prefix>_<i>`).
+    agent_prefix: str
+    #: Robots of the kind per env, n.
+    count: int
+    #: Action dimension A (actions are in [-1, 1]).
+    act_dim: int
+    #: Grid side N (the grid is `u8 (E, n, N, N)`, one bit per category).
+    grid_size: int
+    #: Grid cell side in m.
+    grid_cell: float
+    #: Length of the vector observation D.
+    vec_dim: int
+    #: Entity lists, in spec order.
+    entities: tuple[EntityLayout, ...]
+    #: Team the kind plays for (`catching`, `runner`).
+    team: str
+    #: Grid categories (channels of the expanded grid), one per bit.
+    num_categories: int
+
+    @property
+    def obs_keys(self) -> tuple[str, ...]:
+        """Every obs array key of the kind, in a fixed order."""
+        keys = ["grid", "vec"]
+        for ent in self.entities:
+            keys += [ent.name, f"{ent.name}_mask"]
+        return tuple(keys)
+
+    @staticmethod
+    def from_spec(kind_spec: Mapping[str, Any], num_categories: int) -> "KindLayout":
+        """The layout of one entry of `spec["kinds"]` (grids with `num_categories` bits)."""
+        try:
+            return KindLayout(
+                kind=str(kind_spec["kind"]),
+                agent_prefix=str(kind_spec["agent_prefix"]),
+                count=int(kind_spec["count"]),
+                act_dim=int(kind_spec["act_dim"]),
+                grid_size=int(kind_spec["grid_size"]),
+                grid_cell=float(kind_spec["grid_cell"]),
+                vec_dim=len(kind_spec["vec_fields"]),
+                entities=tuple(
+                    EntityLayout(str(e["name"]), int(e["capacity"]), len(e["fields"]))
+                    for e in kind_spec["entities"]
+                ),
+                team=str(kind_spec["team"]),
+                num_categories=int(num_categories),
+            )
+        except KeyError as err:
+            raise ValueError(f"kind spec {kind_spec.get('kind', '?')!r} lacks key {err}") from None
+
+
+@dataclass(frozen=True)
+class TeamLayout:
+    """The agents of one team: kinds in order and their counts."""
+
+    #: Team name (`catching`, `runner`).
+    name: str
+    #: Index of the team's column in `info["team_reward"]`.
+    index: int
+    #: Kinds of the team present in the scenario, in spec order.
+    kinds: tuple[KindLayout, ...]
+
+    @property
+    def num_agents(self) -> int:
+        """Agents per env N (sum of the kinds' counts)."""
+        return sum(k.count for k in self.kinds)
+
+    def offsets(self) -> dict[str, tuple[int, int]]:
+        """`kind -> (start, stop)` on the team's agent axis."""
+        out, start = {}, 0
+        for k in self.kinds:
+            out[k.kind] = (start, start + k.count)
+            start += k.count
+        return out
+
+
+@dataclass(frozen=True)
+class Spec:
+    """`VecEnv.spec` (or `RemoteVecEnv.spec`) parsed once: what every consumer reads."""
+
+    #: Layout version (`corral/v1`).
+    version: str
+    #: Scenario id.
+    scenario: str
+    #: Grid categories in bit order.
+    categories: tuple[str, ...]
+    #: Every kind in buffer order, present or not (count 0).
+    all_kinds: tuple[KindLayout, ...]
+    #: Reward term names in buffer order.
+    reward_terms: tuple[str, ...]
+    #: Metric names in buffer order.
+    metrics: tuple[str, ...]
+    #: Fields of one robot's row of the global state (the state ends with one `time` field).
+    state_robot_fields: tuple[str, ...]
+    #: Length S of the global state `f32 (E, S)`.
+    global_state_dim: int
+    #: Team names in team-reward order.
+    teams: tuple[str, ...]
+
+    @staticmethod
+    def parse(spec: "Mapping[str, Any] | Spec") -> "Spec":
+        """The typed form of a spec dict (a `Spec` is returned as is)."""
+        if isinstance(spec, Spec):
+            return spec
+        try:
+            cats = tuple(str(c) for c in spec["categories"])
+            return Spec(
+                version=str(spec["version"]),
+                scenario=str(spec["scenario"]),
+                categories=cats,
+                all_kinds=tuple(KindLayout.from_spec(k, len(cats)) for k in spec["kinds"]),
+                reward_terms=tuple(str(t) for t in spec["reward_terms"]),
+                metrics=tuple(str(m) for m in spec["metrics"]),
+                state_robot_fields=tuple(str(f) for f in spec["state_robot_fields"]),
+                global_state_dim=int(spec["global_state_dim"]),
+                teams=tuple(str(t) for t in spec["teams"]),
+            )
+        except KeyError as err:
+            raise ValueError(f"env spec lacks key {err}") from None
+
+    @property
+    def kinds(self) -> dict[str, KindLayout]:
+        """Layouts of the kinds present (count > 0), in spec order."""
+        return {k.kind: k for k in self.all_kinds if k.count > 0}
+
+    @property
+    def kind_team(self) -> dict[str, str]:
+        """Team of every kind (present or not)."""
+        return {k.kind: k.team for k in self.all_kinds}
+
+    @property
+    def num_categories(self) -> int:
+        return len(self.categories)
+
+    def state_rows(self) -> dict[str, tuple[int, int]]:
+        """`kind -> (first_row, stop_row)` of the kinds' robots in the global state reshaped
+        to `(E, robots, len(state_robot_fields))` (rows in spec kind order)."""
+        out, row = {}, 0
+        for k in self.all_kinds:
+            if k.count > 0:
+                out[k.kind] = (row, row + k.count)
+            row += k.count
+        return out
+
+    def robot_states(self, state: Any) -> Any:
+        """The per-robot rows of a global state `(E, S)`: `(E, robots, F)` (a view)."""
+        return state[:, :-1].reshape(state.shape[0], -1, len(self.state_robot_fields))
+
+
+def kind_layouts(spec: "Mapping[str, Any] | Spec") -> dict[str, KindLayout]:
+    """Layouts of the kinds present (count > 0), in spec order."""
+    return Spec.parse(spec).kinds
+
+
+def team_layouts(spec: "Mapping[str, Any] | Spec") -> dict[str, TeamLayout]:
+    """Layouts of the teams with at least one robot, in team-reward order."""
+    sp = Spec.parse(spec)
+    kinds = sp.kinds
+    teams = {}
+    for index, name in enumerate(sp.teams):
+        members = tuple(k for k in kinds.values() if k.team == name)
+        if members:
+            teams[name] = TeamLayout(name, index, members)
+    return teams

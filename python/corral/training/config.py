@@ -1,0 +1,361 @@
+"""Training configs (`corral train <config.toml>`): typed dataclasses, parsed once.
+
+A training config names a scenario file plus dotted-key overrides; it never repeats the
+scenario's fields. Example::
+
+    scenario = "../scenarios/smoke-2v1.toml"   # relative to this file (or the cwd)
+    seed = 0
+    num_envs = 16
+    num_steps = 64
+    total_steps = 100_000
+    output = "runs/demo"
+
+    [overrides]                  # dotted scenario keys, on top of every stage
+    "arena.width" = 10.0
+
+    [learner]                    # PocaConfig fields (DESIGN §6 defaults)
+    lr = 3e-4
+
+    [policies.runner]            # a kind the learner does not train
+    policy = "flee"              # learn | flee | random | walk | checkpoint
+    sense = "grid"
+    speed = 0.5
+
+    [[curriculum]]               # Stage fields; none: the run is one stage
+    name = "catchers"
+    steps = 200_000
+    overrides = { "robots.observer.count" = 0 }
+
+    [selfplay]                   # SelfPlayConfig fields; absent: no self-play pool
+    freeze_step = 900_000
+
+Every kind without a `[policies.<kind>]` table (or with `policy = "learn"`) is trained; a
+team is trained when all its kinds are. A file may start with `extends = "<base config>"`:
+its tables override the base's key by key (lists, such as the curriculum stages, are
+replaced whole), which is how the ablations in `configs/` are written. An unknown key
+anywhere is an error that names the key, its table and the file.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping, Union
+
+from corral._config import check_keys, from_mapping
+from corral.learner.poca import PocaConfig
+
+# ----------------------------------------------------------------------------- policies
+
+
+@dataclass(frozen=True)
+class LearnPolicy:
+    """`policy = "learn"`: the learner trains the kind."""
+
+    policy: str = "learn"
+
+
+@dataclass(frozen=True)
+class FleeConfig:
+    """`policy = "flee"`: `corral.learner.FleePolicy` (a scripted runner)."""
+
+    policy: str = "flee"
+    #: `state` (omniscient, from the global state) or `grid` (what its own grid shows).
+    sense: str = "state"
+    #: Linear command as a fraction of the max speed, in (0, 1] (default 1.0).
+    speed: float = 1.0
+    #: SD of the Gaussian noise on the flee direction (default 0.1).
+    noise: float = 0.1
+
+
+@dataclass(frozen=True)
+class RandomConfig:
+    """`policy = "random"`: uniform actions held for `hold` steps (default 1: white noise)."""
+
+    policy: str = "random"
+    hold: int = 1
+
+
+@dataclass(frozen=True)
+class WalkConfig:
+    """`policy = "walk"`: a random walk, each uniform command held for `hold` steps (default 10)."""
+
+    policy: str = "walk"
+    hold: int = 10
+
+
+@dataclass(frozen=True)
+class CheckpointPolicyConfig:
+    """`policy = "checkpoint"`: the kind's actor from another run's `checkpoint.pt`."""
+
+    policy: str = "checkpoint"
+    #: Path of the checkpoint file.
+    path: str = ""
+    #: Play `tanh(mean)` instead of sampling (default false).
+    deterministic: bool = False
+
+
+PolicyConfig = Union[LearnPolicy, FleeConfig, RandomConfig, WalkConfig, CheckpointPolicyConfig]
+
+#: `policy` name -> its config type.
+POLICIES: dict[str, type] = {
+    "learn": LearnPolicy,
+    "flee": FleeConfig,
+    "random": RandomConfig,
+    "walk": WalkConfig,
+    "checkpoint": CheckpointPolicyConfig,
+}
+
+
+def policy_config(kind: str, values: Mapping[str, Any]) -> PolicyConfig:
+    """The typed `[policies.<kind>]` table; unknown policies and keys are errors naming them."""
+    name = values.get("policy")
+    if name not in POLICIES:
+        raise ValueError(f"[policies.{kind}] policy must be one of {tuple(POLICIES)}, got {name!r}")
+    cfg = from_mapping(POLICIES[name], values, f"[policies.{kind}]")
+    if isinstance(cfg, FleeConfig):
+        if cfg.sense not in ("state", "grid"):
+            raise ValueError(f"[policies.{kind}] sense must be 'state' or 'grid', got {cfg.sense!r}")
+        if not 0.0 < cfg.speed <= 1.0:
+            raise ValueError(f"[policies.{kind}] speed must be in (0, 1], got {cfg.speed}")
+    if isinstance(cfg, (RandomConfig, WalkConfig)) and cfg.hold < 1:
+        raise ValueError(f"[policies.{kind}] hold must be >= 1, got {cfg.hold}")
+    if isinstance(cfg, CheckpointPolicyConfig) and not cfg.path:
+        raise ValueError(f"[policies.{kind}] policy = 'checkpoint' needs a 'path'")
+    return cfg
+
+
+# ----------------------------------------------------------------------------- curriculum
+
+
+@dataclass
+class Stage:
+    """One curriculum stage (see `corral.training.curriculum`)."""
+
+    name: str = "stage"
+    #: Dotted scenario overrides of the stage.
+    overrides: dict[str, Any] = field(default_factory=dict)
+    #: Step budget of the stage (env steps); with `metric`, a cap. None: no budget.
+    steps: int | None = None
+    #: Metric (a name of `env.metric_names`) whose windowed mean advances the stage.
+    metric: str | None = None
+    #: Value the windowed mean must reach (see `above`).
+    threshold: float | None = None
+    #: Finished episodes the mean runs over (default 50).
+    window: int = 50
+    #: True: advance when the mean >= threshold; False: when <= threshold.
+    above: bool = True
+    #: Env steps before the metric rule may fire (default 0).
+    min_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if (self.metric is None) != (self.threshold is None):
+            raise ValueError(f"curriculum stage {self.name!r}: give both metric and threshold, or neither")
+        if self.steps is not None and int(self.steps) < 1:
+            raise ValueError(f"curriculum stage {self.name!r}: steps must be >= 1, got {self.steps}")
+        if self.window < 1:
+            raise ValueError(f"curriculum stage {self.name!r}: window must be >= 1, got {self.window}")
+        self.overrides = dict(self.overrides)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "Stage":
+        return from_mapping(cls, values, f"[[curriculum]] stage {values.get('name', '?')!r}")
+
+
+# ----------------------------------------------------------------------------- self-play
+
+SCHEDULES = ("time-constrained", "alternate")
+SAMPLERS = ("latest", "ghost", "delta-uniform")
+GATES = ("window", "all")
+
+
+@dataclass
+class SelfPlayConfig:
+    """`[selfplay]` table of a training config (see `corral.training.selfplay`)."""
+
+    #: `time-constrained` (paper) or `alternate` (ghost trainer).
+    schedule: str = "time-constrained"
+    #: Env steps between snapshots of each learning side (default 20 000).
+    save_steps: int = 20_000
+    #: T of the time-constrained schedule: env step after which the runners freeze.
+    freeze_step: int = 1_000_000
+    #: Ω: `latest`, `ghost` or `delta-uniform`.
+    sampler: str = "latest"
+    #: G: `window` (drop the oldest beyond `window`) or `all`.
+    gate: str = "window"
+    #: Snapshots kept per side (gate `window`) and drawn from (sampler `ghost`).
+    window: int = 10
+    #: Env steps between redraws of the opponent candidates (alternate schedule).
+    swap_steps: int = 10_000
+    #: Probability of the newest snapshot under the `ghost` sampler.
+    play_against_latest_model_ratio: float = 0.5
+    #: Env steps between switches of the learning team (alternate schedule).
+    team_change: int = 100_000
+    #: Newest fraction of the pool drawn from under `delta-uniform` (0, 1].
+    delta: float = 0.5
+    #: Opponent candidates loaded at once (each env draws one of them per episode).
+    candidates: int = 4
+    #: Elo of a new policy (default 1200).
+    initial_elo: float = 1200.0
+    #: K-factor of the Elo updates (default 16).
+    k_factor: float = 16.0
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("schedule", SCHEDULES), ("sampler", SAMPLERS), ("gate", GATES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"[selfplay] {name} must be one of {allowed}, got {getattr(self, name)!r}")
+        for name in ("save_steps", "window", "swap_steps", "team_change", "candidates"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"[selfplay] {name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 < self.delta <= 1.0:
+            raise ValueError(f"[selfplay] delta must be in (0, 1], got {self.delta}")
+        if not 0.0 <= self.play_against_latest_model_ratio <= 1.0:
+            raise ValueError("[selfplay] play_against_latest_model_ratio must be in [0, 1]")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "SelfPlayConfig":
+        return from_mapping(cls, values, "[selfplay]")
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+@dataclass
+class TrainConfig:
+    """One training run (see the module doc for the TOML layout)."""
+
+    #: Scenario file (TOML); relative paths resolve against the config file, then the cwd.
+    scenario: str
+    #: Dotted-key scenario overrides on top of every stage, e.g. `{"arena.width": 10.0}`.
+    overrides: dict[str, Any] = field(default_factory=dict)
+    #: Master seed: weights, envs, action sampling, scripted opponents derive from it.
+    seed: int = 0
+    #: Arenas stepped together (with `--remote`: the servers' envs instead).
+    num_envs: int = 16
+    #: Rollout length T per env per update (env steps).
+    num_steps: int = 64
+    #: Env steps to train for (one env step = one step of every robot of one arena).
+    total_steps: int = 100_000
+    #: `auto` (cuda when available), `cpu` or `cuda`.
+    device: str = "auto"
+    #: Torch intra-op threads (0: torch's default).
+    threads: int = 0
+    #: Rust worker threads for the envs (0: one per core).
+    env_threads: int = 0
+    #: Output folder (checkpoints, logs, summary, plots).
+    output: str = "runs/train"
+    #: Checkpoint every this many updates (and at exit).
+    checkpoint_every: int = 10
+    #: Env steps of actions kept to restore the envs on resume; a checkpoint past it resets
+    #: the envs and starts a new log, which bounds the replay time (default 1 000 000).
+    replay_limit: int = 1_000_000
+    #: Deterministic evaluation episodes at the end (for `summary.json`).
+    eval_episodes: int = 16
+    #: Seconds between plain progress lines when stderr is not a TTY.
+    print_every_s: float = 10.0
+    #: Learner hyper-parameters.
+    learner: PocaConfig = field(default_factory=PocaConfig)
+    #: `kind -> policy` for kinds the learner does not train (absent kinds are learned).
+    policies: dict[str, PolicyConfig] = field(default_factory=dict)
+    #: `[[curriculum]]` stages; empty: the run is one stage (see `stages`).
+    curriculum: list[Stage] = field(default_factory=list)
+    #: `[selfplay]` table; None: no self-play pool.
+    selfplay: SelfPlayConfig | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("num_envs", "num_steps", "total_steps", "checkpoint_every", "replay_limit"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"training config: {name} must be >= 1, got {getattr(self, name)}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"training config: device must be auto, cpu or cuda, got {self.device!r}")
+
+    @property
+    def stages(self) -> list[Stage]:
+        """The curriculum, or one stage named `train` without overrides."""
+        return list(self.curriculum) or [Stage("train")]
+
+    def learned(self, kind: str) -> bool:
+        """Whether the config leaves `kind` to the learner."""
+        return isinstance(self.policies.get(kind, LearnPolicy()), LearnPolicy)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], base: str | os.PathLike[str] | None = None) -> "TrainConfig":
+        """A config from a parsed TOML table (or `to_dict()`); `base` is the folder relative
+        paths start from."""
+        check_keys(cls, values, "training config")
+        if "scenario" not in values:
+            raise ValueError("training config: missing key 'scenario' (path of a scenario file)")
+        v = dict(values)
+        v["learner"] = PocaConfig.from_dict(v.get("learner", {}))
+        policies = v.get("policies", {})
+        if not isinstance(policies, Mapping):
+            raise ValueError("training config: policies must be a table of [policies.<kind>] tables")
+        v["policies"] = {str(k): policy_config(str(k), p) for k, p in policies.items()}
+        v["overrides"] = dict(v.get("overrides", {}))
+        v["curriculum"] = [Stage.from_dict(s) for s in v.get("curriculum", [])]
+        if v.get("selfplay") is not None:
+            v["selfplay"] = SelfPlayConfig.from_dict(v["selfplay"])
+        v["scenario"] = resolve_path(str(v["scenario"]), base)
+        return cls(**v)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (`config.json`, checkpoints, `summary.json`); `from_dict` reads it back."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["learner"] = asdict(self.learner)
+        out["policies"] = {k: asdict(p) for k, p in self.policies.items()}
+        out["curriculum"] = [asdict(s) for s in self.curriculum]
+        out["selfplay"] = None if self.selfplay is None else asdict(self.selfplay)
+        out["overrides"] = dict(self.overrides)
+        return out
+
+
+def resolve_path(path: str, base: str | os.PathLike[str] | None) -> str:
+    """`path` as given when absolute; else against `base` when that file exists; else as is."""
+    p = Path(path)
+    if p.is_absolute() or base is None:
+        return str(p)
+    candidate = Path(base) / p
+    return str(candidate) if candidate.exists() else str(p)
+
+
+def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
+    """`top` over `base`: tables merge key by key, everything else (lists too) replaces."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def _read_table(path: Path, depth: int = 0) -> dict[str, Any]:
+    """A config file's table with its `extends = "<file>"` chain merged in (the extending
+    file wins) and `scenario` resolved against the file that names it."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    try:
+        with path.open("rb") as f:
+            table = tomllib.load(f)
+    except OSError as e:
+        raise ValueError(f"cannot read training config {path}: {e.strerror}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: {e}") from None
+    if "scenario" in table:
+        table["scenario"] = resolve_path(str(table["scenario"]), path.parent)
+    parent = table.pop("extends", None)
+    if parent is None:
+        return table
+    if depth > 8:
+        raise ValueError(f"{path}: `extends` chain deeper than 8 files")
+    return _merge(_read_table(Path(resolve_path(str(parent), path.parent)), depth + 1), table)
+
+
+def load_train_config(path: str | os.PathLike[str]) -> TrainConfig:
+    """Parses a training config file (following `extends`); errors name the file."""
+    path = Path(path)
+    table = _read_table(path)
+    try:
+        return TrainConfig.from_dict(table, base=path.parent)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{path}: {e}") from None

@@ -1,0 +1,94 @@
+"""What acts for each kind of a run, and what a new learner takes over from the old one.
+
+`trained_teams` reads the typed policies of a `TrainConfig` against the env spec,
+`build_sources` builds the scripted / checkpoint `PolicySource` of every kind the learner
+does not train, and `carry_over` moves weights, Adam moments, value normalisers and
+generators from one `PocaLearner` to the next (a curriculum stage that adds kinds, the
+self-play freeze that drops the runners).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import torch
+
+from corral.learner.checkpoint import policy_from_checkpoint
+from corral.learner.policies import FleePolicy, PolicySource, RandomPolicy
+from corral.learner.poca import PocaLearner
+from corral.spec import Spec
+
+from .config import CheckpointPolicyConfig, FleeConfig, LearnPolicy, PolicyConfig, RandomConfig, WalkConfig
+
+
+def trained_teams(spec: "Mapping[str, Any] | Spec", policies: Mapping[str, PolicyConfig]) -> list[str]:
+    """Teams whose every kind present is learned; a team mixing learned and other kinds
+    is an error, and so is a policy for a kind the spec does not know."""
+    sp = Spec.parse(spec)
+    unknown = sorted(set(policies) - set(sp.kind_team))
+    if unknown:
+        raise ValueError(f"[policies.{unknown[0]}]: unknown kind; known: {sorted(sp.kind_team)}")
+    teams: dict[str, list[bool]] = {}
+    for k, lay in sp.kinds.items():
+        teams.setdefault(lay.team, []).append(isinstance(policies.get(k, LearnPolicy()), LearnPolicy))
+    out = []
+    for team, flags in teams.items():
+        if all(flags):
+            out.append(team)
+        elif any(flags):
+            raise ValueError(f"team {team!r} mixes learned and scripted kinds; learn all of its kinds or none")
+    return out
+
+
+def build_sources(
+    spec: "Mapping[str, Any] | Spec", policies: Mapping[str, PolicyConfig], seed: int, device: Any = "cpu"
+) -> dict[str, PolicySource]:
+    """Policy sources of the kinds present that are not learned, seeded from `seed`."""
+    sp = Spec.parse(spec)
+    out: dict[str, PolicySource] = {}
+    for i, (kind, lay) in enumerate(sp.kinds.items()):
+        pol = policies.get(kind, LearnPolicy())
+        s = seed * 1000 + 17 * i + 1
+        if isinstance(pol, FleeConfig):
+            out[kind] = FleePolicy(sp, kind=kind, seed=s, noise=pol.noise, sense=pol.sense, speed=pol.speed)
+        elif isinstance(pol, (RandomConfig, WalkConfig)):
+            out[kind] = RandomPolicy(lay.act_dim, seed=s, hold=pol.hold)
+        elif isinstance(pol, CheckpointPolicyConfig):
+            out[kind] = policy_from_checkpoint(pol.path, sp, kind, device, deterministic=pol.deterministic, seed=s)
+    return out
+
+
+def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
+    """Copies into `dst` what it shares with `src`: the weights of actors of common kinds and
+    critic entries of the same name and shape, the Adam moments and step counts of those
+    parameters, the value normalisers of common teams, both generators and the update
+    counter. Parameters new in `dst` start fresh (no Adam state). Returns the copied weight
+    keys (`actors.<kind>.…`, `critics.<team>.…`)."""
+    copied: list[str] = []
+    theirs_params = {f"{g}.{n}": p for g in ("actors", "critics") for n, p in getattr(src, g).named_parameters()}
+    adam_state = src.optimizer.state
+    for group in ("actors", "critics"):
+        s_mod, d_mod = getattr(src, group), getattr(dst, group)
+        for name, module in d_mod.items():
+            if name not in s_mod:
+                continue
+            theirs = s_mod[name].state_dict()
+            with torch.no_grad():
+                for key, t in module.state_dict().items():
+                    if key in theirs and theirs[key].shape == t.shape:
+                        t.copy_(theirs[key].to(t.device))
+                        copied.append(f"{group}.{name}.{key}")
+    for key, p in ((f"{g}.{n}", p) for g in ("actors", "critics") for n, p in getattr(dst, g).named_parameters()):
+        old = theirs_params.get(key)
+        if old is None or old.shape != p.shape or old not in adam_state:
+            continue
+        dst.optimizer.state[p] = {k: v.detach().clone().to(p.device) if torch.is_tensor(v) and v.dim() > 0
+                                  else (v.detach().clone() if torch.is_tensor(v) else v)
+                                  for k, v in adam_state[old].items()}
+    for team, norm in dst.value_norm.items():
+        if team in src.value_norm:
+            norm.load_state_dict(src.value_norm[team].state_dict())
+    dst.sample_generator.set_state(src.sample_generator.get_state())
+    dst.update_generator.set_state(src.update_generator.get_state())
+    dst.updates = src.updates
+    return copied

@@ -1,0 +1,111 @@
+"""The end of a run: the deterministic final evaluation, the PNGs, and `summary.json`.
+
+`summary.json` has one schema for every run (a plain run is a one-stage curriculum
+without a self-play pool), `SCHEMA`; its keys:
+
+=========================  ===================================================================
+key                        value
+=========================  ===================================================================
+``schema``                 ``"corral-train-summary/v1"``
+``scenario``               scenario id of the last stage
+``env_steps``, ``updates`` totals of the run (all sessions)
+``wall_time_s``            training seconds of all sessions (evaluation excluded)
+``sps``                    env steps per second of this session (rollout + update)
+``rollout_sps``            env steps per second of this session's rollouts alone
+``update_samples_per_s``   samples × epochs per second of this session's updates
+``device``                 torch device; ``torch_threads``: intra-op threads
+``teams_trained``          teams the learner trained at the end
+``stages``                 one record per stage run: ``name``, ``index``, ``start_step``,
+                           ``steps``, ``wall_time_s``, ``scenario``, ``overrides``,
+                           ``final_train_metrics`` (mean over the stage's last 100
+                           training episodes of `STAGE_METRICS`), ``episodes_in_window``;
+                           with self-play also ``elo`` (live ratings) and ``pool_elo``
+``eval_episodes``          episodes of the final evaluation
+``final_metrics``          ``{metric: {"mean", "sd", "n"}}`` of the final evaluation
+``train_catch_steps_last`` newest training ``catch_steps`` (null before any episode)
+``selfplay``               null, or ``live_elo``, ``frozen_runner``, ``pools``
+``files``                  PNGs written (none without matplotlib)
+``config``                 the resolved training config (``TrainConfig.to_dict()``)
+=========================  ===================================================================
+
+NaN/inf become null (strict JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+import corral
+from corral.learner.evaluation import json_safe, run_episodes, summarize
+
+from .config import TrainConfig
+from .log import nanmean
+from .sources import build_sources
+
+#: Version tag of `summary.json`.
+SCHEMA = "corral-train-summary/v1"
+
+#: Metrics reported per stage in `summary.json`.
+STAGE_METRICS = ("catch_steps", "success", "observer_follow", "comm_coverage", "robot_collisions",
+                 "obstacle_collisions", "runners_caught")
+
+
+def stage_metrics(rows: list[np.ndarray], metric_names: list[str]) -> dict[str, float]:
+    """Mean of each `STAGE_METRICS` entry over finished-episode metric rows."""
+    m = np.stack(rows) if rows else np.zeros((0, len(metric_names)), np.float32)
+    return {n: nanmean(m[:, metric_names.index(n)]) if len(m) else float("nan")
+            for n in STAGE_METRICS if n in metric_names}
+
+
+def final_evaluation(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any], device: Any = "cpu",
+                     record: int | None = None) -> dict[str, Any]:
+    """Plays `cfg.eval_episodes` episodes (fixed seeds derived from `cfg.seed`) with
+    `sources` for the kinds they cover and the config's policies for the others; see
+    `corral.learner.evaluation.run_episodes` for the result."""
+    episodes = max(cfg.eval_episodes, 1)
+    env = corral.VecEnv(scenario, min(episodes, 16), seed=cfg.seed + 7919, threads=cfg.env_threads or None)
+    policies = {k: p for k, p in cfg.policies.items() if k not in sources}
+    others = build_sources(env.spec, policies, cfg.seed + 1, device)
+    return run_episodes(env, {**others, **sources}, episodes, seed=cfg.seed + 7919, record=record)
+
+
+def plots(out: Path, scenario: Any, spec: Mapping[str, Any], result: Mapping[str, Any],
+          curves: Mapping[str, Any]) -> list[str]:
+    """Learning curves and the evaluation episode's trajectories (none without matplotlib)."""
+    try:
+        import matplotlib  # noqa: F401  (optional dependency)
+    except ImportError:
+        print("[train] matplotlib is not installed: no PNGs written", file=sys.stderr)
+        return []
+    from corral.learner.plots import plot_learning_curves, plot_trajectories, sensed_obstacle_cells
+
+    arena = scenario.to_dict()["arena"]
+    files = []
+    names = {"catch_steps": "catch steps / episode", "catching_return": "catching team return",
+             "runner_return": "runner team return"}
+    shown = {names[k]: v for k, v in curves.items() if k in names}
+    files.append(str(plot_learning_curves(out / "learning_curve.png", shown, title=f"MA-POCA on {scenario.id}")))
+    if "trajectory" in result:
+        kinds = {k["kind"]: k for k in spec["kinds"]}
+        cells = sensed_obstacle_cells(result["grids"], result["trajectory"], kinds)
+        m = result["metrics"][0]
+        names_m = result["metric_names"]
+        title = f"{scenario.id}: evaluation episode, catch steps {m[names_m.index('catch_steps')]:.0f}"
+        files.append(str(plot_trajectories(
+            out / "trajectories.png", result["trajectory"], result["alive"],
+            (float(arena["width"]), float(arena["height"])), obstacles=result.get("obstacles"),
+            obstacle_cells=None if result.get("obstacles") else cells,
+            cell=min(float(k["grid_cell"]) for k in kinds.values()), title=title)))
+    return files
+
+
+def write_summary(out: Path, summary: Mapping[str, Any]) -> dict[str, Any]:
+    """Writes `summary.json` (strict JSON) and returns what it wrote."""
+    clean = json_safe({"schema": SCHEMA, **summary})
+    (out / "summary.json").write_text(json.dumps(clean, indent=2, allow_nan=False) + "\n")
+    return clean

@@ -1,0 +1,180 @@
+"""The one training loop (`corral.training.loop`) on the real env with tiny networks: runs
+killed mid-stage resume bit-for-bit (plain, and curriculum + self-play across the freeze),
+checkpoints leave the envs alone, a plain run and the paper pipeline write one summary
+schema, and the test-only fake env's spec has the real spec's layout."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import corral
+from corral.learner import PocaLearner, read_checkpoint
+from corral.train import main
+from corral.training import TrainConfig, load_train_config, train
+from corral.training.summary import SCHEMA
+from fake_env import FakeVecEnv
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+TINY = {"hidden": 16, "embed": 16, "heads": 2, "epochs": 1, "num_minibatches": 2}
+FLEE = {"runner": {"policy": "flee", "sense": "grid", "speed": 0.5}}
+
+
+class Killed(Exception):
+    """Stands in for SIGKILL: nothing after it runs, no checkpoint is written."""
+
+
+def kill_at_update(monkeypatch, n: int) -> None:
+    """The `n`-th `PocaLearner.update` of the process dies before updating (its rollout
+    has stepped the envs and logged the actions)."""
+    original = PocaLearner.update
+    calls = {"n": 0}
+
+    def update(self, buffer):
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise Killed
+        return original(self, buffer)
+
+    monkeypatch.setattr(PocaLearner, "update", update)
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    """Final weights, Adam state, normalisers, generators, curves and metrics are equal."""
+    ca, cb = read_checkpoint(a / "checkpoint.pt"), read_checkpoint(b / "checkpoint.pt")
+    la, lb = ca["learner"], cb["learner"]
+    assert la["teams"] == lb["teams"] and la["updates"] == lb["updates"]
+    for group in ("actors", "critics"):
+        assert la[group].keys() == lb[group].keys()
+        for key in la[group]:
+            assert torch.equal(la[group][key], lb[group][key]), key
+    sa, sb = la["optimizer"]["state"], lb["optimizer"]["state"]
+    assert sa.keys() == sb.keys()
+    for i in sa:
+        assert all(torch.equal(sa[i][k], sb[i][k]) for k in sa[i]), i
+    assert la["value_norm"] == lb["value_norm"]
+    assert torch.equal(la["sample_generator"], lb["sample_generator"])
+    assert torch.equal(la["update_generator"], lb["update_generator"])
+    assert ca["extra"]["record"] == cb["extra"]["record"]
+    assert ca["extra"]["env_steps"] == cb["extra"]["env_steps"]
+    ja, jb = (json.loads((d / "summary.json").read_text()) for d in (a, b))
+    assert ja["final_metrics"] == jb["final_metrics"]
+    assert [s["final_train_metrics"] for s in ja["stages"]] == [s["final_train_metrics"] for s in jb["stages"]]
+    assert [(s["name"], s["steps"]) for s in ja["stages"]] == [(s["name"], s["steps"]) for s in jb["stages"]]
+    assert ja["selfplay"] == jb["selfplay"]
+
+
+def plain(scenarios: Path, out: Path, **kw) -> TrainConfig:
+    values = {"scenario": str(scenarios / "smoke-learn.toml"), "output": str(out), "seed": 3, "num_envs": 2,
+              "num_steps": 8, "total_steps": 128, "checkpoint_every": 3, "eval_episodes": 2, "threads": 1,
+              "env_threads": 1, "learner": TINY, "policies": FLEE, "overrides": {"episode.max_steps": 30}, **kw}
+    return TrainConfig.from_dict(values)
+
+
+@pytest.mark.parametrize("replay_limit", [1_000_000, 16], ids=["replayed", "reset-at-checkpoints"])
+def test_plain_run_killed_mid_stage_resumes_bit_for_bit(scenarios, tmp_path, monkeypatch, replay_limit):
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "full", replay_limit=replay_limit), tmp_path / "full", progress=False)
+    kill_at_update(monkeypatch, 5)  # the last checkpoint is at update 3
+    with pytest.raises(Killed):
+        train(plain(scenarios, tmp_path / "cut", replay_limit=replay_limit), tmp_path / "cut", progress=False)
+    assert read_checkpoint(tmp_path / "cut" / "checkpoint.pt")["extra"]["update"] == 3
+    monkeypatch.undo()
+    assert main(["--resume", str(tmp_path / "cut"), "--quiet"]) == 0
+    assert_same_run(tmp_path / "full", tmp_path / "cut")
+
+
+def test_checkpoints_do_not_touch_the_envs(scenarios, tmp_path):
+    """A run that checkpoints after every update trains exactly as one that never does."""
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "often", checkpoint_every=1), tmp_path / "often", progress=False)
+    train(plain(scenarios, tmp_path / "never", checkpoint_every=1000), tmp_path / "never", progress=False)
+    assert_same_run(tmp_path / "often", tmp_path / "never")
+
+
+def pipeline(scenarios: Path, out: Path) -> TrainConfig:
+    """Three stages (catchers; + observers; + communication robot) of 2, 3 and 3 updates,
+    runner snapshots every update and the runners frozen after update 4."""
+    batch = 2 * 8
+    short = {"episode.max_steps": 20}
+    values = {
+        "scenario": str(scenarios / "smoke-all.toml"), "output": str(out), "seed": 5, "num_envs": 2, "num_steps": 8,
+        "total_steps": 8 * batch, "checkpoint_every": 3, "eval_episodes": 2, "threads": 1, "env_threads": 1,
+        "learner": TINY, "selfplay": {"save_steps": batch, "freeze_step": 4 * batch, "window": 3},
+        "curriculum": [
+            {"name": "1", "steps": 2 * batch, "overrides": {"robots.observer.count": 0, "robots.communication.count": 0,
+                                                            "comms.runner_positions": "given", **short}},
+            {"name": "2", "steps": 3 * batch, "overrides": {"robots.communication.count": 0, **short}},
+            {"name": "3", "overrides": short},
+        ],
+    }
+    return TrainConfig.from_dict(values)
+
+
+@pytest.mark.parametrize("kill", [5, 7], ids=["stage-2-after-the-freeze", "stage-3"])
+def test_curriculum_selfplay_run_killed_mid_stage_resumes_bit_for_bit(scenarios, tmp_path, monkeypatch, kill):
+    torch.set_num_threads(1)
+    full = train(pipeline(scenarios, tmp_path / "full"), tmp_path / "full", progress=False)
+    assert [s["name"] for s in full["stages"]] == ["1", "2", "3"] and full["teams_trained"] == ["catching"]
+    assert full["selfplay"]["frozen_runner"] is not None
+    kill_at_update(monkeypatch, kill)
+    with pytest.raises(Killed):
+        train(pipeline(scenarios, tmp_path / "cut"), tmp_path / "cut", progress=False)
+    monkeypatch.undo()
+    assert main(["--resume", str(tmp_path / "cut"), "--quiet"]) == 0
+    assert_same_run(tmp_path / "full", tmp_path / "cut")
+    files = {d: sorted(p.name for p in (tmp_path / d / "selfplay" / "runner").glob("*.pt")) for d in ("full", "cut")}
+    assert files["full"] == files["cut"]
+
+
+def test_demo_and_paper_short_share_one_loop_and_one_summary_schema(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    seen = []
+    original = PocaLearner.update
+
+    def update(self, buffer):
+        seen.append(list(self.teams))
+        return original(self, buffer)
+
+    monkeypatch.setattr(PocaLearner, "update", update)
+    summaries, configs = {}, {}
+    for name in ("demo", "paper-short"):
+        cfg = configs[name] = load_train_config(CONFIGS / f"{name}.toml")
+        cfg.num_envs, cfg.num_steps, cfg.total_steps, cfg.eval_episodes = 2, 8, 16, 1
+        cfg.learner.hidden, cfg.learner.embed, cfg.learner.heads = 16, 16, 2
+        cfg.overrides = {**cfg.overrides, "episode.max_steps": 10}
+        summaries[name] = train(cfg, tmp_path / name, progress=False)
+        on_disk = json.loads((tmp_path / name / "summary.json").read_text())
+        assert on_disk == summaries[name]
+    demo, paper = summaries["demo"], summaries["paper-short"]
+    assert demo["schema"] == paper["schema"] == SCHEMA
+    assert demo.keys() == paper.keys()
+    assert demo["stages"][0].keys() <= paper["stages"][0].keys()
+    assert [s["name"] for s in demo["stages"]] == ["train"] and demo["selfplay"] is None
+    assert paper["selfplay"]["pools"]["runner"] and seen == [["catching"], ["catching", "runner"]]
+    for name, summary in summaries.items():
+        assert TrainConfig.from_dict(summary["config"]) == configs[name]
+
+
+def _layout(value):
+    """Keys and value types of a spec, recursively (list entries by their first element)."""
+    if isinstance(value, dict):
+        return {k: _layout(v) for k, v in value.items() if k != "buffers"}
+    if isinstance(value, list):
+        return [_layout(value[0])] if value else []
+    return type(value).__name__
+
+
+def test_fake_env_spec_has_the_layout_of_the_real_spec(scenarios):
+    real = corral.VecEnv(corral.load_scenario(str(scenarios / "smoke-all.toml")), 1).spec
+    fake = FakeVecEnv({"catcher": 2, "observer": 1, "communication": 1, "runner": 2}).spec
+    assert _layout(fake) == _layout(real)
+    for key in ("categories", "reward_terms", "metrics", "state_robot_fields", "teams", "state_fields"):
+        assert fake[key] == real[key], key
+    assert [(k["kind"], k["team"], k["act_dim"], k["vec_fields"]) for k in fake["kinds"]] == \
+        [(k["kind"], k["team"], k["act_dim"], k["vec_fields"]) for k in real["kinds"]]
+    assert [[(e["name"], e["fields"]) for e in k["entities"]] for k in fake["kinds"]] == \
+        [[(e["name"], e["fields"]) for e in k["entities"]] for k in real["kinds"]]
