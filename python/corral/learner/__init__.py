@@ -11,6 +11,8 @@ Typical loop::
         stats = learner.update(collector.collect())
 """
 
+from corral.spec import KindLayout, TeamLayout, kind_layouts, team_layouts
+
 from .checkpoint import (
     learner_from_checkpoint,
     load_checkpoint,
@@ -24,7 +26,6 @@ from .poca import PocaConfig, PocaLearner, RunningNorm, clipped_value_loss, poli
 from .policies import ActorPolicy, FleePolicy, PolicySource, RandomPolicy
 from .returns import GroupFlags, agent_valid, group_flags, lambda_returns
 from .rollout import Collector, RolloutBuffer, RolloutStats
-from corral.spec import KindLayout, TeamLayout, kind_layouts, team_layouts
 
 __all__ = [
     "Actor",

@@ -11,8 +11,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .policies import PolicySource
 from corral.spec import kind_layouts
+
+from .policies import PolicySource
 
 
 def run_episodes(

@@ -42,12 +42,12 @@ import torch
 from torch import Tensor, nn
 
 from corral._config import from_mapping
+from corral.spec import TeamLayout, kind_layouts, team_layouts
 
 from .networks import Actor, TeamCritic, build
 from .policies import ActorPolicy
 from .returns import agent_valid, group_flags, lambda_returns
 from .rollout import RolloutBuffer
-from corral.spec import TeamLayout, kind_layouts, team_layouts
 
 
 @dataclass

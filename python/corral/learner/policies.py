@@ -17,8 +17,9 @@ from typing import Any, Mapping, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from .networks import Actor
 from corral.spec import Spec
+
+from .networks import Actor
 
 ObsArrays = Mapping[str, np.ndarray]
 

@@ -21,8 +21,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .policies import PolicySource
 from corral.spec import KindLayout, kind_layouts
+
+from .policies import PolicySource
 
 _OBS_DTYPES = {"grid": torch.uint8}
 ObsDict = Mapping[str, np.ndarray]

@@ -41,7 +41,7 @@ from typing import Any, Mapping
 import numpy as np
 
 import corral
-from corral.learner.evaluation import json_safe, run_episodes, summarize
+from corral.learner.evaluation import json_safe, run_episodes
 
 from .config import TrainConfig
 from .log import nanmean
