@@ -11,8 +11,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from corral.spec import kind_layouts
+
 from .policies import PolicySource
-from .spec import kind_layouts
 
 
 def run_episodes(
