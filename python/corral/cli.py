@@ -68,8 +68,14 @@ def _positive(text: str) -> int:
 #: Subcommands implemented by their own module's ``main(argv)`` (they parse their own flags).
 DELEGATED = {
     "train": ("corral.train", "train robot teams with MA-POCA from a training config (TOML)"),
-    "eval": ("corral.evaluate", "deterministic evaluation of a checkpoint with the paper's metrics (JSON)"),
+    "eval": ("corral.evaluate", "evaluate a checkpoint (JSON), or with --team/--config compare teams: "
+                                "catch steps at horizons, t-tests, eval.json, bridging.png"),
 }
+
+
+#: Flags that make `corral eval` the evaluation study (`corral.study`) rather than the
+#: evaluation of one checkpoint.
+STUDY_FLAGS = ("--team", "--config")
 
 
 def _bench_parser(sub: Any, name: str, help_text: str, envs: tuple[int, str], steps: tuple[int, str]) -> argparse.ArgumentParser:
@@ -121,7 +127,10 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] in DELEGATED:
         import importlib
 
-        module = importlib.import_module(DELEGATED[argv[0]][0])
+        name = DELEGATED[argv[0]][0]
+        if argv[0] == "eval" and any(a.split("=")[0] in STUDY_FLAGS for a in argv[1:]):
+            name = "corral.study"
+        module = importlib.import_module(name)
         try:
             return module.main(argv[1:])
         except (ValueError, TypeError, RuntimeError, OSError) as e:

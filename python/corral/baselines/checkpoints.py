@@ -1,0 +1,41 @@
+"""Policies of trained checkpoints for evaluation, with the errors a user can act on: a
+missing file, a file that is not a checkpoint, a checkpoint trained on another scenario's
+layout, or one that trains none of the wanted kinds."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Iterable
+
+from corral.learner.policies import PolicySource
+
+
+def checkpoint_sources(
+    path: str, env: Any, kinds: Iterable[str], seed: int, device: str = "cpu"
+) -> dict[str, PolicySource]:
+    """Deterministic policy sources of ``kinds`` (those present in ``env``) from the
+    checkpoint at ``path``; raises ``ValueError`` with one line saying what is wrong."""
+    from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
+
+    if not os.path.isfile(path):
+        raise ValueError(f"checkpoint {path!r} not found")
+    try:
+        extra = read_checkpoint(path)["extra"]
+    except ValueError:
+        raise
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds on a non-checkpoint file
+        raise ValueError(f"{path}: cannot be read as a checkpoint ({type(e).__name__})") from None
+    trained_on = (extra.get("config") or {}).get("scenario", "an unknown scenario")
+    try:
+        learner = learner_from_checkpoint(path, env.spec, device)
+    except (RuntimeError, KeyError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ValueError(
+            f"{path}: trained on {trained_on}, whose robot/observation layout does not fit "
+            f"scenario {env.scenario.id} ({first[:160]})"
+        ) from None
+    want = [k for k in kinds if k in env.kinds]
+    missing = [k for k in want if k not in learner.actors]
+    if missing:
+        raise ValueError(f"{path}: the checkpoint trains no policy for {missing} (it has {sorted(learner.actors)})")
+    return {k: learner.snapshot(k, deterministic=True, seed=seed) for k in want}

@@ -1,0 +1,229 @@
+"""The greedy catching team (DESIGN §7): catchers pursue runners under a one-to-one
+assignment with potential-field obstacle avoidance, observers hover over their runner,
+communication robots hold the centroids of the teammates they serve.
+
+Every kind is a `PolicySource` (``act(kind, obs, state)``) reading the true state from the
+global state and the obstacles from the env (full observability), so the team plugs in
+wherever a policy does: `corral eval --team greedy`, the rollout collector, evaluation.
+
+Assignment (catchers): the Hungarian method (``scipy.optimize.linear_sum_assignment``) on
+the catcher–runner distance matrix pairs ``min(catchers, runners)`` of them; a catcher left
+over (fewer runners than catchers) pursues its nearest runner. Observers are paired with
+runners the same way. Communication robots: one k-means step from their own positions
+over the catchers and observers (k = communication robots), each goes to the centroid of
+its cluster, which keeps the team within C2 whenever the clusters are tight.
+
+Avoidance (ground kinds), a potential field: the command is the unit vector to the goal
+(times the max speed), plus, for every obstacle surface, wall and other ground teammate
+within ``influence`` metres at clearance ``d`` (surface to body), a repulsion
+``k (1/d − 1/influence) / d²`` along the outward normal, plus the same magnitude rotated
+90° towards the goal's side (a tangential term that slides the robot around an obstacle
+instead of stopping it in the field's local minimum in front of it). The sum is clipped to
+the max speed and tracked with the differential-drive rule of `world.diff_drive_action`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from .world import ArenaGeometry, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
+
+
+def assign(cost: np.ndarray) -> np.ndarray:
+    """Target column of each row of ``cost (rows, cols)``: a minimum-cost one-to-one
+    assignment of ``min(rows, cols)`` pairs; rows left over take their cheapest column.
+    Columns with infinite cost (absent targets) are never chosen while a finite one exists."""
+    rows, _ = cost.shape
+    target = np.full(rows, -1, dtype=np.int64)
+    present = np.flatnonzero(np.isfinite(cost).any(0))
+    if len(present) == 0:
+        return target
+    finite = np.where(np.isfinite(cost[:, present]), cost[:, present], 1e12)
+    r, c = linear_sum_assignment(finite)
+    target[r] = present[c]
+    left = target < 0
+    target[left] = present[np.argmin(finite[left], axis=1)]
+    return target
+
+
+class PotentialField:
+    """The avoidance rule of the module docs for one env (see there for the formula)."""
+
+    def __init__(self, geom: ArenaGeometry, influence: float = 2.0, gain: float = 1.0) -> None:
+        self.geom = geom
+        self.influence = influence
+        self.gain = gain
+
+    def _push(self, clearance: np.ndarray) -> np.ndarray:
+        d = np.maximum(clearance, 0.05)
+        mag = self.gain * (1.0 / d - 1.0 / self.influence) / (d * d)
+        return np.where(clearance < self.influence, mag, 0.0)
+
+    def velocity(
+        self,
+        pos: np.ndarray,
+        goal: np.ndarray,
+        radius: float,
+        max_speed: float,
+        shapes: list[Mapping[str, Any]],
+        others: np.ndarray,
+        other_radius: np.ndarray,
+    ) -> np.ndarray:
+        """World-frame velocity ``(n, 2)`` in m/s for robots at ``pos (n, 2)`` heading to
+        ``goal (n, 2)``, avoiding ``shapes``, the walls and ``others (m, 2)`` (bodies of
+        ``other_radius (m,)``; a robot's own entry, at zero distance, is skipped)."""
+        to_goal = goal - pos
+        dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
+        unit = to_goal / np.maximum(dist, 1e-9)[:, None]
+        force = unit * np.minimum(1.0, dist / 0.5)[:, None]
+        normals, mags = [], []
+        if shapes:
+            d, n = obstacle_distance(pos, shapes)  # (n, O), (n, O, 2)
+            normals.append(n)
+            mags.append(self._push(d - radius))
+        w, h = self.geom.width, self.geom.height
+        walls = np.stack([pos[:, 0], w - pos[:, 0], pos[:, 1], h - pos[:, 1]], axis=1)
+        wall_n = np.broadcast_to(np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), (len(pos), 4, 2))
+        normals.append(wall_n)
+        mags.append(self._push(walls - radius))
+        if len(others):
+            diff = pos[:, None, :] - others[None, :, :]
+            gap = np.hypot(diff[..., 0], diff[..., 1])
+            self_entry = gap < 1e-6
+            normals.append(diff / np.maximum(gap, 1e-9)[..., None])
+            mags.append(np.where(self_entry, 0.0, self._push(gap - radius - other_radius[None, :])))
+        normal = np.concatenate(normals, axis=1)  # (n, K, 2)
+        mag = np.concatenate(mags, axis=1)  # (n, K)
+        tangent = np.stack([-normal[..., 1], normal[..., 0]], axis=-1)
+        side = np.sign((tangent * unit[:, None, :]).sum(-1))  # turn towards the goal's side
+        side = np.where(side == 0, 1.0, side)
+        force = force + (mag[..., None] * (normal + side[..., None] * tangent)).sum(1)
+        norm = np.hypot(force[:, 0], force[:, 1])
+        return force / np.maximum(norm, 1.0)[:, None] * max_speed
+
+
+class GreedyTeam:
+    """Greedy controllers for the catching team's kinds (see the module docs).
+
+    ``obstacles`` is ``VecEnv.obstacles`` (``env -> list of shape dicts``); ``lead`` is the
+    time in s by which catchers aim ahead of a runner along its velocity; ``sensing`` picks
+    where runner positions come from (`world.runner_view`: ``state`` or ``obs``)."""
+
+    def __init__(self, geom: ArenaGeometry, obstacles: Any = None, lead: float = 0.5, influence: float = 2.0,
+                 sensing: str = "state") -> None:
+        if sensing not in ("state", "obs"):
+            raise ValueError(f"sensing must be 'state' or 'obs', got {sensing!r}")
+        self.geom = geom
+        self.sensing = sensing
+        self._obs: Mapping[str, np.ndarray] | None = None
+        self.cache = ObstacleCache(obstacles)
+        self.field = PotentialField(geom, influence=influence)
+        self.lead = lead
+        self._observer_pairs: dict[int, np.ndarray] = {}
+
+    def sources(self) -> dict[str, "GreedyKind"]:
+        """A policy source per catching-team kind present."""
+        return {k: GreedyKind(self) for k in ("catcher", "observer", "communication") if k in self.geom.kinds}
+
+    # ------------------------------------------------------------------ kinds
+
+    def act(self, kind: str, state: np.ndarray | None, num_envs: int,
+            obs: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        """Actions ``f32 (E, n, act_dim)`` of one kind for every env (``obs``: the kind's
+        observations, read under ``sensing="obs"``)."""
+        self._obs = obs
+        kg = self.geom.kinds[kind]
+        dim = 3 if kind == "observer" else 2
+        if state is None or "runner" not in self.geom.kinds:
+            return np.zeros((num_envs, kg.count, dim), np.float32)
+        out = np.zeros((num_envs, kg.count, dim), np.float32)
+        time = self.geom.time(state)
+        for e in range(num_envs):
+            self._env = e
+            out[e] = getattr(self, f"_{kind}")(state[e : e + 1], e, float(time[e]))
+        return out
+
+    def _runners(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        obs = None if self._obs is None else {k: v[self._env : self._env + 1] for k, v in self._obs.items()}
+        return runner_view(self.geom, state, obs, 0, self.sensing)
+
+    def _ground_others(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pts, rad = [], []
+        for k in ("catcher", "communication"):
+            if k in self.geom.kinds:
+                xy, _, _, alive = self.geom.positions(state, k)
+                pts.append(xy[0][alive[0]])
+                rad.append(np.full(int(alive[0].sum()), self.geom.kinds[k].radius))
+        return np.concatenate(pts), np.concatenate(rad)
+
+    def _drive(self, kind: str, state: np.ndarray, env: int, time: float, goal: np.ndarray) -> np.ndarray:
+        kg = self.geom.kinds[kind]
+        xy, theta, _, alive = self.geom.positions(state, kind)
+        others, orad = self._ground_others(state)
+        shapes = self.cache.get(env, time)
+        vel = self.field.velocity(xy[0], goal, kg.radius, kg.max_speed, shapes, others, orad)
+        act = diff_drive_action(vel, theta[0], kg.max_speed, kg.max_turn, self.geom.dt)
+        return np.where(alive[0][:, None], act, 0.0)
+
+    def _catcher(self, state: np.ndarray, env: int, time: float) -> np.ndarray:
+        xy, _, _, _ = self.geom.positions(state, "catcher")
+        rxy, rvel, ralive = self._runners(state)
+        if not ralive.any():
+            return self._drive("catcher", state, env, time, xy[0])
+        aim = rxy + self.lead * rvel
+        cost = np.hypot(*(xy[0][:, None, :] - rxy[None, :, :]).transpose(2, 0, 1))
+        cost = np.where(ralive[None, :], cost, np.inf)
+        target = assign(cost)
+        return self._drive("catcher", state, env, time, aim[target])
+
+    def _observer(self, state: np.ndarray, env: int, time: float) -> np.ndarray:
+        kg = self.geom.kinds["observer"]
+        xy, _, _, _ = self.geom.positions(state, "observer")
+        rxy, rvel, ralive = self._runners(state)
+        if not ralive.any():
+            return np.zeros((len(xy[0]), 3), np.float32)
+        pairs = self._observer_pairs.get(env)
+        if pairs is None or time <= 1e-9 or pairs.max(initial=-1) >= len(rxy) or not ralive[pairs].all():
+            cost = np.hypot(*(xy[0][:, None, :] - rxy[None, :, :]).transpose(2, 0, 1))
+            pairs = assign(np.where(ralive[None, :], cost, np.inf))
+            self._observer_pairs[env] = pairs
+        goal = rxy[pairs] + rvel[pairs] * self.geom.dt
+        # Proportional hover: close the gap in ~2 steps, at most the max speed.
+        vel = (goal - xy[0]) / (2.0 * self.geom.dt)
+        return observer_action(vel, kg.max_speed)
+
+    def _communication(self, state: np.ndarray, env: int, time: float) -> np.ndarray:
+        xy, _, _, _ = self.geom.positions(state, "communication")
+        mates = [self.geom.positions(state, k) for k in ("catcher", "observer") if k in self.geom.kinds]
+        if not mates:
+            return np.zeros((len(xy[0]), 2), np.float32)
+        pts = np.concatenate([m[0][0][m[3][0]] for m in mates])
+        if len(pts) == 0:
+            return np.zeros((len(xy[0]), 2), np.float32)
+        comm = xy[0]
+        label = np.argmin(np.hypot(*(pts[:, None, :] - comm[None, :, :]).transpose(2, 0, 1)), axis=1)
+        goal = comm.copy()
+        for j in range(len(comm)):
+            members = pts[label == j]
+            goal[j] = members.mean(0) if len(members) else pts.mean(0)
+        return self._drive("communication", state, env, time, goal)
+
+
+class GreedyKind:
+    """The `PolicySource` of one kind of a `GreedyTeam` (all share the team's caches)."""
+
+    def __init__(self, team: GreedyTeam) -> None:
+        self.team = team
+
+    def act(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> np.ndarray:
+        return self.team.act(kind, state, int(np.asarray(obs["vec"]).shape[0]), obs)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        pass
+

@@ -1,0 +1,31 @@
+"""Runner teams for evaluation: ``flee`` (flee-from-catchers, `learner.policies.FleePolicy`
+with the true state), ``walk`` (a random walk: uniform commands held for 1 s) and
+``frozen:PATH`` (the runner policy of a trained checkpoint, e.g. the self-play runners
+π_r^T frozen at step T, played deterministically)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from corral.learner.policies import FleePolicy, PolicySource, RandomPolicy
+
+#: Names `make_runners` accepts (plus ``frozen:PATH``).
+RUNNERS = ("flee", "walk")
+
+
+def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[str, PolicySource]:
+    """``{"runner": source}`` for a runner team name; raises ``ValueError`` naming the
+    choices for an unknown one (and, for ``frozen:PATH``, a missing or unfit checkpoint)."""
+    if "runner" not in env.kinds:
+        return {}
+    act_dim = env.act_dims["runner"]
+    if name == "flee":
+        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense="state")}
+    if name == "walk":
+        hold = max(1, round(1.0 / float(env.scenario.to_dict()["arena"]["dt"])))
+        return {"runner": RandomPolicy(act_dim, seed=seed, hold=hold)}
+    if name.startswith("frozen:"):
+        from .checkpoints import checkpoint_sources
+
+        return checkpoint_sources(name.split(":", 1)[1], env, ("runner",), seed, device)
+    raise ValueError(f"unknown runners {name!r}: choose flee, walk or frozen:PATH")

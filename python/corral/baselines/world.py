@@ -1,0 +1,217 @@
+"""What a fully observing scripted team reads: the true robot positions of every env (from
+the global state the policy sources receive), the static obstacles of each env's episode
+(from ``VecEnv.obstacles(env)``), and the scenario's geometry; plus the low-level command
+helpers that turn a world-frame velocity into a differential-drive or observer action.
+
+Coordinates: the arena interior is ``[0, width] × [0, height]`` in metres; the global state
+stores positions divided by ``max(width, height)`` and velocities divided by each robot's
+max speed (``corral-server validate`` prints the layout).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from corral.learner.spec import global_state_rows
+
+from .shapes import box_corners
+
+#: Fields per robot in the global state: x, y, z, cos θ, sin θ, vx, vy, vz, alive.
+STATE_FIELDS = 9
+
+#: Ground kinds (differential drive, they collide with obstacles) and the flying kind.
+GROUND_KINDS = ("catcher", "communication", "runner")
+
+
+@dataclass(frozen=True)
+class KindGeometry:
+    """One robot kind as a scripted controller sees it."""
+
+    #: Robots of the kind per env.
+    count: int
+    #: Body radius in m.
+    radius: float
+    #: Max linear speed in m/s (before the episode's speed scale).
+    max_speed: float
+    #: Max turn rate in rad/s (ground kinds; 0 for observers).
+    max_turn: float
+
+
+@dataclass(frozen=True)
+class ArenaGeometry:
+    """The scenario numbers a scripted team needs, read once from ``scenario.to_dict()``."""
+
+    #: Arena width and height in m.
+    width: float
+    height: float
+    #: Decision step in s.
+    dt: float
+    #: Catch radius in m (centre distance).
+    catch_radius: float
+    #: Communication range C2 in m.
+    comm_range: float
+    #: Per kind present (count > 0).
+    kinds: Mapping[str, KindGeometry]
+    #: `kind -> (first_row, stop_row)` in the global state.
+    rows: Mapping[str, tuple[int, int]]
+
+    @property
+    def size(self) -> float:
+        """Normaliser of positions in the observations: max(width, height) in m."""
+        return max(self.width, self.height)
+
+    @staticmethod
+    def from_env(env: Any) -> "ArenaGeometry":
+        """The geometry of a ``VecEnv`` (or anything with ``scenario`` and ``spec``)."""
+        cfg = env.scenario.to_dict()
+        return ArenaGeometry.from_config(cfg, env.spec)
+
+    @staticmethod
+    def from_config(cfg: Mapping[str, Any], spec: Mapping[str, Any]) -> "ArenaGeometry":
+        """The geometry of a resolved scenario dict and its env spec."""
+        robots = cfg["robots"]
+        kinds = {}
+        for kind, r in robots.items():
+            if int(r["count"]) > 0:
+                kinds[kind] = KindGeometry(
+                    count=int(r["count"]),
+                    radius=float(r["radius"]),
+                    max_speed=float(r["max_speed"]),
+                    max_turn=float(r.get("max_turn_rate", 0.0)),
+                )
+        return ArenaGeometry(
+            width=float(cfg["arena"]["width"]),
+            height=float(cfg["arena"]["height"]),
+            dt=float(cfg["arena"]["dt"]),
+            catch_radius=float(cfg["episode"]["catch_radius"]),
+            comm_range=float(cfg["comms"]["range"]),
+            kinds=kinds,
+            rows=global_state_rows(spec),
+        )
+
+    def positions(self, state: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(xy f64 (E, n, 2) m, heading f64 (E, n) rad, velocity f64 (E, n, 2) m/s, alive
+        bool (E, n))`` of one kind from the global state ``f32 (E, S)``."""
+        e = state.shape[0]
+        lo, hi = self.rows[kind]
+        st = np.asarray(state, dtype=np.float64)[:, :-1].reshape(e, -1, STATE_FIELDS)[:, lo:hi]
+        xy = st[..., 0:2] * self.size
+        theta = np.arctan2(st[..., 4], st[..., 3])
+        vel = st[..., 5:7] * self.kinds[kind].max_speed
+        return xy, theta, vel, st[..., 8] > 0.5
+
+    def time(self, state: np.ndarray) -> np.ndarray:
+        """The normalised time field ``f64 (E,)`` (step / max_steps)."""
+        return np.asarray(state, dtype=np.float64)[:, -1]
+
+
+class ObstacleCache:
+    """Static obstacles of each env's current episode, fetched again when an env's time
+    field goes back (a new episode). ``fetch(e)`` is ``VecEnv.obstacles``."""
+
+    def __init__(self, fetch: Callable[[int], list[dict[str, Any]]] | None) -> None:
+        self.fetch = fetch
+        self._shapes: dict[int, list[dict[str, Any]]] = {}
+        self._time: dict[int, float] = {}
+
+    def get(self, env: int, time: float) -> list[dict[str, Any]]:
+        """Obstacles of env ``env`` at normalised time ``time``."""
+        if self.fetch is None:
+            return []
+        if env not in self._shapes or time <= self._time[env]:
+            self._shapes[env] = list(self.fetch(env))
+        self._time[env] = time
+        return self._shapes[env]
+
+
+def obstacle_distance(points: np.ndarray, shapes: list[Mapping[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """Signed distance in m from each point ``(P, 2)`` to each obstacle surface (negative
+    inside) and the unit outward direction ``(P, O, 2)`` from the obstacle to the point."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    dist = np.full((p.shape[0], len(shapes)), np.inf)
+    normal = np.zeros((p.shape[0], len(shapes), 2))
+    for j, sh in enumerate(shapes):
+        centre = np.asarray(sh["center"], dtype=np.float64)
+        if sh["shape"] == "disc":
+            d = p - centre
+            r = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+            dist[:, j] = r - float(sh["radius"])
+            normal[:, j] = d / r[:, None]
+            continue
+        c, s = math.cos(sh["angle"]), math.sin(sh["angle"])
+        rot = np.array([[c, -s], [s, c]])
+        local = (p - centre) @ rot  # (P, 2) in the box frame
+        half = np.asarray(sh["half_extents"], dtype=np.float64)
+        q = np.abs(local) - half
+        outside = np.maximum(q, 0.0)
+        out_len = np.hypot(outside[:, 0], outside[:, 1])
+        inside = np.minimum(np.maximum(q[:, 0], q[:, 1]), 0.0)
+        dist[:, j] = out_len + inside
+        # Direction: from the nearest surface point outwards (box frame), then to the world.
+        nearest = np.clip(local, -half, half)
+        d_loc = local - nearest
+        inner = out_len <= 1e-9
+        axis = np.argmax(q, axis=1)
+        face = np.zeros_like(local)
+        face[np.arange(len(p)), axis] = np.sign(local[np.arange(len(p)), axis]) + (local[np.arange(len(p)), axis] == 0)
+        d_loc = np.where(inner[:, None], face, d_loc)
+        n = np.maximum(np.hypot(d_loc[:, 0], d_loc[:, 1]), 1e-9)
+        normal[:, j] = (d_loc / n[:, None]) @ rot.T
+    return dist, normal
+
+
+def diff_drive_action(
+    velocity: np.ndarray, theta: np.ndarray, max_speed: float, max_turn: float, dt: float, reverse: bool = True
+) -> np.ndarray:
+    """``[v, ω]`` actions ``f32 (..., 2)`` in [-1, 1] that track a world-frame velocity
+    ``(..., 2)`` in m/s with a differential-drive robot at heading ``theta`` rad.
+
+    The robot turns towards the velocity's direction (towards its opposite, driving
+    backwards, when that is more than 90° away and ``reverse`` holds) at up to ``max_turn``,
+    turning so that the heading error would vanish in one step, and drives at the
+    velocity's projection on its heading, so it never moves sideways of the command."""
+    vx, vy = velocity[..., 0], velocity[..., 1]
+    speed = np.hypot(vx, vy)
+    err = np.angle(np.exp(1j * (np.arctan2(vy, vx) - theta)))
+    if reverse:
+        back = np.abs(err) > 0.5 * math.pi
+        steer = np.where(back, np.angle(np.exp(1j * (err - math.pi))), err)
+    else:
+        steer = err
+    v = speed * np.cos(err)
+    if not reverse:
+        v = np.maximum(v, 0.0)
+    v = np.where(speed > 1e-9, v, 0.0)
+    w = np.where(speed > 1e-9, steer / dt, 0.0)
+    act = np.stack([v / max(max_speed, 1e-9), w / max(max_turn, 1e-9)], axis=-1)
+    return np.clip(act, -1.0, 1.0).astype(np.float32)
+
+
+def observer_action(velocity: np.ndarray, max_speed: float) -> np.ndarray:
+    """``[vx, vy, vz]`` observer actions ``f32 (..., 3)``: a world-frame planar velocity in
+    m/s, scaled by ``max_speed`` and clamped to the unit disc, altitude held."""
+    u = velocity / max(max_speed, 1e-9)
+    norm = np.maximum(np.hypot(u[..., 0], u[..., 1]), 1.0)
+    u = u / norm[..., None]
+    return np.concatenate([u, np.zeros(u.shape[:-1] + (1,))], axis=-1).astype(np.float32)
+
+
+def runner_view(
+    geom: ArenaGeometry, state: np.ndarray, obs: Mapping[str, np.ndarray] | None, env: int, sensing: str
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Runners a team aims at in env ``env``: ``(xy (m, 2) m, velocity (m, 2) m/s, alive
+    bool (m,))``. ``sensing="state"``: every runner's true state (full observability);
+    ``"obs"``: the runners the kind's own observations hold (``obs["runners"]`` entries of
+    any of its robots, merged to 0.1 m), velocity unknown (zero)."""
+    if sensing == "state":
+        xy, _, vel, alive = geom.positions(state[env : env + 1], "runner")
+        return xy[0], vel[0], alive[0]
+    if obs is None:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool)
+    entries = np.asarray(obs["runners"])[env][np.asarray(obs["runners_mask"])[env]]  # (m, 6)
+    xy = np.unique(np.round(entries[:, 0:2].astype(np.float64) * geom.size, 1), axis=0).reshape(-1, 2)
+    return xy, np.zeros_like(xy), np.ones(len(xy), bool)

@@ -1,0 +1,439 @@
+"""The evaluation study (`corral eval --team ...`): several catching teams against one runner
+team on the same seeds, catch steps counted cumulatively at several horizons of one long
+episode per seed (so every horizon is paired across teams), Welch and paired t-tests, a
+markdown table and the bridging plot (paper §IV-B4, Fig. 15).
+
+Every episode is one env built with its own seed (``seed + i`` for episode ``i``) and its
+own policy sources seeded from it, so an episode's outcome depends only on its seed and
+team, whatever ``--workers`` is. Teams: ``greedy``, ``s2m2``, ``random`` (scripted,
+`corral.baselines`) and ``learned:PATH`` (the catching-team policies of a checkpoint,
+deterministic). Runners: ``flee``, ``walk``, ``frozen:PATH``.
+
+Observability: ``full`` (default, as in the paper's study) gives every robot the runners'
+true positions (``comms.runner_positions = "given"``) and lets the scripted teams read the
+true state; ``sensors`` keeps the scenario's sensing and relay, and the scripted teams then
+aim only at the runners their own kind's observations hold (positions of their own robots
+and of the obstacles stay known).
+
+Outputs in ``--out``: ``eval.json`` (config; per team and horizon mean, SD, n and every
+episode's value; the tests; S2M2 re-plan statistics), ``table.md`` and ``bridging.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+#: Horizons of the paper's bridging study, in steps.
+PAPER_HORIZONS = (100, 500, 1000, 1500, 2000, 2500)
+
+
+@dataclass
+class StudyConfig:
+    """One study (the flags of `corral eval --team ...`, or a `--config` TOML file)."""
+
+    #: Scenario file.
+    scenario: str = "scenarios/paper-sim.toml"
+    #: Dotted-key scenario overrides.
+    overrides: dict[str, Any] = field(default_factory=dict)
+    #: Catching teams: greedy | s2m2 | random | learned:PATH.
+    teams: list[str] = field(default_factory=lambda: ["greedy", "s2m2", "random"])
+    #: Runner team: flee | walk | frozen:PATH.
+    runners: str = "flee"
+    #: Episodes (seeds) per team.
+    episodes: int = 20
+    #: Horizons in steps; the episode lasts the largest.
+    horizons: list[int] = field(default_factory=lambda: list(PAPER_HORIZONS))
+    #: full | sensors (see the module docs).
+    observability: str = "full"
+    #: Worker processes (episodes run in parallel; results do not depend on it).
+    workers: int = 1
+    #: Seed of episode 0 (episode i uses seed + i).
+    seed: int = 12345
+    #: Output folder (None: print only).
+    out: str | None = None
+    #: `S2m2Options` fields for the s2m2 team (e.g. replan_every).
+    s2m2: dict[str, Any] = field(default_factory=dict)
+
+    def check(self) -> None:
+        """Raises ``ValueError`` naming the first bad field."""
+        from corral.baselines import TEAMS
+
+        if not self.teams:
+            raise ValueError("no team: pass --team greedy|s2m2|random|learned:PATH (repeatable)")
+        for t in self.teams:
+            if t not in TEAMS and not t.startswith("learned:"):
+                raise ValueError(f"unknown team {t!r}: choose {', '.join(TEAMS)} or learned:PATH")
+            if t.startswith("learned:") and not os.path.isfile(t.split(":", 1)[1]):
+                raise ValueError(f"team {t!r}: checkpoint {t.split(':', 1)[1]!r} not found")
+        if len(set(self.teams)) != len(self.teams):
+            raise ValueError(f"a team is named twice in {self.teams}")
+        if self.runners not in ("flee", "walk") and not self.runners.startswith("frozen:"):
+            raise ValueError(f"unknown runners {self.runners!r}: choose flee, walk or frozen:PATH")
+        if self.runners.startswith("frozen:") and not os.path.isfile(self.runners.split(":", 1)[1]):
+            raise ValueError(f"runners {self.runners!r}: checkpoint {self.runners.split(':', 1)[1]!r} not found")
+        if self.episodes < 2:
+            raise ValueError(f"episodes must be >= 2 (for an SD and a t-test), got {self.episodes}")
+        if not self.horizons or min(self.horizons) < 1 or sorted(set(self.horizons)) != list(self.horizons):
+            raise ValueError(f"horizons must be increasing positive step counts, got {self.horizons}")
+        if self.observability not in ("full", "sensors"):
+            raise ValueError(f"observability must be full or sensors, got {self.observability!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+        if not os.path.isfile(self.scenario):
+            raise ValueError(f"scenario file {self.scenario!r} not found")
+
+    def scenario_overrides(self) -> dict[str, Any]:
+        """The overrides every episode's scenario gets."""
+        out = dict(self.overrides)
+        out["episode.max_steps"] = int(max(self.horizons))
+        out["episode.end_on_success"] = False
+        if self.observability == "full":
+            out["comms.runner_positions"] = "given"
+        return out
+
+
+# ------------------------------------------------------------------------ episodes
+
+
+def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str, Any], Any]:
+    from corral.baselines import CATCHING_KINDS, make_team
+    from corral.baselines.runners import make_runners
+
+    handle = None
+    if team.startswith("learned:"):
+        from corral.baselines.checkpoints import checkpoint_sources
+
+        path = team.split(":", 1)[1]
+        sources = checkpoint_sources(path, env, CATCHING_KINDS, seed)
+    else:
+        opts: dict[str, Any] = dict(cfg.s2m2) if team == "s2m2" else {}
+        if team in ("greedy", "s2m2") and cfg.observability == "sensors":
+            opts["sensing"] = "obs"
+        sources = make_team(team, env, seed, **opts)
+        handle = next(iter(sources.values()), None)
+    sources.update(make_runners(cfg.runners, env, seed + 7919))
+    missing = [k for k in env.kinds if k not in sources]
+    if missing:
+        raise ValueError(f"team {team!r} has no policy for kinds {missing} of {env.scenario.id}")
+    return sources, handle
+
+
+def catch_flags(state: Mapping[str, np.ndarray], alive: Mapping[str, np.ndarray], radius: float) -> np.ndarray:
+    """Whether some catcher is within ``radius`` of an alive runner, per env ``bool (E,)``,
+    from ``info["state"]`` (f32 centre distances, as the simulator's catch-steps metric)."""
+    if "catcher" not in state or "runner" not in state:
+        return np.zeros(next(iter(state.values())).shape[0], bool)
+    c = np.asarray(state["catcher"])[..., None, :2].astype(np.float32)
+    r = np.asarray(state["runner"])[..., None, :, :2].astype(np.float32)
+    d = np.sqrt(((c - r) ** 2).sum(-1, dtype=np.float32))  # (E, n_c, n_r)
+    near = (d <= np.float32(radius)) & np.asarray(alive["runner"])[:, None, :]
+    return near.any((1, 2))
+
+
+def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
+    """One episode of ``team`` with seed ``cfg.seed + index``: cumulative catch steps at
+    each horizon, the episode's metrics and (for s2m2) the re-plan statistics."""
+    import corral
+
+    seed = cfg.seed + index
+    sc = corral.load_scenario(cfg.scenario, **cfg.scenario_overrides())
+    env = corral.VecEnv(sc, 1, seed=seed, threads=1)
+    try:
+        radius = float(sc.to_dict()["episode"]["catch_radius"])
+        sources, handle = _sources(cfg, team, env, seed)
+        obs, info = env.reset()
+        state = np.array(info["global_state"])
+        horizon = max(cfg.horizons)
+        flags = np.zeros(horizon, bool)
+        metrics = None
+        t0 = time.perf_counter()
+        for t in range(horizon):
+            actions = {k: np.asarray(sources[k].act(k, obs[k], state), dtype=np.float32) for k in env.kinds}
+            obs, _, _, _, info = env.step(actions)
+            state = np.array(info["global_state"])
+            flags[t] = catch_flags(info["state"], info["alive"], radius)[0]
+            if info["episode_done"][0]:
+                metrics = dict(zip(env.metric_names, (float(x) for x in np.asarray(info["metrics"])[0])))
+                break
+        seconds = time.perf_counter() - t0
+    finally:
+        env.close()
+    cum = np.cumsum(flags)
+    out: dict[str, Any] = {
+        "team": team,
+        "index": index,
+        "seed": seed,
+        "catch_steps": {str(h): int(cum[h - 1]) for h in cfg.horizons},
+        "metrics": metrics,
+        "seconds": seconds,
+    }
+    if metrics is not None and int(metrics["catch_steps"]) != int(cum[-1]):
+        raise RuntimeError(f"catch steps counted per step ({int(cum[-1])}) differ from the simulator's "
+                           f"metric ({int(metrics['catch_steps'])}) in episode {index} of {team}")
+    stats = getattr(getattr(handle, "team", None), "stats", None)
+    if stats is not None:
+        out["replans"] = [asdict(s) for s in stats]
+    return out
+
+
+def _job(args: tuple[StudyConfig, str, int]) -> dict[str, Any]:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    return run_episode(*args)
+
+
+# -------------------------------------------------------------------------- study
+
+
+def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
+    """Plays every team on every seed; returns the ``eval.json`` report (and writes the
+    outputs when ``cfg.out`` is set)."""
+    cfg.check()
+    jobs = [(cfg, team, i) for team in cfg.teams for i in range(cfg.episodes)]
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc="eval", unit="ep", disable=not progress, file=sys.stderr)
+    results: list[dict[str, Any]] = []
+    t0 = time.perf_counter()
+    try:
+        if cfg.workers == 1:
+            for job in jobs:
+                results.append(_job(job))
+                bar.update()
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+                for r in pool.map(_job, jobs, chunksize=1):
+                    results.append(r)
+                    bar.update()
+    finally:
+        bar.close()
+    report = summarize(cfg, results, time.perf_counter() - t0)
+    if cfg.out is not None:
+        write_outputs(report, Path(cfg.out))
+    return report
+
+
+def _team_summary(rows: list[dict[str, Any]], horizons: list[int]) -> dict[str, Any]:
+    out = {}
+    for h in horizons:
+        v = np.array([r["catch_steps"][str(h)] for r in rows], dtype=np.float64)
+        out[str(h)] = {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if len(v) > 1 else float("nan"),
+                       "n": int(len(v)), "values": [int(x) for x in v]}
+    return out
+
+
+def compare(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
+    """Welch's and the paired t-test of ``a`` against ``b`` (same seeds), two-tailed."""
+    from scipy import stats
+
+    out: dict[str, Any] = {"mean_diff": float(a.mean() - b.mean())}
+    with np.errstate(all="ignore"):
+        w = stats.ttest_ind(a, b, equal_var=False)
+        va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+        df = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1)) if va + vb > 0 else float("nan")
+        p = stats.ttest_rel(a, b)
+    out["welch"] = {"t": float(w.statistic), "df": float(df), "p": float(w.pvalue)}
+    out["paired"] = {"t": float(p.statistic), "df": int(len(a) - 1), "p": float(p.pvalue)}
+    return out
+
+
+def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -> dict[str, Any]:
+    """The report: per team and horizon statistics, pairwise tests, S2M2 re-plan stats."""
+    by_team = {t: sorted((r for r in results if r["team"] == t), key=lambda r: r["index"]) for t in cfg.teams}
+    teams = {}
+    for t, rows in by_team.items():
+        entry: dict[str, Any] = {"horizons": _team_summary(rows, cfg.horizons),
+                                 "seconds": float(sum(r["seconds"] for r in rows))}
+        replans = [s for r in rows for s in r.get("replans", [])]
+        if replans:
+            entry["replans"] = replan_summary(replans)
+        metrics = [r["metrics"] for r in rows if r["metrics"]]
+        if metrics:
+            entry["metrics_mean"] = {k: _finite_mean([m[k] for m in metrics]) for k in metrics[0]}
+        teams[t] = entry
+    tests = {}
+    for a, b in itertools.combinations(cfg.teams, 2):
+        tests[f"{a} vs {b}"] = {
+            str(h): compare(np.array(teams[a]["horizons"][str(h)]["values"], float),
+                            np.array(teams[b]["horizons"][str(h)]["values"], float))
+            for h in cfg.horizons
+        }
+    return {"config": asdict(cfg), "seconds": seconds, "teams": teams, "tests": tests}
+
+
+def _finite_mean(values: list[float]) -> float:
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def replan_summary(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """Per kind: re-plans, median / p90 / max seconds, fallback rate and kinds, MILPs."""
+    out = {}
+    for kind in sorted({r["kind"] for r in rows}):
+        sel = [r for r in rows if r["kind"] == kind]
+        sec = np.array([r["seconds"] for r in sel])
+        out[kind] = {
+            "replans": len(sel),
+            "median_s": float(np.median(sec)),
+            "p90_s": float(np.quantile(sec, 0.9)),
+            "max_s": float(sec.max()),
+            "fallback_rate": float(np.mean([r["fallback"] != "none" for r in sel])),
+            "fallbacks": {f: int(sum(r["fallback"] == f for r in sel)) for f in ("shifted", "own", "stay")},
+            "mean_milps": float(np.mean([r["milps"] for r in sel])),
+            "mean_binaries": float(np.mean([r["binaries"] for r in sel])),
+            "mean_pbs_nodes": float(np.mean([r["pbs_nodes"] for r in sel])),
+        }
+    return out
+
+
+def markdown(report: Mapping[str, Any]) -> str:
+    """The results table (mean (SD) catch steps per team and horizon) and the tests."""
+    cfg = report["config"]
+    hs = [str(h) for h in cfg["horizons"]]
+    lines = [f"Catch steps (mean (SD), n = {cfg['episodes']} seeds) on `{Path(cfg['scenario']).name}` against "
+             f"`{cfg['runners']}` runners, {cfg['observability']} observability:", "",
+             "| team | " + " | ".join(f"{h} steps" for h in hs) + " |",
+             "|---|" + "---:|" * len(hs)]
+    for t, entry in report["teams"].items():
+        cells = [f"{entry['horizons'][h]['mean']:.1f} ({entry['horizons'][h]['sd']:.1f})" for h in hs]
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    if report["tests"]:
+        lines += ["", f"Two-tailed t-tests at {hs[-1]} steps (Welch; paired on the seeds):", "",
+                  "| comparison | difference | Welch t (df) | p | paired t (df) | p |", "|---|---:|---:|---:|---:|---:|"]
+        for name, per_h in report["tests"].items():
+            r = per_h[hs[-1]]
+            lines.append(f"| {name} | {r['mean_diff']:.1f} | {r['welch']['t']:.2f} ({r['welch']['df']:.1f}) | "
+                         f"{_p(r['welch']['p'])} | {r['paired']['t']:.2f} ({r['paired']['df']}) | {_p(r['paired']['p'])} |")
+    for t, entry in report["teams"].items():
+        for kind, s in entry.get("replans", {}).items():
+            lines.append("")
+            lines.append(f"{t} {kind} re-plans: {s['replans']}, median {s['median_s'] * 1000:.0f} ms, "
+                         f"p90 {s['p90_s'] * 1000:.0f} ms, max {s['max_s'] * 1000:.0f} ms, fallback rate "
+                         f"{s['fallback_rate']:.3f} {s['fallbacks']}")
+    return "\n".join(lines) + "\n"
+
+
+def _p(p: float) -> str:
+    if not math.isfinite(p):
+        return "n/a"
+    return "< 0.001" if p < 1e-3 else f"{p:.3f}"
+
+
+def write_outputs(report: Mapping[str, Any], out: Path) -> None:
+    """``eval.json``, ``table.md`` and ``bridging.png`` in ``out``."""
+    from corral.learner.evaluation import json_safe
+
+    from .study_plots import bridging_plot
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "eval.json").write_text(json.dumps(json_safe(report), indent=1, allow_nan=False))
+    (out / "table.md").write_text(markdown(report))
+    bridging_plot(report, out / "bridging.png")
+
+
+# ---------------------------------------------------------------------------- CLI
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="corral eval",
+        description="Evaluation study: catching teams on the same seeds, catch steps at horizons, t-tests, "
+                    "eval.json / table.md / bridging.png (or `corral eval CHECKPOINT` for one checkpoint's metrics).")
+    p.add_argument("--config", help="study TOML (keys as StudyConfig fields; flags override)")
+    p.add_argument("--team", action="append", help="greedy | s2m2 | random | learned:PATH (repeat for several)")
+    p.add_argument("--runners", help="flee | walk | frozen:PATH (default flee)")
+    p.add_argument("--scenario", help="scenario file (default scenarios/paper-sim.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")
+    p.add_argument("--episodes", type=int, help="episodes (seeds) per team (default 20)")
+    p.add_argument("--horizons", help="comma-separated step counts (default 100,500,1000,1500,2000,2500)")
+    p.add_argument("--observability", choices=["full", "sensors"], help="default full")
+    p.add_argument("--workers", type=int, help="parallel episode processes (default 1)")
+    p.add_argument("--seed", type=int, help="seed of episode 0 (default 12345)")
+    p.add_argument("--replan-every", type=int, help="S2M2 re-plan period in steps (default 10)")
+    p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def _value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def config_from_args(args: argparse.Namespace) -> StudyConfig:
+    """The study config of a `--config` file (paths relative to it) and the flags."""
+    table: dict[str, Any] = {}
+    if args.config:
+        from ._config import check_keys
+
+        try:
+            with open(args.config, "rb") as f:
+                table = tomllib.load(f)
+        except OSError as e:
+            raise ValueError(f"cannot read study config {args.config}: {e.strerror}") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ValueError(f"{args.config}: {e}") from None
+        check_keys(StudyConfig, table, str(args.config))
+        if "scenario" in table and not os.path.isabs(table["scenario"]):
+            # Relative to the config file, like a training config's scenario.
+            table["scenario"] = os.path.normpath(Path(args.config).parent / table["scenario"])
+    cfg = StudyConfig(**table)
+    if args.team:
+        cfg.teams = list(args.team)
+    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out"):
+        if getattr(args, key) is not None:
+            setattr(cfg, key, getattr(args, key))
+    if args.horizons:
+        try:
+            cfg.horizons = [int(h) for h in args.horizons.split(",")]
+        except ValueError:
+            raise ValueError(f"--horizons must be comma-separated integers, got {args.horizons!r}") from None
+    for item in args.set:
+        if "=" not in item:
+            raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        cfg.overrides[k.strip()] = _value(v.strip())
+    if args.replan_every is not None:
+        cfg.s2m2["replan_every"] = args.replan_every
+    return cfg
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `corral eval --team ...`: prints the table; writes ``--out``."""
+    args = parser().parse_args(argv)
+    cfg = config_from_args(args)
+    report = run_study(cfg, progress=not args.no_progress)
+    print(markdown(report), end="")
+    if cfg.out:
+        print(f"wrote {Path(cfg.out) / 'eval.json'}, table.md, bridging.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,63 @@
+"""The bridging plot (paper Fig. 15): catch steps against the horizon, every episode's value
+as a dot and, per team, a Gaussian-process regression fit (maximum likelihood, scikit-learn)
+with its 95% band, extrapolated a little past the largest horizon as in the paper."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+
+def gpr_fit(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and SD of a GPR (constant × RBF + white noise, hyper-parameters by maximum
+    likelihood on normalised targets) of ``y`` against ``x``, evaluated on ``grid``."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+    scale = float(max(x.max(), 1.0))
+    kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(0.5, (0.05, 10.0)) + WhiteKernel(0.1, (1e-6, 10.0))
+    gpr = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=2, random_state=0)
+    gpr.fit((x / scale)[:, None], y)
+    mean, sd = gpr.predict((grid / scale)[:, None], return_std=True)
+    return mean, sd
+
+
+def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
+    """Writes the plot of a study report (`corral.study.summarize`) to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    horizons = [int(h) for h in report["config"]["horizons"]]
+    grid = np.linspace(0.0, max(horizons) * 1.1, 200)
+    fig, ax = plt.subplots(figsize=(7.0, 4.5), dpi=120)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    rng = np.random.default_rng(0)
+    for i, (team, entry) in enumerate(report["teams"].items()):
+        c = colours[i % len(colours)]
+        xs, ys = [], []
+        for h in horizons:
+            v = np.asarray(entry["horizons"][str(h)]["values"], dtype=np.float64)
+            xs.append(np.full(len(v), float(h)))
+            ys.append(v)
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        jitter = rng.uniform(-0.012, 0.012, len(x)) * max(horizons)
+        ax.scatter(x + jitter, y, s=6, alpha=0.25, color=c, linewidths=0)
+        if np.ptp(y) > 0:
+            mean, sd = gpr_fit(np.concatenate([[0.0], x]), np.concatenate([[0.0], y]), grid)
+            ax.plot(grid, mean, color=c, label=f"{team} (GPR mean)")
+            ax.fill_between(grid, mean - 1.96 * sd, mean + 1.96 * sd, color=c, alpha=0.15)
+        else:
+            ax.plot(horizons, y.reshape(len(horizons), -1).mean(1), color=c, label=f"{team} (constant)")
+    ax.set_xlabel("episode steps (horizon)")
+    ax.set_ylabel("catch steps")
+    ax.set_title(f"Catch steps vs horizon on {Path(report['config']['scenario']).stem} "
+                 f"({report['config']['episodes']} seeds, {report['config']['runners']} runners)")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,96 @@
+"""`corral eval --team ...`: the evaluation study's table, files, statistics, determinism
+across workers, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import corral
+from conftest import SCENARIOS
+from corral.study import StudyConfig, catch_flags, compare, run_episode, run_study
+
+
+def corral_eval(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "corral.cli", "eval", *args], capture_output=True, text=True)
+
+
+def test_eval_with_greedy_s2m2_and_random_prints_the_table_and_writes_the_files(tmp_path):
+    out = corral_eval("--team", "greedy", "--team", "s2m2", "--team", "random", "--runners", "flee",
+                      "--scenario", str(SCENARIOS / "smoke-2v1.toml"), "--episodes", "3", "--horizons", "20,60",
+                      "--out", str(tmp_path), "--no-progress")
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    for team in ("greedy", "s2m2", "random"):
+        assert any(line.startswith(f"| {team} |") for line in lines), out.stdout
+    assert "| greedy vs random |" in out.stdout and "s2m2 catcher re-plans" in out.stdout
+    report = json.loads((tmp_path / "eval.json").read_text())
+    for team in ("greedy", "s2m2", "random"):
+        h = report["teams"][team]["horizons"]
+        assert h["20"]["n"] == 3 and len(h["60"]["values"]) == 3
+        assert all(a <= b for a, b in zip(h["20"]["values"], h["60"]["values"]))  # cumulative
+        assert h["60"]["mean"] == pytest.approx(np.mean(h["60"]["values"]))
+    assert set(report["tests"]["greedy vs random"]["60"]) == {"mean_diff", "welch", "paired"}
+    assert (tmp_path / "table.md").read_text().startswith("Catch steps")
+    assert (tmp_path / "bridging.png").stat().st_size > 10_000
+
+
+def test_per_step_catch_count_matches_the_simulators_metric():
+    cfg = StudyConfig(scenario=str(SCENARIOS / "smoke-2v1.toml"), teams=["greedy"], episodes=2, horizons=[50, 120])
+    r = run_episode(cfg, "greedy", 0)  # run_episode raises when the two counts differ
+    assert r["metrics"] is not None and r["catch_steps"]["120"] == int(r["metrics"]["catch_steps"])
+    assert r["catch_steps"]["120"] > 0
+
+
+def test_catch_flags_use_the_catch_radius_and_alive_runners():
+    state = {"catcher": np.array([[[0, 0], [10, 0]]], np.float32), "runner": np.array([[[1.9, 0], [5, 5]]], np.float32)}
+    assert catch_flags(state, {"runner": np.array([[True, True]])}, 2.0).tolist() == [True]
+    assert catch_flags(state, {"runner": np.array([[False, True]])}, 2.0).tolist() == [False]
+    assert catch_flags(state, {"runner": np.array([[True, True]])}, 1.8).tolist() == [False]
+
+
+def test_episodes_do_not_depend_on_the_worker_count():
+    base = dict(scenario=str(SCENARIOS / "smoke-2v1.toml"), teams=["greedy"], episodes=2, horizons=[30])
+    one = run_study(StudyConfig(**base, workers=1), progress=False)
+    two = run_study(StudyConfig(**base, workers=2), progress=False)
+    assert one["teams"]["greedy"]["horizons"] == two["teams"]["greedy"]["horizons"]
+
+
+def test_paired_and_welch_tests_agree_with_hand_computation():
+    a = np.array([10.0, 12.0, 14.0, 20.0])
+    b = np.array([8.0, 11.0, 11.0, 15.0])
+    r = compare(a, b)
+    d = a - b
+    assert r["paired"]["t"] == pytest.approx(d.mean() / (d.std(ddof=1) / 2.0))
+    se = np.sqrt(a.var(ddof=1) / 4 + b.var(ddof=1) / 4)
+    assert r["welch"]["t"] == pytest.approx((a.mean() - b.mean()) / se)
+    assert 3.0 < r["welch"]["df"] < 6.0 and r["paired"]["df"] == 3
+
+
+def test_unknown_team_is_one_line():
+    out = corral_eval("--team", "bogus", "--scenario", str(SCENARIOS / "smoke-2v1.toml"))
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "unknown team 'bogus'" in out.stderr
+
+
+def test_missing_checkpoint_is_one_line(tmp_path):
+    out = corral_eval("--team", f"learned:{tmp_path / 'nope.pt'}", "--scenario", str(SCENARIOS / "smoke-2v1.toml"))
+    assert out.returncode == 2
+    assert out.stderr.strip().count("\n") == 0 and "not found" in out.stderr
+
+
+def test_checkpoint_of_another_layout_is_one_line(tmp_path):
+    from corral.learner import PocaConfig, PocaLearner, save_checkpoint
+
+    env = corral.VecEnv(SCENARIOS / "smoke-all.toml", 1, seed=0)
+    learner = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=0)
+    path = save_checkpoint(tmp_path / "other.pt", learner, extra={"config": {"scenario": "scenarios/smoke-all.toml"}})
+    out = corral_eval("--team", f"learned:{path}", "--scenario", str(SCENARIOS / "paper-sim.toml"),
+                      "--episodes", "2", "--horizons", "5", "--no-progress")
+    assert out.returncode == 2, out.stdout
+    assert out.stderr.strip().count("\n") == 0, out.stderr
+    assert "smoke-all" in out.stderr and "paper-sim" in out.stderr

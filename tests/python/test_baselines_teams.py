@@ -1,0 +1,161 @@
+"""Greedy and S2M2-catching teams in the simulator: every shipped scenario, the static-runner
+reach bound, determinism, and the plans they execute checked by the exact checker."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import corral
+from conftest import SCENARIOS
+from corral.baselines import make_team
+from corral.baselines.greedy import assign
+from corral.baselines.runners import make_runners
+from corral.baselines.s2m2.catching import S2m2Options, S2m2Team
+from corral.baselines.s2m2.checker import min_distance, plan_clearance
+from corral.baselines.s2m2.geometry import polygon_from_shape
+from corral.baselines.world import ArenaGeometry, obstacle_distance
+
+#: Penetration in m the rigid-body contacts may leave between bodies.
+PHYSICS_SLOP = 0.05
+
+
+def play(env, sources, steps, check=None):
+    obs, info = env.reset()
+    state = np.array(info["global_state"])
+    acts = []
+    for _ in range(steps):
+        actions = {k: np.asarray(sources[k].act(k, obs[k], state), np.float32) for k in env.kinds}
+        acts.append({k: a.copy() for k, a in actions.items()})
+        obs, _, _, _, info = env.step(actions)
+        state = np.array(info["global_state"])
+        if check is not None:
+            check(env, info)
+    return acts, info
+
+
+def no_penetration(env, info):
+    """Ground bodies stay apart and outside the obstacles, up to the contact slop."""
+    geom = ArenaGeometry.from_env(env)
+    for e in range(env.num_envs):
+        bodies, radii = [], []
+        for kind in ("catcher", "communication", "runner"):
+            if kind in env.kinds:
+                alive = np.asarray(info["alive"][kind][e])
+                bodies.append(np.asarray(info["state"][kind][e])[alive, :2])
+                radii.append(np.full(int(alive.sum()), geom.kinds[kind].radius))
+        p, r = np.concatenate(bodies).astype(np.float64), np.concatenate(radii)
+        shapes = env.obstacles(e)
+        if shapes:
+            d, _ = obstacle_distance(p, shapes)
+            assert (d.min(1) >= r - PHYSICS_SLOP).all(), f"a robot is inside an obstacle: {d.min(1) - r}"
+        gap = np.hypot(*(p[:, None] - p[None]).transpose(2, 0, 1)) - r[:, None] - r[None, :]
+        np.fill_diagonal(gap, np.inf)
+        assert gap.min() >= -PHYSICS_SLOP, f"two robots overlap by {-gap.min():.3f} m"
+
+
+def test_assignment_is_one_to_one_then_nearest():
+    cost = np.array([[1.0, 5.0], [2.0, 1.5], [0.5, 9.0]])
+    t = assign(cost)
+    # Hungarian: rows 2 → 0 and 1 → 1 (cost 2.0); row 0 left over takes its nearest, 0.
+    assert list(t) == [0, 1, 0]
+    assert list(assign(np.array([[1.0, np.inf], [3.0, np.inf]]))) == [0, 0]
+
+
+@pytest.mark.parametrize("team", ["greedy", "s2m2"])
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
+def test_team_runs_on_every_shipped_scenario_without_penetration(team, path):
+    overrides = {}
+    steps = 40
+    if path.stem == "large-50v20":
+        steps = 12  # 50 catchers: one re-plan of each team is the point here
+    env = corral.VecEnv(corral.load_scenario(path, **overrides), 1, seed=3, threads=1)
+    opts = {"pbs": _fast_pbs()} if team == "s2m2" else {}
+    sources = make_team(team, env, seed=3, **opts)
+    sources.update(make_runners("flee", env, seed=4))
+    acts, _ = play(env, sources, steps, no_penetration)
+    for a in acts:
+        for k, v in a.items():
+            assert np.isfinite(v).all() and (np.abs(v) <= 1.0).all(), k
+
+
+def _fast_pbs():
+    from corral.baselines.s2m2.pbs import PbsOptions
+    from corral.baselines.s2m2.milp import MilpOptions
+
+    return PbsOptions(budget=0.5, milp=MilpOptions(time_limit=0.2))
+
+
+def _static_runner_env(seed):
+    sc = corral.load_scenario(SCENARIOS / "smoke-2v1.toml", **{"robots.catcher.count": 1, "arena.obstacles.count": 0})
+    return corral.VecEnv(sc, 1, seed=seed, threads=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_one_catcher_reaches_a_static_runner_in_the_bound(seed):
+    env = _static_runner_env(seed)
+    geom = ArenaGeometry.from_env(env)
+    team = S2m2Team(geom, env.obstacles)
+    src = team.sources()["catcher"]
+    obs, info = env.reset()
+    c0 = np.asarray(info["state"]["catcher"][0, 0, :2], np.float64)
+    r0 = np.asarray(info["state"]["runner"][0, 0, :2], np.float64)
+    distance = float(np.linalg.norm(c0 - r0))
+    v = geom.kinds["catcher"].max_speed
+    bound = math.ceil(distance / (v * geom.dt)) + 2
+    state = np.array(info["global_state"])
+    zero = np.zeros((1, 1, 2), np.float32)
+    for step in range(1, bound + 1):
+        obs, _, _, _, info = env.step({"catcher": src.act("catcher", obs["catcher"], state), "runner": zero})
+        state = np.array(info["global_state"])
+        gap = np.linalg.norm(np.asarray(info["state"]["catcher"][0, 0, :2]) - np.asarray(info["state"]["runner"][0, 0, :2]))
+        if gap <= geom.catch_radius:
+            break
+    assert gap <= geom.catch_radius, f"not within the catch radius after {bound} steps (gap {gap:.2f} m)"
+    assert all(s.fallback == "none" for s in team.stats)
+
+
+def test_s2m2_team_is_deterministic_per_seed():
+    def run():
+        env = corral.VecEnv(SCENARIOS / "smoke-2v1.toml", 1, seed=5, threads=1)
+        sources = make_team("s2m2", env, seed=5)
+        sources.update(make_runners("flee", env, seed=6))
+        return play(env, sources, 30)[0]
+
+    a, b = run(), run()
+    for x, y in zip(a, b):
+        for k in x:
+            assert np.array_equal(x[k], y[k]), k
+
+
+def test_s2m2_plans_it_executes_are_clear_of_obstacles_and_each_other():
+    env = corral.VecEnv(SCENARIOS / "paper-sim.toml", 1, seed=11, threads=1)
+    geom = ArenaGeometry.from_env(env)
+    team = S2m2Team(geom, env.obstacles, S2m2Options(pbs=_fast_pbs()))
+    sources = team.sources()
+    sources.update(make_runners("flee", env, seed=12))
+    obs, info = env.reset()
+    state = np.array(info["global_state"])
+    polys = [polygon_from_shape(s) for s in env.obstacles(0)]
+    checked = 0
+    for step in range(25):
+        actions = {k: sources[k].act(k, obs[k], state) for k in env.kinds}
+        inst = team._inst.get((0, "catcher"))
+        last = [s for s in team.stats if s.kind == "catcher"][-1:]
+        if inst is not None and inst.age == 1 and last and last[0].fallback == "none":
+            rho = geom.kinds["catcher"].radius + team.opts.tracking
+            plans = inst.plans
+            for p in plans:
+                # The start may sit closer than ρ when the robot is near contact; the rest not.
+                assert plan_clearance(p.cut(0.2), polys) >= min(rho, plan_clearance(p, polys)) - 1e-6
+            for i in range(len(plans)):
+                for j in range(i + 1, len(plans)):
+                    assert min_distance(plans[i], plans[j], team.opts.pbs.horizon) >= 2 * geom.kinds["catcher"].radius
+            checked += 1
+        obs, _, _, _, info = env.step(actions)
+        state = np.array(info["global_state"])
+    assert checked >= 2
+    rows = [s for s in team.stats if s.kind == "catcher"]
+    assert rows and all(s.milps >= 3 for s in rows) and all(s.binaries > 0 for s in rows)
