@@ -222,11 +222,12 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
                 bar.update()
         else:
             import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor
+            from concurrent.futures import ProcessPoolExecutor, as_completed
 
             with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
-                for r in pool.map(_job, jobs, chunksize=1):
-                    results.append(r)
+                futures = [pool.submit(_job, job) for job in jobs]
+                for f in as_completed(futures):
+                    results.append(f.result())
                     bar.update()
     finally:
         bar.close()

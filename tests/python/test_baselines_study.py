@@ -94,3 +94,17 @@ def test_checkpoint_of_another_layout_is_one_line(tmp_path):
     assert out.returncode == 2, out.stdout
     assert out.stderr.strip().count("\n") == 0, out.stderr
     assert "smoke-all" in out.stderr and "paper-sim" in out.stderr
+
+
+def test_bridging_config_loads_and_names_the_bridging_arena(tmp_path):
+    from conftest import ROOT
+    from corral.study import config_from_args, parser
+
+    cfg = config_from_args(parser().parse_args(["--config", str(ROOT / "configs/eval/bridging.toml"), "--episodes", "7"]))
+    cfg.check()
+    assert cfg.teams == ["s2m2", "greedy"] and cfg.episodes == 7 and cfg.horizons[-1] == 2500
+    assert corral.load_scenario(cfg.scenario).id == "bridging_v1"
+    bad = tmp_path / "bad.toml"
+    bad.write_text('teams = ["greedy"]\nepisode = 3\n')
+    with pytest.raises(ValueError, match="episode"):
+        config_from_args(parser().parse_args(["--config", str(bad)]))

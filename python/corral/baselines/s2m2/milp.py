@@ -23,6 +23,8 @@ Plans use ρ plus ``PLAN_MARGIN`` (1e-3 m) so that a plan passes the exact check
 from __future__ import annotations
 
 import math
+import os
+import sys
 import time as _time
 from dataclasses import dataclass, field
 
@@ -208,10 +210,34 @@ def _build(prob: Problem, n_seg: int, opts: MilpOptions) -> tuple[_Model, list[i
     return m, px, py, tt[-1]
 
 
+_BANNER_SHOWN = False
+
+
+def _highs():
+    """A silent ``highspy.Highs``. The first one of a process prints HiGHS's banner to the C
+    stdout before any option can be set, so that construction runs with fd 1 on /dev/null."""
+    global _BANNER_SHOWN
+    import highspy
+
+    if _BANNER_SHOWN:
+        return highspy.Highs()
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            h = highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    _BANNER_SHOWN = True
+    return h
+
+
 def _solve(m: _Model, objective: int, opts: MilpOptions) -> tuple[np.ndarray | None, str]:
     import highspy
 
-    h = highspy.Highs()
+    h = _highs()
     h.setOptionValue("output_flag", False)
     h.setOptionValue("time_limit", float(opts.time_limit))
     h.setOptionValue("mip_rel_gap", float(opts.mip_rel_gap))
