@@ -219,7 +219,9 @@ class S2m2Team:
                       self.geom.height - float(start[1]))
             for m in idx:
                 if m != i:
-                    gap = min(gap, 0.5 * float(np.linalg.norm(xy[m] - start)))
+                    # NOTE: the MILP keeps agents outside each other's axis-aligned boxes, so
+                    # the room two teammates have is their L∞ distance, not the Euclidean one.
+                    gap = min(gap, 0.5 * float(np.abs(xy[m] - start).max()))
             r = max(0.0, min(rho, gap - 3e-3))
             n_start = max(1, inst.segments[n] - 1) if n < len(inst.segments) else 1
             agents.append(Agent(np.clip(start, [r, r], [self.geom.width - r, self.geom.height - r]),

@@ -48,9 +48,9 @@ class PbsOptions:
     #: Tube horizon H in s: pieces and conflicts beyond it are ignored.
     horizon: float = 8.0
     #: Most tube pieces per agent.
-    max_pieces: int = 10
-    #: Longest tube piece in m.
-    piece_length: float = 3.0
+    max_pieces: int = 16
+    #: Longest tube piece in m (a long piece's box blocks a wide area for its whole window).
+    piece_length: float = 1.0
     #: Most nodes expanded.
     max_nodes: int = 30
     #: Wall-clock budget of one search in s (checked between MILPs).
@@ -123,10 +123,17 @@ class Pbs:
 
     # ------------------------------------------------------------------ search
 
+    def covered(self, plan: Plan, agent: Agent) -> float:
+        """Time in s up to which the plan's tube represents it (the horizon, or earlier when
+        ``max_pieces`` cut the tube short): conflicts after it are invisible to the MILPs."""
+        tube = self.tube(plan, agent)
+        return min(self.opts.horizon, tube[-1].t_hi) if tube else 0.0
+
     def _conflict(self, plans: list[Plan], agents: list[Agent], pairs) -> tuple[int, int, float] | None:
         best = None
         for i, j in pairs:
-            t = first_contact(plans[i], plans[j], agents[i].rho + agents[j].rho, self.opts.horizon)
+            horizon = min(self.covered(plans[i], agents[i]), self.covered(plans[j], agents[j]))
+            t = first_contact(plans[i], plans[j], agents[i].rho + agents[j].rho, horizon)
             if t is not None and (best is None or t < best[2]):
                 best = (i, j, t)
         return best
