@@ -53,6 +53,10 @@ class S2m2Options:
     tracking: float = 0.2
     #: Goal box half-size δ in multiples of ρ (≥ 2 so that shared goals are feasible).
     goal_box: float = 2.0
+    #: Farthest goal in m: a runner farther away is approached through a sub-goal at this
+    #: distance on the way to it (the first of the straight line and lines turned by ±30°,
+    #: ±60° whose point is clear of the obstacles), which keeps each MILP local and fast.
+    max_goal_distance: float = 8.0
     #: Where runner positions come from: ``state`` (full observability) or ``obs``.
     sensing: str = "state"
     #: Search settings (horizon, pieces, budget per step, MILP time limit, ...).
@@ -224,8 +228,9 @@ class S2m2Team:
                     gap = min(gap, 0.5 * float(np.abs(xy[m] - start).max()))
             r = max(0.0, min(rho, gap - 3e-3))
             n_start = max(1, inst.segments[n] - 1) if n < len(inst.segments) else 1
+            goal = self._subgoal(start, np.clip(goals[i], lo, hi), rho, shapes, lo, hi)
             agents.append(Agent(np.clip(start, [r, r], [self.geom.width - r, self.geom.height - r]),
-                                np.clip(goals[i], lo, hi), r, kg.max_speed, self.opts.goal_box * rho, n_start))
+                                goal, r, kg.max_speed, self.opts.goal_box * rho, n_start))
         plans: list[Plan] = [Plan.stay(p) for p in xy]
         fallback = "none"
         if agents:
@@ -246,6 +251,20 @@ class S2m2Team:
         inst.age = 0
         self.stats.append(ReplanStats(env, kind, inst.step, len(agents), milps, binaries, msec, nodes,
                                       _time.perf_counter() - t0, fallback))
+
+    def _subgoal(self, start, goal, rho, shapes, lo, hi) -> np.ndarray:
+        d = goal - start
+        dist = float(np.hypot(d[0], d[1]))
+        reach = self.opts.max_goal_distance
+        if dist <= reach:
+            return goal
+        base = math.atan2(d[1], d[0])
+        for turn in (0.0, 0.5236, -0.5236, 1.0472, -1.0472):
+            a = base + turn
+            p = np.clip(start + reach * np.array([math.cos(a), math.sin(a)]), lo, hi)
+            if not shapes or float(obstacle_distance(p[None, :], shapes)[0].min()) > 2.0 * rho:
+                return p
+        return goal
 
     def _fallback(self, inst, agents, idx, pbs, root) -> tuple[list[Plan], str]:
         if inst.plans is not None and len(inst.plans) > max(idx, default=-1):
