@@ -179,3 +179,19 @@ def test_same_inputs_give_the_same_plan():
     assert a is not None and b is not None
     for p, q in zip(a, b):
         assert np.array_equal(p.points, q.points) and np.array_equal(p.times, q.times)
+
+
+def test_agents_starting_at_contact_distance_do_not_make_the_search_fail():
+    # Two robots side by side (L∞ 1.05 m apart, ρ = 0.5) heading for goals past each other:
+    # the lower one starts inside the higher one's first tube box, so with every pair
+    # constrained no order is feasible; PBS leaves such pairs to the physics.
+    agents = [Agent(np.array([5.0, 5.0]), np.array([5.0, 1.5]), RHO, SPEED, 0.1),
+              Agent(np.array([5.0, 3.95]), np.array([5.0, 8.5]), RHO, SPEED, 0.1)]
+    strict = pbs_opts()
+    strict.near = -math.inf
+    assert Pbs([], 10.0, 10.0, strict).solve(agents).plans is None
+    plans = Pbs([], 10.0, 10.0, pbs_opts()).solve(agents).plans
+    assert plans is not None
+    far = [Agent(np.array([1.0, 5.0]), np.array([9.0, 5.0]), RHO, SPEED, 0.1),
+           Agent(np.array([5.0, 1.0]), np.array([5.0, 9.0]), RHO, SPEED, 0.1)]
+    assert_pairwise_clear(Pbs([], 10.0, 10.0, pbs_opts()).solve(far).plans, far)  # pairs apart still are

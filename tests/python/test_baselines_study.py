@@ -108,3 +108,12 @@ def test_bridging_config_loads_and_names_the_bridging_arena(tmp_path):
     bad.write_text('teams = ["greedy"]\nepisode = 3\n')
     with pytest.raises(ValueError, match="episode"):
         config_from_args(parser().parse_args(["--config", str(bad)]))
+
+
+@pytest.mark.parametrize("team", ["greedy", "s2m2"])
+def test_scripted_teams_run_on_their_sensors(team):
+    cfg = StudyConfig(scenario=str(SCENARIOS / "smoke-all.toml"), teams=[team], episodes=2, horizons=[40],
+                      observability="sensors")
+    assert "comms.runner_positions" not in cfg.scenario_overrides()
+    r = run_episode(cfg, team, 0)
+    assert r["metrics"] is not None and 0 <= r["catch_steps"]["40"] <= 40

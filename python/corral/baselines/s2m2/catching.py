@@ -54,8 +54,9 @@ class S2m2Options:
     #: Goal box half-size δ in multiples of ρ (≥ 2 so that shared goals are feasible).
     goal_box: float = 2.0
     #: Farthest goal in m: a runner farther away is approached through a sub-goal at this
-    #: distance on the way to it (the first of the straight line and lines turned by ±30°,
-    #: ±60° whose point is clear of the obstacles), which keeps each MILP local and fast.
+    #: distance on the way to it (the first point clear of the obstacles on the straight
+    #: line or lines turned by ±30°, ±60°, at this distance, then 3/4 and 1/2 of it), which
+    #: keeps each MILP local and fast.
     max_goal_distance: float = 8.0
     #: Where runner positions come from: ``state`` (full observability) or ``obs``.
     sensing: str = "state"
@@ -259,11 +260,12 @@ class S2m2Team:
         if dist <= reach:
             return goal
         base = math.atan2(d[1], d[0])
-        for turn in (0.0, 0.5236, -0.5236, 1.0472, -1.0472):
-            a = base + turn
-            p = np.clip(start + reach * np.array([math.cos(a), math.sin(a)]), lo, hi)
-            if not shapes or float(obstacle_distance(p[None, :], shapes)[0].min()) > 2.0 * rho:
-                return p
+        for length in (reach, 0.75 * reach, 0.5 * reach):
+            for turn in (0.0, 0.5236, -0.5236, 1.0472, -1.0472):
+                a = base + turn
+                p = np.clip(start + length * np.array([math.cos(a), math.sin(a)]), lo, hi)
+                if not shapes or float(obstacle_distance(p[None, :], shapes)[0].min()) > rho + 0.1:
+                    return p
         return goal
 
     def _fallback(self, inst, agents, idx, pbs, root) -> tuple[list[Plan], str]:

@@ -7,7 +7,8 @@ checker, and branches on the two orders; each child re-plans the lower agent aga
 tubes of all agents above it and then, in topological order, **every agent below it that
 now collides** with an agent above it (plain PBS: re-planning only the lower agent misses
 the conflicts it creates). A child whose re-plan fails is dropped. Conflicts are looked
-for within the tube horizon only, which is what the MILPs see.
+for within the tube horizon only, which is what the MILPs see, and only between agents
+that start apart (`PbsOptions.near`).
 """
 
 from __future__ import annotations
@@ -51,6 +52,12 @@ class PbsOptions:
     max_pieces: int = 16
     #: Longest tube piece in m (a long piece's box blocks a wide area for its whole window).
     piece_length: float = 1.0
+    #: Agents that start closer than ``ρ_i + ρ_j + near`` m (L∞) do not constrain each other
+    #: in this search: the box encoding cannot keep apart robots that are already at
+    #: contact distance (the lower one starts inside the higher one's first tube box, so
+    #: every order is infeasible); the physics keeps their bodies apart until the next
+    #: re-plan. ``-inf`` keeps every pair.
+    near: float = 1.0
     #: Most nodes expanded.
     max_nodes: int = 30
     #: Wall-clock budget of one search in s (checked between MILPs).
@@ -90,6 +97,7 @@ class Pbs:
         self.width, self.height = width, height
         self.opts = opts or PbsOptions()
         self._boxes = [(p.vertices.min(0), p.vertices.max(0)) for p in obstacles]
+        self._apart: set[tuple[int, int]] = set()
 
     # ------------------------------------------------------------- single agent
 
@@ -153,7 +161,10 @@ class Pbs:
         if any(p is None for p in root):
             stats.seconds = _time.perf_counter() - t_start
             return PbsResult(None, root, stats)
-        all_pairs = list(itertools.combinations(range(k), 2))
+        self._apart = {(i, j) for i, j in itertools.combinations(range(k), 2)
+                       if float(np.abs(agents[i].start - agents[j].start).max())
+                       >= agents[i].rho + agents[j].rho + self.opts.near}
+        all_pairs = sorted(self._apart)
         counter = itertools.count()
         heap = [(0, next(counter), frozenset(), list(root))]
         while heap:
@@ -187,7 +198,8 @@ class Pbs:
                 continue
             if _time.perf_counter() - t_start > self.opts.budget:
                 return None
-            pieces = [p for h in _above(edges, a) for p in self.tube(plans[h], agents[h])]
+            pieces = [p for h in _above(edges, a) if (min(h, a), max(h, a)) in self._apart
+                      for p in self.tube(plans[h], agents[h])]
             new = self.plan_one(agents[a], pieces, stats)
             if new is None:
                 return None
@@ -195,7 +207,8 @@ class Pbs:
         return plans
 
     def _collides_above(self, a, plans, agents, edges) -> bool:
-        return self._conflict(plans, agents, [(h, a) for h in _above(edges, a)]) is not None
+        pairs = [(h, a) for h in _above(edges, a) if (min(h, a), max(h, a)) in self._apart]
+        return self._conflict(plans, agents, pairs) is not None
 
 
 def _above(edges, a) -> set[int]:
