@@ -4,12 +4,14 @@ full observability, re-planned on a receding horizon.
 
 Per env and per kind, every ``replan_every`` steps (and at an episode's first step):
 
-1. goals: catchers and observers aim at their nearest alive runner (KNN, k = 1);
+1. goals: catchers and observers aim at their nearest alive runner (KNN, k = 1), through
+   a sub-goal at most ``max_goal_distance`` away when the runner is farther;
    communication robots at the centroid of the teammates nearest to them (one k-means
    step, as the greedy team). A goal is a box ``g ± δ`` with ``δ = 2ρ`` by default, so two
    catchers aiming at one runner both have room;
 2. PBS from the current true positions (observers fly over the static obstacles, so their
    instance plans around each other only), with a per-MILP time limit and a per-step budget;
+   teammates already at contact distance are left to the physics (`PbsOptions.near`);
 3. the fallback when PBS fails or runs out of budget: the previous plans cut at the current
    time and started from the current positions, if the exact checker finds them still
    collision-free; else each agent's own plan (PBS's root); else stay.
