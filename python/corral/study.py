@@ -270,7 +270,9 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
                                  "seconds": float(sum(r["seconds"] for r in rows))}
         replans = [s for r in rows for s in r.get("replans", [])]
         if replans:
-            entry["replans"] = replan_summary(replans)
+            from corral.baselines.s2m2.catching import summarize_replans
+
+            entry["replans"] = summarize_replans(replans)
         metrics = [r["metrics"] for r in rows if r["metrics"]]
         if metrics:
             entry["metrics_mean"] = {k: _finite_mean([m[k] for m in metrics]) for k in metrics[0]}
@@ -289,26 +291,6 @@ def _finite_mean(values: list[float]) -> float:
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
     return float(v.mean()) if v.size else float("nan")
-
-
-def replan_summary(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
-    """Per kind: re-plans, median / p90 / max seconds, fallback rate and kinds, MILPs."""
-    out = {}
-    for kind in sorted({r["kind"] for r in rows}):
-        sel = [r for r in rows if r["kind"] == kind]
-        sec = np.array([r["seconds"] for r in sel])
-        out[kind] = {
-            "replans": len(sel),
-            "median_s": float(np.median(sec)),
-            "p90_s": float(np.quantile(sec, 0.9)),
-            "max_s": float(sec.max()),
-            "fallback_rate": float(np.mean([r["fallback"] != "none" for r in sel])),
-            "fallbacks": {f: int(sum(r["fallback"] == f for r in sel)) for f in ("shifted", "own", "stay")},
-            "mean_milps": float(np.mean([r["milps"] for r in sel])),
-            "mean_binaries": float(np.mean([r["binaries"] for r in sel])),
-            "mean_pbs_nodes": float(np.mean([r["pbs_nodes"] for r in sel])),
-        }
-    return out
 
 
 def markdown(report: Mapping[str, Any]) -> str:

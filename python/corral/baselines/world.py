@@ -18,8 +18,6 @@ import numpy as np
 
 from corral.learner.spec import global_state_rows
 
-from .shapes import box_corners
-
 #: Fields per robot in the global state: x, y, z, cos θ, sin θ, vx, vy, vz, alive.
 STATE_FIELDS = 9
 

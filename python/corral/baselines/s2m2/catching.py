@@ -116,25 +116,8 @@ class S2m2Team:
         return {k: S2m2Kind(self) for k in TEAM_KINDS if k in self.geom.kinds}
 
     def summary(self) -> dict[str, Any]:
-        """Median/max re-plan seconds and fallback rate per kind over ``stats``."""
-        out: dict[str, Any] = {}
-        for kind in TEAM_KINDS:
-            rows = [s for s in self.stats if s.kind == kind]
-            if not rows:
-                continue
-            sec = np.array([s.seconds for s in rows])
-            out[kind] = {
-                "replans": len(rows),
-                "median_s": float(np.median(sec)),
-                "p90_s": float(np.quantile(sec, 0.9)),
-                "max_s": float(sec.max()),
-                "fallback_rate": float(np.mean([s.fallback != "none" for s in rows])),
-                "fallbacks": {f: sum(s.fallback == f for s in rows) for f in ("shifted", "own", "stay")},
-                "mean_milps": float(np.mean([s.milps for s in rows])),
-                "mean_binaries": float(np.mean([s.binaries for s in rows])),
-                "mean_pbs_nodes": float(np.mean([s.pbs_nodes for s in rows])),
-            }
-        return out
+        """`summarize_replans` of ``stats``."""
+        return summarize_replans([asdict(r) for r in self.stats])
 
     # ------------------------------------------------------------------ acting
 
@@ -302,6 +285,22 @@ class S2m2Kind:
         pass
 
 
-def stats_rows(team: S2m2Team) -> list[dict[str, Any]]:
-    """``team.stats`` as plain dicts (for JSON)."""
-    return [asdict(s) for s in team.stats]
+def summarize_replans(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """Per kind, over `ReplanStats` rows (as dicts): re-plans, median / p90 / max seconds,
+    the fallback rate and counts, mean MILPs, binaries and PBS nodes."""
+    out = {}
+    for kind in sorted({r["kind"] for r in rows}):
+        sel = [r for r in rows if r["kind"] == kind]
+        sec = np.array([r["seconds"] for r in sel])
+        out[kind] = {
+            "replans": len(sel),
+            "median_s": float(np.median(sec)),
+            "p90_s": float(np.quantile(sec, 0.9)),
+            "max_s": float(sec.max()),
+            "fallback_rate": float(np.mean([r["fallback"] != "none" for r in sel])),
+            "fallbacks": {f: int(sum(r["fallback"] == f for r in sel)) for f in ("shifted", "own", "stay")},
+            "mean_milps": float(np.mean([r["milps"] for r in sel])),
+            "mean_binaries": float(np.mean([r["binaries"] for r in sel])),
+            "mean_pbs_nodes": float(np.mean([r["pbs_nodes"] for r in sel])),
+        }
+    return out
