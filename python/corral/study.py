@@ -16,7 +16,9 @@ aim only at the runners their own kind's observations hold (positions of their o
 and of the obstacles stay known).
 
 Outputs in ``--out``: ``eval.json`` (config; per team and horizon mean, SD, n and every
-episode's value; the tests; S2M2 re-plan statistics), ``table.md`` and ``bridging.png``.
+episode's value; the tests; S2M2 re-plan statistics), ``table.md``, ``bridging.png`` and,
+for S2M2, ``replans.jsonl`` (one line per re-plan: MILPs, binaries, solve seconds, PBS
+nodes, fallback).
 """
 
 from __future__ import annotations
@@ -234,6 +236,11 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
     report = summarize(cfg, results, time.perf_counter() - t0)
     if cfg.out is not None:
         write_outputs(report, Path(cfg.out))
+        replans = [dict(row, team=r["team"], episode=r["index"]) for r in sorted(results, key=lambda r: (r["team"], r["index"]))
+                   for row in r.get("replans", [])]
+        if replans:
+            with open(Path(cfg.out) / "replans.jsonl", "w") as f:
+                f.writelines(json.dumps(row) + "\n" for row in replans)
     return report
 
 

@@ -37,6 +37,9 @@ def test_eval_with_greedy_s2m2_and_random_prints_the_table_and_writes_the_files(
     assert set(report["tests"]["greedy vs random"]["60"]) == {"mean_diff", "welch", "paired"}
     assert (tmp_path / "table.md").read_text().startswith("Catch steps")
     assert (tmp_path / "bridging.png").stat().st_size > 10_000
+    rows = [json.loads(line) for line in (tmp_path / "replans.jsonl").read_text().splitlines()]
+    assert len(rows) == report["teams"]["s2m2"]["replans"]["catcher"]["replans"]
+    assert {"milps", "binaries", "milp_seconds", "pbs_nodes", "fallback", "episode"} <= set(rows[0])
 
 
 def test_per_step_catch_count_matches_the_simulators_metric():
