@@ -120,3 +120,16 @@ def test_scripted_teams_run_on_their_sensors(team):
     assert "comms.runner_positions" not in cfg.scenario_overrides()
     r = run_episode(cfg, team, 0)
     assert r["metrics"] is not None and 0 <= r["catch_steps"]["40"] <= 40
+
+
+def test_learned_team_and_frozen_runners_play_from_a_checkpoint(tmp_path):
+    from corral.learner import PocaConfig, PocaLearner, save_checkpoint
+
+    env = corral.VecEnv(SCENARIOS / "smoke-2v1.toml", 1, seed=0)
+    learner = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=0)  # trains both teams
+    path = save_checkpoint(tmp_path / "both.pt", learner, extra={"config": {"scenario": "scenarios/smoke-2v1.toml"}})
+    cfg = StudyConfig(scenario=str(SCENARIOS / "smoke-2v1.toml"), teams=[f"learned:{path}", "greedy"],
+                      runners=f"frozen:{path}", episodes=2, horizons=[10, 30])
+    report = run_study(cfg, progress=False)
+    for team in cfg.teams:
+        assert report["teams"][team]["horizons"]["30"]["n"] == 2
