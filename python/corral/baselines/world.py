@@ -16,10 +16,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from corral.learner.spec import global_state_rows
-
-#: Fields per robot in the global state: x, y, z, cos θ, sin θ, vx, vy, vz, alive.
-STATE_FIELDS = 9
+from corral.spec import Spec
 
 #: Ground kinds (differential drive, they collide with obstacles) and the flying kind.
 GROUND_KINDS = ("catcher", "communication", "runner")
@@ -56,6 +53,8 @@ class ArenaGeometry:
     kinds: Mapping[str, KindGeometry]
     #: `kind -> (first_row, stop_row)` in the global state.
     rows: Mapping[str, tuple[int, int]]
+    #: Column of each field of a robot's global-state row (`x`, `cos_theta`, `alive`, ...).
+    fields: Mapping[str, int]
 
     @property
     def size(self) -> float:
@@ -88,7 +87,8 @@ class ArenaGeometry:
             catch_radius=float(cfg["episode"]["catch_radius"]),
             comm_range=float(cfg["comms"]["range"]),
             kinds=kinds,
-            rows=global_state_rows(spec),
+            rows=Spec.parse(spec).state_rows(),
+            fields={f: i for i, f in enumerate(Spec.parse(spec).state_robot_fields)},
         )
 
     def positions(self, state: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -96,11 +96,12 @@ class ArenaGeometry:
         bool (E, n))`` of one kind from the global state ``f32 (E, S)``."""
         e = state.shape[0]
         lo, hi = self.rows[kind]
-        st = np.asarray(state, dtype=np.float64)[:, :-1].reshape(e, -1, STATE_FIELDS)[:, lo:hi]
-        xy = st[..., 0:2] * self.size
-        theta = np.arctan2(st[..., 4], st[..., 3])
-        vel = st[..., 5:7] * self.kinds[kind].max_speed
-        return xy, theta, vel, st[..., 8] > 0.5
+        st = np.asarray(state, dtype=np.float64)[:, :-1].reshape(e, -1, len(self.fields))[:, lo:hi]
+        f = self.fields
+        xy = st[..., [f["x"], f["y"]]] * self.size
+        theta = np.arctan2(st[..., f["sin_theta"]], st[..., f["cos_theta"]])
+        vel = st[..., [f["vx"], f["vy"]]] * self.kinds[kind].max_speed
+        return xy, theta, vel, st[..., f["alive"]] > 0.5
 
     def time(self, state: np.ndarray) -> np.ndarray:
         """The normalised time field ``f64 (E,)`` (step / max_steps)."""
