@@ -29,7 +29,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .world import ArenaGeometry, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
+from .world import ArenaGeometry, KindSource, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
 
 
 def assign(cost: np.ndarray) -> np.ndarray:
@@ -124,9 +124,9 @@ class GreedyTeam:
         self.lead = lead
         self._observer_pairs: dict[int, np.ndarray] = {}
 
-    def sources(self) -> dict[str, "GreedyKind"]:
+    def sources(self) -> dict[str, KindSource]:
         """A policy source per catching-team kind present."""
-        return {k: GreedyKind(self) for k in ("catcher", "observer", "communication") if k in self.geom.kinds}
+        return {k: KindSource(self) for k in ("catcher", "observer", "communication") if k in self.geom.kinds}
 
     # ------------------------------------------------------------------ kinds
 
@@ -210,20 +210,3 @@ class GreedyTeam:
             members = pts[label == j]
             goal[j] = members.mean(0) if len(members) else pts.mean(0)
         return self._drive("communication", state, env, time, goal)
-
-
-class GreedyKind:
-    """The `PolicySource` of one kind of a `GreedyTeam` (all share the team's caches)."""
-
-    def __init__(self, team: GreedyTeam) -> None:
-        self.team = team
-
-    def act(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> np.ndarray:
-        return self.team.act(kind, state, int(np.asarray(obs["vec"]).shape[0]), obs)
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        pass
-

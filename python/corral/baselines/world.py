@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Protocol
 
 import numpy as np
 
@@ -214,3 +214,27 @@ def runner_view(
     entries = np.asarray(obs["runners"])[env][np.asarray(obs["runners_mask"])[env]]  # (m, 6)
     xy = np.unique(np.round(entries[:, 0:2].astype(np.float64) * geom.size, 1), axis=0).reshape(-1, 2)
     return xy, np.zeros_like(xy), np.ones(len(xy), bool)
+
+
+class ScriptedTeam(Protocol):
+    """A scripted team that acts for every kind it drives at once."""
+
+    def act(self, kind: str, state: np.ndarray | None, num_envs: int, obs: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Actions ``f32 (E, n, act_dim)`` of ``kind``'s robots."""
+        ...
+
+
+class KindSource:
+    """The `PolicySource` of one kind of a scripted team (all kinds share the team's caches)."""
+
+    def __init__(self, team: ScriptedTeam) -> None:
+        self.team = team
+
+    def act(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> np.ndarray:
+        return self.team.act(kind, state, int(np.asarray(obs["vec"]).shape[0]), obs)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        pass

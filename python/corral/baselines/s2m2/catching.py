@@ -36,7 +36,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..world import ArenaGeometry, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
+from ..world import ArenaGeometry, KindSource, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
 from .checker import first_contact, plan_clearance
 from .geometry import Plan, polygon_from_shape
 from .pbs import Agent, Pbs, PbsOptions
@@ -111,9 +111,9 @@ class S2m2Team:
         self._env = 0
         self._maps: dict[int, tuple[Pbs, list[dict[str, Any]]]] = {}
 
-    def sources(self) -> dict[str, "S2m2Kind"]:
+    def sources(self) -> dict[str, KindSource]:
         """A policy source per catching-team kind present."""
-        return {k: S2m2Kind(self) for k in TEAM_KINDS if k in self.geom.kinds}
+        return {k: KindSource(self) for k in TEAM_KINDS if k in self.geom.kinds}
 
     def summary(self) -> dict[str, Any]:
         """`summarize_replans` of ``stats``."""
@@ -267,22 +267,6 @@ class S2m2Team:
         if any(p is not None for p in root):
             return [p if p is not None else Plan.stay(a.start) for p, a in zip(root, agents)], "own"
         return [Plan.stay(a.start) for a in agents], "stay"
-
-
-class S2m2Kind:
-    """The `PolicySource` of one kind of an `S2m2Team`."""
-
-    def __init__(self, team: S2m2Team) -> None:
-        self.team = team
-
-    def act(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> np.ndarray:
-        return self.team.act(kind, state, int(np.asarray(obs["vec"]).shape[0]), obs)
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
-
-    def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        pass
 
 
 def summarize_replans(rows: list[Mapping[str, Any]]) -> dict[str, Any]:
