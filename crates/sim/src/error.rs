@@ -78,7 +78,7 @@ pub enum SimError {
 }
 
 fn too_large_message(envs: usize, needed: Option<u64>, outputs: Option<u64>, available: Option<u64>) -> String {
-    use crate::memory::human_bytes;
+    use crate::units::human_bytes;
     let outputs = outputs.map_or("more than 18.4 EB".to_string(), human_bytes);
     let needed = needed.map_or("more than 18.4 EB".to_string(), human_bytes);
     let available = available.map_or("the 1.1 TB limit used when the OS does not say".to_string(), |a| {

@@ -29,6 +29,7 @@ pub mod robot;
 pub mod scenario;
 #[doc(hidden)]
 pub mod testing;
+pub mod units;
 pub mod vec_arena;
 
 pub use arena::{Arena, Layout};

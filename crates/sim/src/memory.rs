@@ -8,6 +8,7 @@ use crate::error::SimError;
 use crate::kind::RobotKind;
 use crate::output::StepOutput;
 use crate::scenario::ScenarioConfig;
+pub use crate::units::human_bytes;
 
 /// Heap of one empty arena in bytes: physics pipeline, broad phase, sensor scene, comms.
 // NOTE: a generous fit to the heap measured with a byte-counting allocator after reset
@@ -79,20 +80,6 @@ pub fn check_fits(cfg: &ScenarioConfig, envs: usize, extra_copies: u64, availabl
     }
 }
 
-/// `bytes` as a short decimal figure (`73.3 GB`, `512.0 MB`, `12 kB`).
-pub fn human_bytes(bytes: u64) -> String {
-    let b = bytes as f64;
-    if b >= 1e9 {
-        format!("{:.1} GB", b / 1e9)
-    } else if b >= 1e6 {
-        format!("{:.1} MB", b / 1e6)
-    } else if b >= 1e3 {
-        format!("{:.0} kB", b / 1e3)
-    } else {
-        format!("{bytes} B")
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -102,13 +89,5 @@ mod tests {
         let text = "MemTotal:       24000000 kB\nMemFree:  100 kB\nMemAvailable:   20000000 kB\n";
         assert_eq!(parse_meminfo_available(text), Some(20_000_000 * 1024));
         assert_eq!(parse_meminfo_available("MemTotal: 5 kB\n"), None);
-    }
-
-    #[test]
-    fn human_bytes_picks_a_unit() {
-        assert_eq!(human_bytes(73_280_000_000), "73.3 GB");
-        assert_eq!(human_bytes(512_000_000), "512.0 MB");
-        assert_eq!(human_bytes(12_345), "12 kB");
-        assert_eq!(human_bytes(7), "7 B");
     }
 }
