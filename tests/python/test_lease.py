@@ -145,22 +145,36 @@ def test_a_monitor_receives_obs_while_clients_contend(start_server):
     sub = monitor.declare_subscriber("corral/v1/watch/obs")
     first = RemoteVecEnv("watch", connect=[endpoint], timeout=20)
     second = RemoteVecEnv("watch", connect=[endpoint], timeout=20)
-    time.sleep(0.3)
+
+    def next_step(wait):
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline:
+            sample = sub.try_recv()
+            if sample is not None:
+                _, meta = corral.remote.decode_safetensors(sample.payload.to_bytes())
+                return int(meta["step"])
+            time.sleep(0.01)
+        return None
+
+    # NOTE: a subscription reaches the server some time after it is declared (longer on a
+    # loaded machine): step until the monitor hears one output, then count from there.
     first.reset(seed=1)
+    base = None
+    for _ in range(200):
+        first.step(first.zero_actions())
+        base = next_step(0.1)
+        if base is not None:
+            break
+    assert base is not None, "the monitor heard no output in 200 steps"
+    while (late := next_step(0.3)) is not None:
+        base = late
     for _ in range(4):
         first.step(first.zero_actions())
         with pytest.raises(LeaseError):
             second.step(second.zero_actions())
-    steps = []
-    deadline = time.monotonic() + 10
-    while len(steps) < 5 and time.monotonic() < deadline:
-        sample = sub.try_recv()
-        if sample is None:
-            time.sleep(0.01)
-            continue
-        _, meta = corral.remote.decode_safetensors(sample.payload.to_bytes())
-        steps.append(int(meta["step"]))
-    assert steps == [1, 2, 3, 4, 5]
+    steps = [next_step(10) for _ in range(4)]
+    assert steps == [base + 1, base + 2, base + 3, base + 4], "the driver's steps, none of the refused ones"
+    assert next_step(0.5) is None, "no output for a refused step"
     first.close()
     second.close()
     monitor.close()
