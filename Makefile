@@ -17,7 +17,7 @@ PIN := PIP_CONSTRAINT=$(CONSTRAINTS)
 EXTRAS := test,learn,remote,pettingzoo,baselines
 LATEST_VENV ?= .venv-latest
 
-.PHONY: all build install demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help
+.PHONY: all build test-build install demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help
 
 all: build
 
@@ -34,6 +34,12 @@ help:
 
 build:
 	$(CARGO) build --release --locked
+
+# NOTE: the corral-server binary the Python tests start, built the way `cargo test` builds it:
+# a plain `cargo build` resolves the dependencies' features without the dev-dependencies and
+# so compiles much of the tree (zenoh included) a second time.
+test-build:
+	$(CARGO) test --release --locked --no-run
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -57,12 +63,12 @@ test: test-rust install
 test-rust:
 	$(CARGO) test --release --locked
 
-test-python: install build
+test-python: install test-build
 	$(PY) -m pytest tests/python
 
 # NOTE: no constraints here on purpose: the newest releases the package's ranges allow, so an
 # upstream release that breaks Corral fails here first, not in CI.
-test-latest: build
+test-latest: test-build
 	rm -rf $(LATEST_VENV)
 	$(PYTHON) -m venv $(LATEST_VENV)
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
