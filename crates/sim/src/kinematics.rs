@@ -45,17 +45,23 @@ impl Twist {
 /// 3D omnidirectional flight (observers): action `[vx, vy, vz] ∈ [-1, 1]³`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Omni3d {
-    /// Max horizontal speed per axis this episode in m/s.
+    /// Max horizontal speed this episode in m/s (a bound on the norm of `(vx, vy)`).
     pub max_speed: f32,
     /// Max climb rate this episode in m/s.
     pub max_climb_rate: f32,
 }
 
 impl Omni3d {
-    /// Scales a clamped action `[vx, vy, vz] ∈ [-1, 1]³` into a velocity command (m/s).
+    /// Scales a clamped action `[vx, vy, vz] ∈ [-1, 1]³` into a velocity command (m/s): the
+    /// horizontal part is `max_speed · (vx, vy)` with its norm clamped to `max_speed` (so a
+    /// diagonal action flies at `max_speed`, not √2 times it, as paper Table II's speeds mean),
+    /// the vertical part `max_climb_rate · vz`.
     #[inline]
     pub fn command(&self, u: [f32; 3]) -> [f32; 3] {
-        [u[0] * self.max_speed, u[1] * self.max_speed, u[2] * self.max_climb_rate]
+        let (vx, vy) = (u[0] * self.max_speed, u[1] * self.max_speed);
+        let norm = vx.hypot(vy);
+        let k = if norm > self.max_speed { self.max_speed / norm } else { 1.0 };
+        [vx * k, vy * k, u[2] * self.max_climb_rate]
     }
 }
 
@@ -159,6 +165,16 @@ impl Drive {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn observer_speed_is_clamped_by_its_horizontal_norm() {
+        let o = Omni3d { max_speed: 5.0, max_climb_rate: 1.0 };
+        let [vx, vy, vz] = o.command([1.0, 1.0, 1.0]);
+        assert!((vx.hypot(vy) - 5.0).abs() < 1e-5, "diagonal flies at max speed: {vx}, {vy}");
+        assert!((vx - vy).abs() < 1e-6 && vz == 1.0);
+        assert_eq!(o.command([0.5, 0.0, -0.5]), [2.5, 0.0, -0.5], "inside the disc: unchanged");
+        assert_eq!(o.command([-1.0, 0.0, 0.0]), [-5.0, 0.0, 0.0]);
+    }
 
     #[test]
     fn twist_substep_follows_the_midpoint_heading() {

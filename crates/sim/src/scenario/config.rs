@@ -183,7 +183,7 @@ pub struct ObserverConfig {
     pub count: u32,
     /// Body radius in m, used for observer–observer avoidance (default 0.4).
     pub radius: f32,
-    /// Max horizontal speed in m/s per axis (default 5.0).
+    /// Max horizontal speed in m/s, a bound on the norm of `(vx, vy)` (default 5.0).
     pub max_speed: f32,
     /// Max climb/descent rate in m/s (default 1.0).
     pub max_climb_rate: f32,

@@ -59,7 +59,9 @@ fn observer_moves_in_three_dimensions_within_altitude_bounds() {
     let mut arena = Scene::new().with(Observer, up(5.0, 5.0, 4.0)).build(&cfg);
     drive(&mut arena, 10, [&[], &[1.0, -0.5, 1.0], &[], &[]]);
     let o = arena.robots().of(Observer)[0];
-    assert!((o.pos[0] - 7.0).abs() < 1e-4 && (o.pos[1] - 4.0).abs() < 1e-4, "{:?}", o.pos);
+    // (1, -0.5) x 2 m/s has norm 2.24 m/s: clamped to 2 m/s along the same direction.
+    let k = 2.0 / 1.25f32.sqrt();
+    assert!((o.pos[0] - (5.0 + k)).abs() < 1e-4 && (o.pos[1] - (5.0 - 0.5 * k)).abs() < 1e-4, "{:?}", o.pos);
     assert!((o.z - 5.0).abs() < 1e-4, "climbed 1 m: {}", o.z);
     drive(&mut arena, 30, [&[], &[0.0, 0.0, 1.0], &[], &[]]);
     assert_eq!(arena.robots().of(Observer)[0].z, 6.0, "capped at max altitude");
