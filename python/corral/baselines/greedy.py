@@ -136,7 +136,7 @@ class GreedyTeam:
         observations, read under ``sensing="obs"``)."""
         self._obs = obs
         kg = self.geom.kinds[kind]
-        dim = 3 if kind == "observer" else 2
+        dim = kg.act_dim
         if state is None or "runner" not in self.geom.kinds:
             return np.zeros((num_envs, kg.count, dim), np.float32)
         out = np.zeros((num_envs, kg.count, dim), np.float32)

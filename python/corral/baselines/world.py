@@ -34,6 +34,8 @@ class KindGeometry:
     max_speed: float
     #: Max turn rate in rad/s (ground kinds; 0 for observers).
     max_turn: float
+    #: Action dimension (from the env spec).
+    act_dim: int
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,7 @@ class ArenaGeometry:
     def from_config(cfg: Mapping[str, Any], spec: Mapping[str, Any]) -> "ArenaGeometry":
         """The geometry of a resolved scenario dict and its env spec."""
         robots = cfg["robots"]
+        layouts = Spec.parse(spec).kinds
         kinds = {}
         for kind, r in robots.items():
             if int(r["count"]) > 0:
@@ -79,6 +82,7 @@ class ArenaGeometry:
                     radius=float(r["radius"]),
                     max_speed=float(r["max_speed"]),
                     max_turn=float(r.get("max_turn_rate", 0.0)),
+                    act_dim=layouts[kind].act_dim,
                 )
         return ArenaGeometry(
             width=float(cfg["arena"]["width"]),

@@ -127,7 +127,7 @@ class S2m2Team:
         observations, read under ``sensing="obs"``)."""
         self._obs = obs
         kg = self.geom.kinds[kind]
-        dim = 3 if kind == "observer" else 2
+        dim = kg.act_dim
         out = np.zeros((num_envs, kg.count, dim), np.float32)
         if state is None or "runner" not in self.geom.kinds:
             return out
