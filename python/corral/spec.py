@@ -92,6 +92,14 @@ class TeamLayout:
     index: int
     #: Kinds of the team present in the scenario, in spec order.
     kinds: tuple[KindLayout, ...]
+    #: Every kind the team can have, present or not, in spec order (the per-kind value
+    #: heads of the critic keep this order, so a curriculum stage adding a kind keeps them).
+    all_kinds: tuple[str, ...] = ()
+
+    @property
+    def kind_names(self) -> tuple[str, ...]:
+        """`all_kinds`, or the present kinds when the layout was built without it."""
+        return self.all_kinds or tuple(k.kind for k in self.kinds)
 
     @property
     def num_agents(self) -> int:
@@ -193,5 +201,6 @@ def team_layouts(spec: "Mapping[str, Any] | Spec") -> dict[str, TeamLayout]:
     for index, name in enumerate(sp.teams):
         members = tuple(k for k in kinds.values() if k.team == name)
         if members:
-            teams[name] = TeamLayout(name, index, members)
+            catalogue = tuple(k.kind for k in sp.all_kinds if k.team == name)
+            teams[name] = TeamLayout(name, index, members, catalogue)
     return teams

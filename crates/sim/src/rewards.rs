@@ -3,7 +3,8 @@
 
 use crate::events::StepEvents;
 use crate::kind::{RobotKind, Team};
-use crate::robot::{ObserverIdx, RobotId, RobotSet};
+use crate::geometry::dist;
+use crate::robot::{ObserverIdx, RobotId, RobotSet, RunnerIdx};
 use crate::scenario::{RewardConfig, ScenarioConfig};
 
 /// The named reward terms; a robot's reward is the sum of its terms (weights applied).
@@ -21,19 +22,23 @@ pub enum RewardTerm {
     CommCoverage = 4,
     /// Runners: `−w_catch` per catcher within the catch radius.
     Evade = 5,
+    /// Catchers: `w_approach ·` the metres closed on the runner nearest at the previous
+    /// step (shaping from eq. 2's objective; 0 unless `rewards.approach` is set).
+    Approach = 6,
 }
 
 impl RewardTerm {
     /// Number of terms.
-    pub const COUNT: usize = 6;
+    pub const COUNT: usize = 7;
     /// All terms in buffer order.
-    pub const ALL: [RewardTerm; 6] = [
+    pub const ALL: [RewardTerm; 7] = [
         RewardTerm::Catch,
         RewardTerm::Collision,
         RewardTerm::ObserverDistance,
         RewardTerm::CommDistance,
         RewardTerm::CommCoverage,
         RewardTerm::Evade,
+        RewardTerm::Approach,
     ];
 
     /// Snake-case name (`reward/<name>` in logs).
@@ -45,6 +50,7 @@ impl RewardTerm {
             RewardTerm::CommDistance => "comm_distance",
             RewardTerm::CommCoverage => "comm_coverage",
             RewardTerm::Evade => "evade",
+            RewardTerm::Approach => "approach",
         }
     }
 }
@@ -54,12 +60,27 @@ impl RewardTerm {
 pub struct Rewards {
     terms: Vec<[f32; RewardTerm::COUNT]>,
     team: [f32; 2],
+    /// Per catcher: the runner nearest to it at the previous step and the distance then
+    /// (`None`: no runner in play), for the approach term.
+    nearest: Vec<Option<(RunnerIdx, f32)>>,
 }
 
 impl Rewards {
     /// Zero rewards for the scenario's robots.
     pub fn new(cfg: &ScenarioConfig) -> Self {
-        Self { terms: vec![[0.0; RewardTerm::COUNT]; cfg.robots.total()], team: [0.0; 2] }
+        Self {
+            terms: vec![[0.0; RewardTerm::COUNT]; cfg.robots.total()],
+            team: [0.0; 2],
+            nearest: vec![None; cfg.robots.count(RobotKind::Catcher)],
+        }
+    }
+
+    /// New episode: zero terms, and each catcher's nearest runner at the start.
+    pub fn start(&mut self, robots: &RobotSet) {
+        self.clear();
+        for (c, slot) in self.nearest.iter_mut().enumerate() {
+            *slot = nearest_runner(robots, robots.id(RobotKind::Catcher, c));
+        }
     }
 
     /// Sets every term to zero (new episode).
@@ -79,6 +100,7 @@ impl Rewards {
         self.observer_distance(w, robots, events, size);
         self.comm_distance(w, robots, events);
         self.comm_coverage(w, robots, events);
+        self.approach(w, robots);
         for (r, t) in robots.all().iter().zip(&self.terms) {
             self.team[r.kind.team() as usize] += t.iter().sum::<f32>();
         }
@@ -143,6 +165,26 @@ impl Rewards {
         }
     }
 
+    /// Shaping of `R_t` toward eq. 2's objective: `+w_approach · (d_{t−1} − d_t)` per
+    /// catcher, `d` its distance to the runner nearest to it at step t − 1 (0 when that
+    /// runner left play); the nearest runner is then chosen again. A sum of these over an
+    /// episode telescopes to the metres closed, so it cannot be farmed by oscillating.
+    fn approach(&mut self, w: &RewardConfig, robots: &RobotSet) {
+        if w.approach == 0.0 {
+            return;
+        }
+        for (c, slot) in self.nearest.iter_mut().enumerate() {
+            let id = robots.id(RobotKind::Catcher, c);
+            if let Some((r, before)) = *slot {
+                let runner = robots.runner(r);
+                if runner.alive && robots[id].alive {
+                    self.terms[id.0][RewardTerm::Approach as usize] = w.approach * (before - dist(robots[id].pos, runner.pos));
+                }
+            }
+            *slot = nearest_runner(robots, id);
+        }
+    }
+
     /// Sum of robot `i`'s terms.
     pub fn total(&self, i: RobotId) -> f32 {
         self.terms[i.0].iter().sum()
@@ -162,4 +204,14 @@ impl Rewards {
     pub fn team(&self, team: Team) -> f32 {
         self.team[team as usize]
     }
+}
+
+/// The runner in play nearest to robot `id` and its distance (`None`: none in play).
+fn nearest_runner(robots: &RobotSet, id: RobotId) -> Option<(RunnerIdx, f32)> {
+    let at = robots[id].pos;
+    robots
+        .runner_indices()
+        .filter(|&r| robots.runner(r).alive)
+        .map(|r| (r, dist(at, robots.runner(r).pos)))
+        .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.0.cmp(&b.0.0)))
 }

@@ -30,6 +30,10 @@ gives a scalar. The value `V(s)` uses every agent's obs-only token; agent i's ba
 baselines are one batched call: a `(B, N+1, N, D)` token tensor whose row 0 is the value's
 token set and whose row 1 + i has agent i's obs-only token on the diagonal and obs-action
 tokens elsewhere, flattened to `(B·(N+1), N, D)` sequences for the attention.
+With `kind_heads` the head has one output per kind the team can have (catcher, observer,
+communication): `V(s)` is then one value per kind, the value of that kind's own reward
+stream, and `b_i` is read from the output of agent i's kind. The set the attention sees is
+still the whole team.
 
 Parameters are created on the meta device and initialised from an explicit
 `torch.Generator` on the CPU (orthogonal weights), so nothing draws from torch's global RNG
@@ -286,18 +290,23 @@ class TeamCritic(nn.Module):
         embed: int = 128,
         heads: int = 4,
         single_agent_groups: bool = False,
+        kind_heads: bool = False,
         **encoder: Any,
     ) -> None:
         super().__init__()
         self.kinds = tuple(k.kind for k in team.kinds)
         self.single_agent_groups = single_agent_groups
+        self.kind_heads = kind_heads and not single_agent_groups
+        #: Output column of each kind (all 0 without kind heads).
+        catalogue = team.kind_names
+        self.head_index = {k: (catalogue.index(k) if self.kind_heads else 0) for k in self.kinds}
         self.encoders = nn.ModuleDict({k.kind: ObsEncoder(k, hidden, **encoder) for k in team.kinds})
         self.obs_embed = nn.ModuleDict({k.kind: nn.Linear(hidden, embed) for k in team.kinds})
         self.obs_act_embed = nn.ModuleDict({k.kind: nn.Linear(hidden + k.act_dim, embed) for k in team.kinds})
         self.attention = ResidualSelfAttention(embed, heads)
         self.head_norm = nn.LayerNorm(embed)
         self.head_fc = nn.Linear(embed, embed)
-        self.head_out = nn.Linear(embed, 1)
+        self.head_out = nn.Linear(embed, len(catalogue) if self.kind_heads else 1)
 
     def reset_extra(self, generator: torch.Generator) -> None:
         nn.init.orthogonal_(self.head_out.weight, 1.0, generator=generator)
@@ -325,17 +334,30 @@ class TeamCritic(nn.Module):
         return obs_tok, act_tok
 
     def pooled(self, tokens: Tensor, mask: Tensor) -> Tensor:
-        """Attention, masked mean and head: `(R, M, D)`, `(R, M)` → `(R,)`."""
+        """Attention, masked mean and head: `(R, M, D)`, `(R, M)` → `(R, H)` (H heads)."""
         x = masked_mean(self.attention(tokens, mask), mask)
-        return self.head_out(F.relu(self.head_fc(self.head_norm(x)))).squeeze(-1)
+        return self.head_out(F.relu(self.head_fc(self.head_norm(x))))
+
+    @property
+    def groups(self) -> list[int]:
+        """The groups' value columns: each present kind's head (team order) with kind heads,
+        else the one head."""
+        return [self.head_index[k] for k in self.kinds] if self.kind_heads else [0]
+
+    def agent_heads(self, feats: Mapping[str, Tensor]) -> Tensor:
+        """Head column of every agent `(N,)` (its kind's), in team order."""
+        device = next(iter(feats.values())).device
+        return torch.cat([torch.full((feats[k].shape[1],), self.head_index[k], dtype=torch.long, device=device)
+                          for k in self.kinds])
 
     def value(self, obs: Mapping[str, Obs], alive: Tensor) -> Tensor:
-        """`V(s)` per group: `alive (B, N)` → `(B, G)` (G = 1, or N for single-agent groups)."""
+        """`V(s)` per group: `alive (B, N)` → `(B, G)` (G = 1; the present kinds with kind
+        heads; N for single-agent groups)."""
         obs_tok, _ = self.tokens(self.features(obs), None)
         b, n, d = obs_tok.shape
         if self.single_agent_groups:
             return self.pooled(obs_tok.reshape(b * n, 1, d), alive.reshape(b * n, 1)).view(b, n)
-        return self.pooled(obs_tok, alive).view(b, 1)
+        return self.pooled(obs_tok, alive)[:, self.groups]
 
     def value_and_baselines(
         self, obs: Mapping[str, Obs], actions: Mapping[str, Tensor], alive: Tensor
@@ -348,9 +370,11 @@ class TeamCritic(nn.Module):
             v = self.pooled(obs_tok.reshape(b * n, 1, d), alive.reshape(b * n, 1)).view(b, n)
             return v, v
         assert act_tok is not None
+        heads = self.agent_heads(feats)
         eye = torch.eye(n, dtype=torch.bool, device=obs_tok.device).view(1, n, n, 1)
         rows = torch.where(eye, obs_tok.unsqueeze(1), act_tok.unsqueeze(1))  # (B, N, N, D): row i, agent j
         rows = torch.cat([obs_tok.unsqueeze(1), rows], dim=1)  # (B, N+1, N, D)
         mask = alive.unsqueeze(1).expand(b, n + 1, n)  # (B, N+1, N)
-        out = self.pooled(rows.reshape(b * (n + 1), n, d), mask.reshape(b * (n + 1), n)).view(b, n + 1)
-        return out[:, :1], out[:, 1:]
+        out = self.pooled(rows.reshape(b * (n + 1), n, d), mask.reshape(b * (n + 1), n)).view(b, n + 1, -1)
+        base = out[:, 1:].gather(-1, heads.view(1, n, 1).expand(b, n, 1)).squeeze(-1)  # (B, N)
+        return out[:, 0, self.groups], base

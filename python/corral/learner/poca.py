@@ -26,6 +26,15 @@ that space; `V`, `b` are denormalised for the λ-returns and advantages. Signs: 
 H is the Gaussian entropy (positive for σ > 0.242); minimising L_π raises the probability
 of actions with positive advantage.
 
+With `kind_rewards` (the default) every kind of a team is its own reward group: the group
+reward of kind k is the sum of its robots' rewards (catchers: R_t, observers: R_q,
+communication robots: R_w, DESIGN §4), the critic has one value head per kind over the same
+attention set (the whole team, so the robots still act as one team), V_t is `(B, K)` and
+agent i's return and baseline are those of its kind; each kind has its own running return
+normaliser. Without it the team is one group on the summed team reward (one scalar
+critic), the setting in which the observers' and comm robots' distance terms swamp the
+catchers' signal.
+
 `diff_beha=True` is the paper's diff-beha-POCA ablation: every robot is its own one-agent
 team with its own reward (`rewards[kind]`), the critic sees only that robot, and the
 baseline equals the value (plain PPO with a learned value per robot).
@@ -85,6 +94,9 @@ class PocaConfig:
     log_std_init: float = 0.0
     #: diff-beha-POCA ablation: every robot its own single-agent team.
     diff_beha: bool = False
+    #: One reward group (reward stream, value head, return normaliser) per kind of a team
+    #: instead of one group on the summed team reward (ignored with `diff_beha`).
+    kind_rewards: bool = True
     #: Standardise the critic's targets by a running mean/std per team.
     normalize_values: bool = True
     #: Standardise advantages per kind over each rollout.
@@ -97,7 +109,7 @@ class PocaConfig:
     critic_chunk: int = 2048
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
-    ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha")
+    ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards")
 
     def __post_init__(self) -> None:
         self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
@@ -147,6 +159,41 @@ class RunningNorm:
 
     def load_state_dict(self, state: Mapping[str, float]) -> None:
         self.mean, self.var, self.count = float(state["mean"]), float(state["var"]), float(state["count"])
+
+
+class GroupNorms:
+    """One `RunningNorm` per value column of a team (a kind with `kind_rewards`, else one
+    shared by every group); `cols` maps a tensor's last axis to its norms."""
+
+    def __init__(self, names: Sequence[str], enabled: bool = True) -> None:
+        self.norms = {n: RunningNorm(enabled) for n in names}
+
+    def _stats(self, cols: Sequence[str], x: Tensor) -> tuple[Tensor, Tensor]:
+        mean = torch.tensor([self.norms[c].mean for c in cols], dtype=x.dtype, device=x.device)
+        std = torch.tensor([self.norms[c].std for c in cols], dtype=x.dtype, device=x.device)
+        return mean, std
+
+    def normalize(self, x: Tensor, cols: Sequence[str]) -> Tensor:
+        mean, std = self._stats(cols, x)
+        return (x - mean) / std
+
+    def denormalize(self, x: Tensor, cols: Sequence[str]) -> Tensor:
+        mean, std = self._stats(cols, x)
+        return x * std + mean
+
+    def update(self, returns: Tensor, valid: Tensor, cols: Sequence[str]) -> None:
+        """Feeds the valid entries of `returns (..., G)` to the norms of their columns."""
+        for name in dict.fromkeys(cols):
+            pick = [j for j, c in enumerate(cols) if c == name]
+            self.norms[name].update(returns[..., pick][valid[..., pick]])
+
+    def state_dict(self) -> dict[str, dict[str, float]]:
+        return {n: v.state_dict() for n, v in self.norms.items()}
+
+    def load_state_dict(self, state: Mapping[str, Mapping[str, float]]) -> None:
+        for n, v in state.items():
+            if n in self.norms:
+                self.norms[n].load_state_dict(v)
 
 
 @dataclass
@@ -229,7 +276,8 @@ class PocaLearner:
             {
                 name: build(
                     lambda team=team: TeamCritic(
-                        team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha, **cfg.encoder_kwargs()
+                        team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha, cfg.kind_rewards,
+                        **cfg.encoder_kwargs(),
                     ),
                     init,
                     self.device,
@@ -245,10 +293,30 @@ class PocaLearner:
         self.optimizer = torch.optim.Adam(
             [{"params": ps, "name": name} for name, ps in self.param_groups.items()], lr=cfg.lr, eps=1e-5, foreach=True
         )
-        self.value_norm = {name: RunningNorm(cfg.normalize_values) for name in self.teams}
+        self.value_norm = {
+            name: GroupNorms(team.kind_names if self.kind_groups else ("team",), cfg.normalize_values)
+            for name, team in self.teams.items()
+        }
         self.sample_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.update_generator = torch.Generator().manual_seed(seed + 2)
         self.updates = 0
+
+    @property
+    def kind_groups(self) -> bool:
+        """Whether every kind is its own reward group (`kind_rewards` without `diff_beha`)."""
+        return self.config.kind_rewards and not self.config.diff_beha
+
+    def groups(self, team: TeamLayout) -> tuple[list[str], list[int], list[tuple[int, int]]]:
+        """The team's reward groups: the norm name of each group column, the group of each
+        agent `(N,)` and each group's agent slice."""
+        offsets = list(team.offsets().values())
+        n = team.num_agents
+        if self.config.diff_beha:
+            return ["team"] * n, list(range(n)), [(i, i + 1) for i in range(n)]
+        if self.kind_groups:
+            agents = [j for j, (s, stop) in enumerate(offsets) for _ in range(s, stop)]
+            return [k.kind for k in team.kinds], agents, offsets
+        return ["team"], [0] * n, [(0, n)]
 
     # ----------------------------------------------------------------------------- acting
 
@@ -295,16 +363,20 @@ class PocaLearner:
                 baselines.append(b)
             obs, _, alive_last = self._team_obs(team, buffer, slice(None), last=True)
             values.append(critic.value(obs, alive_last))
-            v_all = norm.denormalize(torch.cat(values).view(t_steps + 1, e, -1))  # (T+1, E, G)
-            b_all = norm.denormalize(torch.cat(baselines).view(t_steps, e, -1))  # (T, E, N)
+            cols, agent_group, slices = self.groups(team)
+            agent_cols = [cols[g] for g in agent_group]
+            v_all = norm.denormalize(torch.cat(values).view(t_steps + 1, e, -1), cols)  # (T+1, E, G)
+            b_all = norm.denormalize(torch.cat(baselines).view(t_steps, e, -1), agent_cols)  # (T, E, N)
             alive = torch.cat([buffer.alive[k.kind] for k in team.kinds], dim=-1)  # (T+1, E, N)
             if cfg.diff_beha:
                 rewards = torch.cat([buffer.reward[k.kind] for k in team.kinds], dim=-1)  # (T, E, N)
+            elif self.kind_groups:
+                rewards = torch.cat([buffer.reward[k.kind].sum(-1, keepdim=True) for k in team.kinds], dim=-1)  # (T, E, K)
             else:
                 rewards = buffer.team_reward[..., team.index : team.index + 1]  # (T, E, 1)
-            flags = group_flags(buffer.reset, buffer.terminated, buffer.truncated, alive, cfg.diff_beha)
+            flags = group_flags(buffer.reset, buffer.terminated, buffer.truncated, alive, cfg.diff_beha, slices)
             returns = lambda_returns(rewards, v_all, flags, cfg.gamma, cfg.lambd)  # (T, E, G)
-            agent_ret = returns.expand_as(b_all)  # (T, E, N)
+            agent_ret = returns[..., agent_group]  # (T, E, N)
             acted = agent_valid(buffer.reset, alive)  # (T, E, N)
             adv = agent_ret - b_all
             if cfg.normalize_advantages:
@@ -320,13 +392,18 @@ class PocaLearner:
                 "value_mean": float(v_all[:-1][flags.valid].mean()) if valid_ret.numel() else 0.0,
                 "explained_variance": _explained_variance(v_all[:-1][flags.valid], valid_ret),
             }
-            norm.update(valid_ret)
+            if self.kind_groups and len(cols) > 1:
+                for j, kind in enumerate(cols):
+                    r, m = returns[..., j], flags.valid[..., j]
+                    stats[f"return_mean/{kind}"] = float(r[m].mean()) if m.any() else 0.0
+                    stats[f"explained_variance/{kind}"] = _explained_variance(v_all[:-1, ..., j][m], r[m])
+            norm.update(returns, flags.valid, cols)
             out[name] = TeamBatch(
-                returns=norm.normalize(returns).flatten(0, 1),
-                old_values=norm.normalize(v_all[:-1]).flatten(0, 1),
+                returns=norm.normalize(returns, cols).flatten(0, 1),
+                old_values=norm.normalize(v_all[:-1], cols).flatten(0, 1),
                 group_valid=flags.valid.flatten(0, 1),
-                agent_returns=norm.normalize(agent_ret).flatten(0, 1),
-                old_baselines=norm.normalize(b_all).flatten(0, 1),
+                agent_returns=norm.normalize(agent_ret, agent_cols).flatten(0, 1),
+                old_baselines=norm.normalize(b_all, agent_cols).flatten(0, 1),
                 agent_valid=acted.flatten(0, 1),
                 advantages=adv.flatten(0, 1),
                 stats=stats,

@@ -7,7 +7,8 @@ ignores its actions and flags `reset_t`; that transition is not real (`valid_t =
 and `o_t` there is the finished episode's final observation, whose value is the truncation
 bootstrap of step t − 1.
 
-Returns are per *group*: the whole team (same-beha-POCA, G = 1 group per env) or each robot
+Returns are per *group*: each kind of the team (same-beha-POCA with per-kind reward
+streams, G = kinds), the whole team (one summed reward, G = 1) or each robot
 (diff-beha-POCA, G = N). Backwards from the pre-update critic's values `V_t`:
 
     G_t = r_t + γ · 0                                 if terminated_t
@@ -25,6 +26,7 @@ posthumous credit assignment.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import torch
 from torch import Tensor
@@ -43,11 +45,22 @@ class GroupFlags:
 
 
 def group_flags(
-    reset: Tensor, terminated: Tensor, truncated: Tensor, alive: Tensor, single_agent_groups: bool
+    reset: Tensor,
+    terminated: Tensor,
+    truncated: Tensor,
+    alive: Tensor,
+    single_agent_groups: bool,
+    groups: Sequence[tuple[int, int]] | None = None,
 ) -> GroupFlags:
     """Group flags from env flags `bool (T, E)` and robots in play `alive bool (T+1, E, N)`
-    (`alive[t]` belongs to `o_t`)."""
-    group_alive = alive if single_agent_groups else alive.any(-1, keepdim=True)  # (T+1, E, G)
+    (`alive[t]` belongs to `o_t`). Groups: every robot (`single_agent_groups`), the agent
+    slices `groups` (e.g. one per kind), or else the whole team."""
+    if single_agent_groups:
+        group_alive = alive
+    elif groups is not None:
+        group_alive = torch.stack([alive[..., s:stop].any(-1) for s, stop in groups], dim=-1)  # (T+1, E, G)
+    else:
+        group_alive = alive.any(-1, keepdim=True)  # (T+1, E, 1)
     valid = ~reset.unsqueeze(-1) & group_alive[:-1]
     term = terminated.unsqueeze(-1) | ~group_alive[1:]
     trunc = truncated.unsqueeze(-1) & ~term

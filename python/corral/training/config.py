@@ -25,6 +25,7 @@ scenario's fields. Example::
     name = "catchers"
     steps = 200_000
     overrides = { "robots.observer.count" = 0 }
+    policies = { runner = { policy = "flee", speed = 0.5 } }   # this stage only
 
     [selfplay]                   # SelfPlayConfig fields; absent: no self-play pool
     freeze_step = 900_000
@@ -126,6 +127,15 @@ def policy_config(kind: str, values: Mapping[str, Any]) -> PolicyConfig:
     return cfg
 
 
+def _stage_policy(kind: str, value: Any) -> PolicyConfig:
+    """A stage's policy entry: a typed policy as is, a table parsed."""
+    if isinstance(value, tuple(POLICIES.values())):
+        return value
+    if isinstance(value, Mapping):
+        return policy_config(kind, value)
+    raise ValueError(f"policies.{kind} must be a table like {{ policy = \"flee\" }}, got {value!r}")
+
+
 # ----------------------------------------------------------------------------- curriculum
 
 
@@ -148,6 +158,10 @@ class Stage:
     above: bool = True
     #: Env steps before the metric rule may fire (default 0).
     min_steps: int = 0
+    #: `kind -> policy` for this stage on top of the run's `[policies]` (e.g. scripted
+    #: runners before self-play). A stage with any entry here runs without the self-play
+    #: pool: its learned teams train against these policies.
+    policies: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if (self.metric is None) != (self.threshold is None):
@@ -160,7 +174,16 @@ class Stage:
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "Stage":
-        return from_mapping(cls, values, f"[[curriculum]] stage {values.get('name', '?')!r}")
+        where = f"[[curriculum]] stage {values.get('name', '?')!r}"
+        v = dict(values)
+        pols = v.get("policies", {})
+        if not isinstance(pols, Mapping):
+            raise ValueError(f"{where}: policies must be a table of kind = {{ policy = ... }} entries")
+        try:
+            v["policies"] = {str(k): _stage_policy(str(k), p) for k, p in pols.items()}
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+        return from_mapping(cls, v, where)
 
 
 # ----------------------------------------------------------------------------- self-play
@@ -304,7 +327,7 @@ class TrainConfig:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
         out["learner"] = asdict(self.learner)
         out["policies"] = {k: asdict(p) for k, p in self.policies.items()}
-        out["curriculum"] = [asdict(s) for s in self.curriculum]
+        out["curriculum"] = [asdict(s) for s in self.curriculum]  # stage policies become plain tables
         out["selfplay"] = None if self.selfplay is None else asdict(self.selfplay)
         out["overrides"] = dict(self.overrides)
         return out

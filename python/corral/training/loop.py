@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from collections import deque
 from pathlib import Path
 from typing import Any, Sequence
@@ -133,15 +134,24 @@ def train(
     actions = ActionLog(out / "actions.bin")
     enc = dict(cfg.learner.encoder_kwargs())
 
+    def policies() -> dict[str, Any]:
+        """The run's policies with the current stage's on top."""
+        return {**cfg.policies, **cur.stage.policies}
+
+    def pooled() -> bool:
+        """Whether the self-play pool plays this stage (a stage with its own policies, such
+        as scripted runners before self-play, runs without it)."""
+        return sp is not None and not cur.stage.policies
+
     def teams_for(spec: Spec, step: int) -> list[str]:
-        if sp is None:
-            return trained_teams(spec, cfg.policies)
+        if not pooled():
+            return trained_teams(spec, policies())
         return [t for t in sp.learning(step) if t in team_layouts(spec)]
 
     def make_collector(env: Any, learner: PocaLearner, spec: Spec, seed: int) -> Collector:
-        sources = build_sources(spec, cfg.policies, seed, device)
+        sources = build_sources(spec, policies(), seed, device)
         hooks = []
-        if sp is not None:
+        if pooled():
             frozen = sp.build_sources(spec, env_steps, env.num_envs, seed, device, cfg.learner.hidden,
                                       cfg.learner.log_std_init, enc)
             sources.update(frozen)
@@ -150,7 +160,7 @@ def train(
         return Collector(EpisodeHooks(LoggedEnv(env, actions), hooks), learner, cfg.num_steps, sources)
 
     def opponents() -> tuple[Any, ...]:
-        if sp is None:
+        if not pooled():
             return ()
         return tuple((s, tuple(sp.opponent_ids(s, env_steps))) for s in ("catching", "runner"))
 
@@ -215,7 +225,7 @@ def train(
                 env = envs.build(scenario, cur.index)
                 spec = Spec.parse(env.spec)
                 bar.note(f"step {env_steps}: curriculum stage {cur.index} ({cur.stage.name})")
-            if sp is not None and sp.freeze_due(env_steps):
+            if pooled() and sp.freeze_due(env_steps):
                 sp.maybe_snapshot(env_steps, {k: a for k, a in learner.actors.items() if spec.kind_team[k] == "runner"},
                                   force=True)
                 bar.note(f"step {env_steps}: runners frozen")
@@ -253,8 +263,9 @@ def train(
             record.log_update(log, env_steps, stats, roll, spec.metrics, spec.reward_terms, batch,
                               cfg.learner.epochs, t1 - t0, t2 - t1)
             log.add("curriculum/stage", float(cur.index), env_steps)
-            if sp is not None:
+            if pooled():
                 sp.maybe_snapshot(env_steps, learner.actors)
+            if sp is not None:
                 for k, v in sp.scalars().items():
                     log.add(k, v, env_steps)
             bar.update(batch, env_steps, cfg.total_steps, f"stage {cur.index} upd {update} catch "
@@ -275,10 +286,11 @@ def train(
 
     # ------------------------------------------------------------------ evaluation, summary
     sources: dict[str, Any] = {kind: learner.snapshot(kind, deterministic=True) for kind in learner.actors}
-    if sp is not None:
+    if pooled():
         for kind, src in sp.sources.items():
             sources.setdefault(kind, ActorPolicy(src.policies[kind][0].actor, device, True))
-    result = final_evaluation(cfg, scenario, sources, device, record=0)
+    stage_cfg = replace(cfg, policies=policies())
+    result = final_evaluation(stage_cfg, scenario, sources, device, record=0)
     files = plots(out, scenario, env.spec, result, record.curves)
     return write_summary(out, {
         "scenario": scenario.id, "env_steps": env_steps, "updates": update, "wall_time_s": wall,

@@ -113,7 +113,7 @@ impl Arena {
         self.commands.iter_mut().for_each(|c| *c = Command::Stop);
         self.assignment.reset(&self.robots);
         self.events.reset();
-        self.rewards.clear();
+        self.rewards.start(&self.robots);
         self.metrics.reset();
         Ok(())
     }

@@ -7,8 +7,12 @@
 //! communication robot, and the two communication robots are linked (a chain of comm robots
 //! each within C2 of the next). Reports arrive `comms.latency_steps` steps after the
 //! detection and are dropped with probability `comms.drop_per_metre × dist(observer, receiver)`.
-//! With `runner_positions = "given"` catchers and comm robots know every runner's true
-//! position; with `"none"` the catching team knows none. Runners always know their teammates.
+//! A scenario without communication robots (the paper's stage 2) has no relay to wait for:
+//! observers report straight to every catcher, whatever the distance.
+//! A report expires `comms.max_age` seconds after its detection (a catcher forgets a runner
+//! nobody has seen for that long). With `runner_positions = "given"` catchers and comm robots
+//! know every runner's true position; with `"none"` the catching team knows none. Runners
+//! always know their teammates.
 
 use rand::RngExt;
 
@@ -52,6 +56,14 @@ fn in_window(c: P2, theta: f32, half: f32, p: P2) -> bool {
     fwd.abs() <= half && left.abs() <= half
 }
 
+/// Records that robot `i` knew runner `r` at `pos` at step `at`, unless it knows newer.
+fn learn(known: &mut [Known], nr: usize, i: RobotId, r: usize, pos: P2, at: u32) {
+    let k = &mut known[i.0 * nr + r];
+    if !k.valid || k.step <= at {
+        *k = Known { pos, step: at, valid: true };
+    }
+}
+
 impl Comms {
     /// State sized for the scenario.
     pub fn new(cfg: &ScenarioConfig) -> Self {
@@ -84,6 +96,7 @@ impl Comms {
         let nr = self.runners;
         let runners = robots.runners();
         let c = &cfg.comms;
+        self.expire(cfg, step);
         // Removed runners are forgotten by everyone.
         for (r, runner) in runners.iter().enumerate() {
             if !runner.alive {
@@ -92,17 +105,11 @@ impl Comms {
                 }
             }
         }
-        let learn = |known: &mut [Known], i: RobotId, r: usize, pos: P2, at: u32| {
-            let k = &mut known[i.0 * nr + r];
-            if !k.valid || k.step <= at {
-                *k = Known { pos, step: at, valid: true };
-            }
-        };
         // Runners know their teammates.
         for (me, i) in robots.ids(RobotKind::Runner).enumerate() {
             for (r, runner) in runners.iter().enumerate() {
                 if runner.alive && me != r {
-                    learn(&mut self.known, i, r, runner.pos, step);
+                    learn(&mut self.known, nr, i, r, runner.pos, step);
                 }
             }
         }
@@ -123,7 +130,7 @@ impl Comms {
                 let seen = runner.alive && in_window(robots[i].pos, 0.0, half_obs, runner.pos);
                 self.history[slot * no * nr + o * nr + r] = seen.then_some(runner.pos);
                 if seen {
-                    learn(&mut self.known, i, r, runner.pos, step);
+                    learn(&mut self.known, nr, i, r, runner.pos, step);
                 }
             }
         }
@@ -136,13 +143,32 @@ impl Comms {
                 let seen = c.runner_positions == RunnerPositions::Given
                     || in_window(robots[i].pos, robots[i].theta, half, runner.pos);
                 if runner.alive && seen {
-                    learn(&mut self.known, i, r, runner.pos, step);
+                    learn(&mut self.known, nr, i, r, runner.pos, step);
                 }
             }
         }
         if c.runner_positions == RunnerPositions::Given || step < c.latency_steps || no == 0 {
             return;
         }
+        self.relay(ctx, rng);
+    }
+
+    /// Forgets the reports older than `comms.max_age` (run before the new ones arrive).
+    fn expire(&mut self, cfg: &ScenarioConfig, step: u32) {
+        let max_steps = (cfg.comms.max_age / cfg.arena.dt).round() as u32;
+        for k in &mut self.known {
+            if k.valid && step.saturating_sub(k.step) > max_steps {
+                k.valid = false;
+            }
+        }
+    }
+
+    /// Delivers the observers' reports of `comms.latency_steps` ago to the receivers they reach.
+    fn relay(&mut self, ctx: &ObsContext<'_>, rng: &mut SimRng) {
+        let (cfg, robots, step) = (ctx.cfg, ctx.robots, ctx.step);
+        let (nr, no, c) = (self.runners, robots.count(RobotKind::Observer), &cfg.comms);
+        let runners = robots.runners();
+        let receivers = robots.ids(RobotKind::Catcher).chain(robots.ids(RobotKind::Communication));
         self.link_comm_robots(cfg, robots);
         let sent = step - c.latency_steps;
         let old = sent as usize % self.slots;
@@ -161,7 +187,7 @@ impl Comms {
                     if c.drop_per_metre > 0.0 && rng.random::<f32>() < (c.drop_per_metre * d).min(1.0) {
                         continue;
                     }
-                    learn(&mut self.known, i, r, pos, sent);
+                    learn(&mut self.known, nr, i, r, pos, sent);
                 }
             }
         }
@@ -194,11 +220,11 @@ impl Comms {
 
     /// Whether a report can travel from robot `from` to robot `to` now.
     fn reachable(&self, cfg: &ScenarioConfig, robots: &RobotSet, from: RobotId, to: RobotId) -> bool {
-        if dist(robots[from].pos, robots[to].pos) <= cfg.comms.direct_range {
+        let comm = robots.comm_robots();
+        if comm.is_empty() || dist(robots[from].pos, robots[to].pos) <= cfg.comms.direct_range {
             return true;
         }
         let c2 = cfg.comms.range;
-        let comm = robots.comm_robots();
         for (a, ra) in comm.iter().enumerate() {
             if dist(robots[from].pos, ra.pos) > c2 {
                 continue;

@@ -165,7 +165,7 @@ impl Sensors {
                 p[1] += noise * standard_normal(rng);
             }
             let d = [p[0] - own[0], p[1] - own[1]];
-            let age = (ctx.step - known.step) as f32 * ctx.cfg.arena.dt;
+            let age = ((ctx.step - known.step) as f32 * ctx.cfg.arena.dt / ctx.cfg.comms.max_age).min(1.0);
             out[slot * RUNNER_DIM..(slot + 1) * RUNNER_DIM].copy_from_slice(&[
                 p[0] / size,
                 p[1] / size,

@@ -339,6 +339,9 @@ pub struct RewardConfig {
     pub comm_distance: f32,
     /// Weight ω_w of the communication coverage term, per robot out of range (default 0.1).
     pub comm_coverage: f32,
+    /// Weight of the catchers' approach shaping, per metre closed on the nearest runner
+    /// (default 0.0: off, the paper's reward; training configs switch it on per stage).
+    pub approach: f32,
 }
 
 impl Default for RewardConfig {
@@ -350,6 +353,7 @@ impl Default for RewardConfig {
             observer_distance: 1.0,
             comm_distance: 1.0,
             comm_coverage: 0.1,
+            approach: 0.0,
         }
     }
 }
@@ -413,6 +417,9 @@ pub struct CommsConfig {
     pub drop_per_metre: f32,
     /// Max runner entries an entity list holds (default 0: the scenario's runner count).
     pub max_runner_entries: u32,
+    /// Seconds after its detection that a runner report expires (default 10.0); the age
+    /// entry of a runner observation is its age over this, in [0, 1].
+    pub max_age: f32,
 }
 
 impl Default for CommsConfig {
@@ -424,6 +431,7 @@ impl Default for CommsConfig {
             latency_steps: 0,
             drop_per_metre: 0.0,
             max_runner_entries: 0,
+            max_age: 10.0,
         }
     }
 }

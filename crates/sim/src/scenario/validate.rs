@@ -174,6 +174,7 @@ impl ScenarioConfig {
             ("rewards.observer_distance", w.observer_distance),
             ("rewards.comm_distance", w.comm_distance),
             ("rewards.comm_coverage", w.comm_coverage),
+            ("rewards.approach", w.approach),
         ] {
             non_negative(key, v)?;
         }
@@ -193,6 +194,7 @@ impl ScenarioConfig {
             return fail("comms.latency_steps", format!("at most 1000 steps, got {}", c.latency_steps));
         }
         probability("comms.drop_per_metre", c.drop_per_metre)?;
+        positive("comms.max_age", c.max_age)?;
         Ok(())
     }
 
