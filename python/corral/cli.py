@@ -49,11 +49,33 @@ def _bench_remote(args: argparse.Namespace) -> int:
 def _bench_learner(args: argparse.Namespace) -> int:
     from corral.learner import bench as learner_bench
 
+    learner: dict[str, Any] = {}
+    scenario, envs, steps, env_threads = args.scenario, args.envs, args.steps, args.env_threads
+    if args.config:
+        from dataclasses import asdict
+
+        from corral.training import load_train_config
+
+        try:
+            cfg = load_train_config(args.config)
+        except ValueError as e:
+            print(f"corral bench-learner: error: {e}", file=sys.stderr)
+            return 2
+        learner = asdict(cfg.learner)
+        # NOTE: the flags a user gave win over the config; the defaults do not.
+        scenario = args.scenario if args.scenario_given else cfg.scenario
+        envs = args.envs if args.envs_given else cfg.num_envs
+        steps = args.steps if args.steps_given else cfg.num_steps
+        env_threads = env_threads or cfg.env_threads or None
     if not args.json:
-        print(f"timing MA-POCA rollouts and updates on {args.envs} envs x {args.steps} steps of {args.scenario}...",
+        where = f" with the learner of {args.config}" if args.config else ""
+        print(f"timing MA-POCA rollouts and updates on {envs} envs x {steps} steps of {scenario}{where}...",
               file=sys.stderr)
-    r = learner_bench.run(args.scenario, num_envs=args.envs, num_steps=args.steps, iters=args.iters,
-                          seed=args.seed, device=args.device, threads=args.threads, env_threads=args.env_threads)
+    r = learner_bench.run(scenario, num_envs=envs, num_steps=steps, iters=args.iters,
+                          seed=args.seed, device=args.device, threads=args.threads, env_threads=env_threads,
+                          **learner)
+    if args.config:
+        r["config"] = str(args.config)
     print(json.dumps(r) if args.json else json.dumps(r, indent=2))
     return 0
 
@@ -117,6 +139,9 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--threads", type=_positive, default=None, help="torch threads (default: torch's)")
     lb.add_argument("--env-threads", type=_positive, default=None, help="simulation threads (default: one per core)")
     lb.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    lb.add_argument("--config", default=None,
+                    help="training config whose [learner], num_envs, num_steps, env_threads and scenario to time "
+                         "(flags given explicitly win)")
     lb.set_defaults(func=_bench_learner)
     return p
 
@@ -137,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"corral {argv[0]}: error: {e}", file=sys.stderr)
             return 2
     args = parser().parse_args(argv)
+    for flag in ("scenario", "envs", "steps"):  # which defaults a user overrode
+        setattr(args, f"{flag}_given", any(a == f"--{flag}" or a.startswith(f"--{flag}=") for a in argv))
     try:
         return args.func(args)
     except (ValueError, TypeError, RuntimeError, OSError) as e:

@@ -125,7 +125,8 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
 
 def test_ablation_overrides_extend_the_paper_config():
     paper = load_train_config(CONFIGS / "paper.toml")
-    assert [s.name[0] for s in paper.curriculum] == list("1112233")
+    assert [s.name[0] for s in paper.curriculum] == list("000123")
+    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 3  # scripted, then self-play
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
     assert load_train_config(CONFIGS / "no-location.toml").overrides == {"comms.runner_positions": "none"}

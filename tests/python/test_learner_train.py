@@ -76,3 +76,45 @@ def test_training_config_errors_name_the_key(tmp_path):
         with pytest.raises(ValueError, match=words) as err:
             load_train_config(path)
         assert str(path) in str(err.value)
+
+
+def test_scripted_stage_then_selfplay_team_catches_a_runner_as_fast_as_it(scenarios, tmp_path):
+    """The paper pipeline's real path on the smoke arena: a stage against a scripted runner
+    fleeing at full speed (as fast as the catchers) with the approach shaping, then
+    time-constrained self-play (the runner learns, then freezes). The trained catchers,
+    played deterministically against the full-speed flee runner, must catch clearly more
+    than the untrained ones on the same evaluation episodes."""
+    from corral.learner.checkpoint import policy_from_checkpoint
+
+    run = tmp_path / "run"
+    flee = {"policy": "flee", "sense": "grid", "speed": 1.0}
+    cfg = TrainConfig.from_dict({
+        "scenario": str(scenarios / "smoke-learn.toml"), "output": str(run), "env_threads": 1, "seed": 3,
+        "num_envs": 16, "num_steps": 64, "total_steps": 90_112, "checkpoint_every": 1000, "eval_episodes": 16,
+        "curriculum": [
+            {"name": "scripted", "steps": 49_152, "policies": {"runner": flee},
+             "overrides": {"rewards.approach": 0.5}},
+            {"name": "self-play", "overrides": {"rewards.approach": 0.25}},
+        ],
+        "selfplay": {"schedule": "time-constrained", "freeze_step": 69_632, "save_steps": 8_192},
+    })
+    summary = train(cfg, run, progress=False)
+    assert [s["name"] for s in summary["stages"]] == ["scripted", "self-play"]
+    assert summary["teams_trained"] == ["catching"], "the runners froze before the end"
+    scenario = corral.load_scenario(cfg.scenario)
+    spec = corral.VecEnv(scenario, 1).spec
+    eval_cfg = TrainConfig.from_dict({**cfg.to_dict(), "curriculum": [], "selfplay": None, "seed": 1000,
+                                      "policies": {"runner": flee}})
+    trained = policy_from_checkpoint(str(run / "checkpoint.pt"), spec, "catcher", deterministic=True)
+    untrained = PocaLearner(spec, cfg.learner, seed=cfg.seed, teams=["catching"]).snapshot("catcher", deterministic=True)
+    col = "catch_steps"
+
+    def catches(source) -> np.ndarray:
+        result = final_evaluation(eval_cfg, scenario, {"catcher": source})
+        return result["metrics"][:, result["metric_names"].index(col)]
+
+    after, before = catches(trained), catches(untrained)
+    print(f"\ncatch steps vs a full-speed flee runner (16 episodes, seeds disjoint from training): trained "
+          f"{after.mean():.1f} (SD {after.std():.1f}), untrained {before.mean():.1f} (SD {before.std():.1f}); "
+          f"{summary['env_steps']} env steps in {summary['wall_time_s']:.0f} s")
+    assert after.mean() >= 2.0 * before.mean() + 10.0

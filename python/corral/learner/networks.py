@@ -139,15 +139,24 @@ class GridEncoder(nn.Module):
         super().__init__()
         self.categories = categories
         self.pool = max(1, -(-grid_size // target))
-        n = -(-grid_size // self.pool)
+        n = self.side = -(-grid_size // self.pool)
         self.conv1 = nn.Conv2d(categories, channels[0], 3, stride=2, padding=1)
         self.conv2 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
         n = (n + 1) // 2
         n = (n + 1) // 2
         self.fc = nn.Linear(channels[1] * n * n, out_dim)
 
+    @property
+    def pooled_side(self) -> int:
+        """Side of the grid after the OR-pool (cells)."""
+        return self.side
+
     def forward(self, grid: Tensor) -> Tensor:
-        x = expand_bits(or_pool(grid, self.pool), self.categories)  # (B, C, n, n)
+        """`grid (B, N, N)`, or already OR-pooled `(B, n, n)` (a rollout buffer stores the
+        pooled grids once per step, see `corral.learner.rollout`)."""
+        if self.pool > 1 and grid.shape[-1] != self.side:
+            grid = or_pool(grid, self.pool)
+        x = expand_bits(grid, self.categories)  # (B, C, n, n)
         x = F.relu(self.conv1(x))  # (B, c1, ⌈n/2⌉, ⌈n/2⌉)
         x = F.relu(self.conv2(x))  # (B, c2, ⌈n/4⌉, ⌈n/4⌉)
         return F.relu(self.fc(x.flatten(1)))
@@ -178,18 +187,22 @@ class ObsEncoder(nn.Module):
         entity_dim: int = 64,
         grid_channels: tuple[int, int] = (16, 32),
         grid_target: int = GRID_TARGET,
+        use_grid: bool = True,
     ) -> None:
         super().__init__()
         self.entity_names = tuple(e.name for e in layout.entities)
-        self.grid = GridEncoder(layout.grid_size, hidden, grid_channels, grid_target, categories=layout.num_categories)
+        self.grid = (GridEncoder(layout.grid_size, hidden, grid_channels, grid_target, categories=layout.num_categories)
+                     if use_grid else None)
         self.vec = nn.Linear(layout.vec_dim, vec_dim)
         self.entities = nn.ModuleDict({e.name: EntityPool(e.fields, entity_dim) for e in layout.entities})
-        total = hidden + vec_dim + 2 * entity_dim * len(layout.entities)
+        total = (hidden if use_grid else 0) + vec_dim + 2 * entity_dim * len(layout.entities)
         self.fc1 = nn.Linear(total, hidden)
         self.fc2 = nn.Linear(hidden, hidden)
 
     def forward(self, obs: Obs) -> Tensor:
-        parts = [self.grid(obs["grid"]), F.relu(self.vec(obs["vec"]))]
+        parts = [F.relu(self.vec(obs["vec"]))]
+        if self.grid is not None:
+            parts.insert(0, self.grid(obs["grid"]))
         for name in self.entity_names:
             parts.append(self.entities[name](obs[name], obs[f"{name}_mask"]))
         return F.relu(self.fc2(F.relu(self.fc1(torch.cat(parts, dim=-1)))))
@@ -291,6 +304,7 @@ class TeamCritic(nn.Module):
         heads: int = 4,
         single_agent_groups: bool = False,
         kind_heads: bool = False,
+        use_grid: bool = True,
         **encoder: Any,
     ) -> None:
         super().__init__()
@@ -300,7 +314,7 @@ class TeamCritic(nn.Module):
         #: Output column of each kind (all 0 without kind heads).
         catalogue = team.kind_names
         self.head_index = {k: (catalogue.index(k) if self.kind_heads else 0) for k in self.kinds}
-        self.encoders = nn.ModuleDict({k.kind: ObsEncoder(k, hidden, **encoder) for k in team.kinds})
+        self.encoders = nn.ModuleDict({k.kind: ObsEncoder(k, hidden, use_grid=use_grid, **encoder) for k in team.kinds})
         self.obs_embed = nn.ModuleDict({k.kind: nn.Linear(hidden, embed) for k in team.kinds})
         self.obs_act_embed = nn.ModuleDict({k.kind: nn.Linear(hidden + k.act_dim, embed) for k in team.kinds})
         self.attention = ResidualSelfAttention(embed, heads)

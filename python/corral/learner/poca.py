@@ -97,6 +97,10 @@ class PocaConfig:
     #: One reward group (reward stream, value head, return normaliser) per kind of a team
     #: instead of one group on the summed team reward (ignored with `diff_beha`).
     kind_rewards: bool = True
+    #: Whether the critic's encoders read the grids (PERF: without them the critic sees the
+    #: vector obs and entity lists only, and the update costs about half as much on CPU;
+    #: the actors always read their grids).
+    critic_grid: bool = True
     #: Standardise the critic's targets by a running mean/std per team.
     normalize_values: bool = True
     #: Standardise advantages per kind over each rollout.
@@ -109,7 +113,8 @@ class PocaConfig:
     critic_chunk: int = 2048
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
-    ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards")
+    ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards",
+                   "critic_grid")
 
     def __post_init__(self) -> None:
         self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
@@ -277,7 +282,7 @@ class PocaLearner:
                 name: build(
                     lambda team=team: TeamCritic(
                         team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha, cfg.kind_rewards,
-                        **cfg.encoder_kwargs(),
+                        cfg.critic_grid, **cfg.encoder_kwargs(),
                     ),
                     init,
                     self.device,
@@ -317,6 +322,11 @@ class PocaLearner:
             agents = [j for j, (s, stop) in enumerate(offsets) for _ in range(s, stop)]
             return [k.kind for k in team.kinds], agents, offsets
         return ["team"], [0] * n, [(0, n)]
+
+    def grid_pools(self) -> dict[str, int]:
+        """OR-pool factor of each trained kind's grid (the same in its actor and critic
+        encoders), for a rollout buffer that stores pooled grids."""
+        return {k: a.encoder.grid.pool for k, a in self.actors.items()}
 
     # ----------------------------------------------------------------------------- acting
 

@@ -49,9 +49,30 @@ class _Rows:
         dst.copy_(stage)
 
 
-def _obs_shape(layout: KindLayout, key: str) -> tuple[int, ...]:
+def or_pool_np(grid: np.ndarray, p: int) -> np.ndarray:
+    """OR of the u8 bit masks over `p × p` blocks of the last two axes (zero padded):
+    `(..., N, N) -> (..., ⌈N/p⌉, ⌈N/p⌉)`; the numpy twin of `networks.or_pool`."""
+    if p == 1:
+        return grid
+    n = grid.shape[-1]
+    m = -(-n // p)
+    if m * p != n:
+        pad = [(0, 0)] * (grid.ndim - 2) + [(0, m * p - n), (0, m * p - n)]
+        grid = np.pad(grid, pad)
+    blocks = grid.reshape(*grid.shape[:-2], m, p, m, p)
+    # PERF: p² strided ORs are 5-15x faster than np.bitwise_or.reduce over the two axes.
+    out = blocks[..., 0, :, 0].copy()
+    for i in range(p):
+        for j in range(p):
+            if i or j:
+                out |= blocks[..., i, :, j]
+    return out
+
+
+def _obs_shape(layout: KindLayout, key: str, pool: int = 1) -> tuple[int, ...]:
     if key == "grid":
-        return (layout.grid_size, layout.grid_size)
+        side = -(-layout.grid_size // pool)
+        return (side, side)
     if key == "vec":
         return (layout.vec_dim,)
     for ent in layout.entities:
@@ -69,12 +90,18 @@ def _obs_dtype(key: str) -> torch.dtype:
 
 
 class RolloutBuffer:
-    """T steps × E envs of the trained kinds, on one device (see module doc for the rows)."""
+    """T steps × E envs of the trained kinds, on one device (see module doc for the rows).
 
-    def __init__(self, kinds: Mapping[str, KindLayout], num_steps: int, num_envs: int, device: torch.device) -> None:
+    `grid_pool[kind] = p` stores that kind's grids OR-pooled by `p` (what its encoders would
+    compute from them in every forward; PERF: pooled once per step instead of once per
+    forward, and 16x less memory for the observers' 100 × 100 grids at p = 4)."""
+
+    def __init__(self, kinds: Mapping[str, KindLayout], num_steps: int, num_envs: int, device: torch.device,
+                 grid_pool: Mapping[str, int] | None = None) -> None:
         t, e = num_steps, num_envs
         self.num_steps, self.num_envs, self.device = t, e, device
         self.kinds = dict(kinds)
+        self.grid_pool = {k: int((grid_pool or {}).get(k, 1)) for k in kinds}
         self.obs: dict[str, dict[str, Tensor]] = {}
         self.alive: dict[str, Tensor] = {}  # (T+1, E, n)
         self.u: dict[str, Tensor] = {}  # (T, E, n, A) pre-squash
@@ -84,7 +111,8 @@ class RolloutBuffer:
         for name, lay in kinds.items():
             n = lay.count
             self.obs[name] = {
-                key: torch.zeros((t + 1, e, n, *_obs_shape(lay, key)), dtype=_obs_dtype(key), device=device)
+                key: torch.zeros((t + 1, e, n, *_obs_shape(lay, key, self.grid_pool[name])), dtype=_obs_dtype(key),
+                                 device=device)
                 for key in lay.obs_keys
             }
             self.alive[name] = torch.zeros((t + 1, e, n), dtype=torch.bool, device=device)
@@ -102,7 +130,10 @@ class RolloutBuffer:
         """Copies obs row t (and who is in play; everyone when `alive` is None)."""
         for name in self.kinds:
             for key, dst in self.obs[name].items():
-                self.rows.put(dst[t], obs[name][key])
+                a = obs[name][key]
+                if key == "grid" and self.grid_pool[name] > 1:
+                    a = or_pool_np(np.asarray(a), self.grid_pool[name])
+                self.rows.put(dst[t], a)
             if alive is None:
                 self.alive[name][t].fill_(True)
             else:
@@ -152,8 +183,9 @@ class Collector:
         if missing:
             raise ValueError(f"no policy for kinds {missing}: train them or pass a PolicySource for each")
         self.num_envs = int(env.num_envs)
+        pools = learner.grid_pools() if hasattr(learner, "grid_pools") else None
         self.buffer = RolloutBuffer(
-            {k: self.all_kinds[k] for k in self.trained}, num_steps, self.num_envs, learner.device
+            {k: self.all_kinds[k] for k in self.trained}, num_steps, self.num_envs, learner.device, pools
         )
         # NOTE: the latest env outputs stay views: they are read before the next env step.
         self._obs: dict[str, ObsDict] | None = None  # latest obs of every kind

@@ -26,7 +26,7 @@ fn relay_scene(extra: &str) -> (Arena, StepOutput) {
     (arena, StepOutput::new(&cfg, 1))
 }
 
-/// `(mask, age_s)` of the first runner entry of catcher `c`.
+/// `(mask, age)` of the first runner entry of catcher `c` (age over `comms.max_age`).
 fn catcher_knows(out: &StepOutput, c: usize) -> (bool, f32) {
     let k = out.kind(Catcher);
     (k.runners_mask[c * k.runner_cap], k.runners[c * k.runner_cap * corral_sim::obs::RUNNER_DIM + 5])
@@ -84,7 +84,44 @@ fn reports_arrive_after_the_configured_latency() {
     out.write_env(0, &mut arena);
     let (known, age) = catcher_knows(&out, 0);
     assert!(known, "the step-0 report arrives at step 3");
-    assert!((age - 0.3).abs() < 1e-6, "it is 3 steps (0.3 s) old, got {age}");
+    assert!((age - 0.3 / 10.0).abs() < 1e-6, "it is 3 steps (0.3 s of max_age 10 s) old, got {age}");
+}
+
+#[test]
+fn reports_age_over_max_age_and_expire_after_it() {
+    let (mut arena, mut out) = relay_scene("max_age = 0.5
+");
+    out.write_env(0, &mut arena);
+    assert_eq!(catcher_knows(&out, 0), (true, 0.0));
+    // The observer flies away (+x at full speed): no fresh report reaches catcher 0 after it
+    // loses the runner, so its entry ages by 0.1 s per step over 0.5 s, then is dropped.
+    let away: [&[f32]; 4] = [&[0.0, 0.0], &[0.0, 1.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]];
+    let mut ages = Vec::new();
+    for _ in 0..12 {
+        drive(&mut arena, 1, away);
+        out.write_env(0, &mut arena);
+        ages.push(catcher_knows(&out, 0));
+    }
+    let last_known = ages.iter().rposition(|k| k.0).expect("known for a while");
+    assert!(ages[last_known].1 <= 1.0 && ages[last_known].1 > 0.5, "{ages:?}");
+    assert!(ages[last_known + 1..].iter().all(|k| !k.0), "expired for good: {ages:?}");
+    assert!(ages.windows(2).take(last_known).all(|w| w[1].1 >= w[0].1), "ages only grow: {ages:?}");
+}
+
+#[test]
+fn without_comm_robots_observer_reports_reach_every_catcher() {
+    // Stage 2 of the paper: observers but no communication robots. Catcher 1 is 14 m from the
+    // observer (far beyond direct_range) and still learns where the runner is.
+    let cfg = config([2, 1, 0, 1], RELAY);
+    let mut arena = Scene::new()
+        .with(Catcher, at(8.0, 12.0, 0.0))
+        .with(Catcher, at(18.0, 18.0, 0.0))
+        .with(Observer, up(5.0, 5.0, 5.0))
+        .with(Runner, at(8.0, 5.0, 0.0))
+        .build(&cfg);
+    let mut out = StepOutput::new(&cfg, 1);
+    out.write_env(0, &mut arena);
+    assert!(catcher_knows(&out, 0).0 && catcher_knows(&out, 1).0);
 }
 
 #[test]
