@@ -6,8 +6,9 @@ markdown table and the bridging plot (paper §IV-B4, Fig. 15).
 Every episode is one env built with its own seed (``seed + i`` for episode ``i``) and its
 own policy sources seeded from it, so an episode's outcome depends only on its seed and
 team, whatever ``--workers`` is. Teams: ``greedy``, ``s2m2``, ``random`` (scripted,
-`corral.baselines`) and ``learned:PATH`` (the catching-team policies of a checkpoint,
-deterministic). Runners: ``flee``, ``walk``, ``frozen:PATH``.
+`corral.baselines`), ``learned:PATH`` (the catching-team policies of a checkpoint,
+deterministic) and ``untrained:PATH`` (the same networks with the weights that checkpoint's
+run started from). Runners: ``flee``, ``walk``, ``frozen:PATH``.
 
 Observability: ``full`` (default, as in the paper's study) gives every robot the runners'
 true positions (``comms.runner_positions = "given"``) and lets the scripted teams read the
@@ -40,6 +41,9 @@ try:
     import tomllib
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
+
+#: Team prefixes that name a checkpoint.
+CHECKPOINT_TEAMS = ("learned:", "untrained:")
 
 #: Horizons of the paper's bridging study, in steps.
 PAPER_HORIZONS = (100, 500, 1000, 1500, 2000, 2500)
@@ -79,9 +83,9 @@ class StudyConfig:
         if not self.teams:
             raise ValueError("no team: pass --team greedy|s2m2|random|learned:PATH (repeatable)")
         for t in self.teams:
-            if t not in TEAMS and not t.startswith("learned:"):
-                raise ValueError(f"unknown team {t!r}: choose {', '.join(TEAMS)} or learned:PATH")
-            if t.startswith("learned:") and not os.path.isfile(t.split(":", 1)[1]):
+            if t not in TEAMS and not t.startswith(CHECKPOINT_TEAMS):
+                raise ValueError(f"unknown team {t!r}: choose {', '.join(TEAMS)}, learned:PATH or untrained:PATH")
+            if t.startswith(CHECKPOINT_TEAMS) and not os.path.isfile(t.split(":", 1)[1]):
                 raise ValueError(f"team {t!r}: checkpoint {t.split(':', 1)[1]!r} not found")
         if len(set(self.teams)) != len(self.teams):
             raise ValueError(f"a team is named twice in {self.teams}")
@@ -118,11 +122,11 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
     from corral.baselines.runners import make_runners
 
     handle = None
-    if team.startswith("learned:"):
+    if team.startswith(CHECKPOINT_TEAMS):
         from corral.baselines.checkpoints import checkpoint_sources
 
         path = team.split(":", 1)[1]
-        sources = checkpoint_sources(path, env, CATCHING_KINDS, seed)
+        sources = checkpoint_sources(path, env, CATCHING_KINDS, seed, untrained=team.startswith("untrained:"))
     else:
         opts: dict[str, Any] = dict(cfg.s2m2) if team == "s2m2" else {}
         if team in ("greedy", "s2m2") and cfg.observability == "sensors":
@@ -283,6 +287,7 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
         metrics = [r["metrics"] for r in rows if r["metrics"]]
         if metrics:
             entry["metrics_mean"] = {k: _finite_mean([m[k] for m in metrics]) for k in metrics[0]}
+            entry["metrics"] = {k: _finite_stats([m[k] for m in metrics]) for k in metrics[0]}
         teams[t] = entry
     tests = {}
     for a, b in itertools.combinations(cfg.teams, 2):
@@ -292,6 +297,14 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
             for h in cfg.horizons
         }
     return {"config": asdict(cfg), "seconds": seconds, "teams": teams, "tests": tests}
+
+
+def _finite_stats(values: list[float]) -> dict[str, Any]:
+    """Mean, SD (ddof 1) and n of the finite values (None where too few)."""
+    v = np.asarray(values, dtype=np.float64)
+    v = v[np.isfinite(v)]
+    return {"mean": float(v.mean()) if v.size else None, "sd": float(v.std(ddof=1)) if v.size > 1 else None,
+            "n": int(v.size)}
 
 
 def _finite_mean(values: list[float]) -> float:
@@ -354,7 +367,7 @@ def parser() -> argparse.ArgumentParser:
         description="Evaluation study: catching teams on the same seeds, catch steps at horizons, t-tests, "
                     "eval.json / table.md / bridging.png (or `corral eval CHECKPOINT` for one checkpoint's metrics).")
     p.add_argument("--config", help="study TOML (keys as StudyConfig fields; flags override)")
-    p.add_argument("--team", action="append", help="greedy | s2m2 | random | learned:PATH (repeat for several)")
+    p.add_argument("--team", action="append", help="greedy | s2m2 | random | learned:PATH | untrained:PATH (repeat for several)")
     p.add_argument("--runners", help="flee | walk | frozen:PATH (default flee)")
     p.add_argument("--scenario", help="scenario file (default scenarios/paper-sim.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")

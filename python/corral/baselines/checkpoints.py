@@ -11,10 +11,12 @@ from corral.learner.policies import PolicySource
 
 
 def checkpoint_sources(
-    path: str, env: Any, kinds: Iterable[str], seed: int, device: str = "cpu"
+    path: str, env: Any, kinds: Iterable[str], seed: int, device: str = "cpu", untrained: bool = False
 ) -> dict[str, PolicySource]:
     """Deterministic policy sources of ``kinds`` (those present in ``env``) from the
-    checkpoint at ``path``; raises ``ValueError`` with one line saying what is wrong."""
+    checkpoint at ``path``; raises ``ValueError`` with one line saying what is wrong.
+    With ``untrained`` the networks keep the weights the checkpoint's run started from
+    (same config and run seed, nothing loaded): the untrained team of that run."""
     from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
 
     if not os.path.isfile(path):
@@ -27,7 +29,7 @@ def checkpoint_sources(
         raise ValueError(f"{path}: cannot be read as a checkpoint ({type(e).__name__})") from None
     trained_on = (extra.get("config") or {}).get("scenario", "an unknown scenario")
     try:
-        learner = learner_from_checkpoint(path, env.spec, device)
+        learner = learner_from_checkpoint(path, env.spec, device, load=not untrained)
     except (RuntimeError, KeyError, ValueError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(

@@ -70,12 +70,17 @@ def load_checkpoint(
     return payload["extra"]
 
 
-def learner_from_checkpoint(path: str | os.PathLike[str], spec: Mapping[str, Any], device: Any = "cpu") -> Any:
-    """A `PocaLearner` for `spec` with the weights, config and teams of a checkpoint."""
+def learner_from_checkpoint(
+    path: str | os.PathLike[str], spec: Mapping[str, Any], device: Any = "cpu", load: bool = True
+) -> Any:
+    """A `PocaLearner` for `spec` with the weights, config and teams of a checkpoint
+    (`load=False`: its config and teams with the initial weights of its run's seed)."""
     payload = read_checkpoint(path)
     state = payload["learner"]
-    learner = PocaLearner(spec, PocaConfig.from_dict(state["config"]), device=device, teams=state["teams"])
-    learner.load_state_dict(state)
+    seed = int(((payload.get("extra") or {}).get("config") or {}).get("seed", 0))
+    learner = PocaLearner(spec, PocaConfig.from_dict(state["config"]), seed=seed, device=device, teams=state["teams"])
+    if load:
+        learner.load_state_dict(state)
     return learner
 
 

@@ -116,9 +116,12 @@ def plot_trajectories(
 
 
 def plot_learning_curves(
-    path: str | Path, curves: Mapping[str, Sequence[tuple[float, float]]], title: str = "", xlabel: str = "env steps"
+    path: str | Path, curves: Mapping[str, Sequence[tuple[float, float]]], title: str = "", xlabel: str = "env steps",
+    boundaries: Sequence[tuple[float, str]] = (),
 ) -> Path:
-    """Writes one panel per curve (`name -> [(step, value), ...]`) to `path`."""
+    """Writes one panel per curve (`name -> [(step, value), ...]`) to `path`; `boundaries`
+    `[(env_step, label), ...]` marks where curriculum stages begin (dashed lines, labelled
+    on top), as in the paper's Fig. 10."""
     plt = _pyplot()
     names = [n for n, pts in curves.items() if len(pts)]
     cols = max(1, min(3, len(names)))
@@ -131,7 +134,11 @@ def plot_learning_curves(
             k = max(2, len(pts) // 10)
             smooth = np.convolve(pts[:, 1], np.ones(k) / k, mode="valid")
             ax.plot(pts[k - 1 :, 0], smooth, lw=2.0, color="tab:blue")
-        ax.set_title(name, fontsize=10)
+        for step, label in boundaries:
+            ax.axvline(step, color="0.35", ls="--", lw=0.8)
+            ax.text(step, 1.0, f" {label}", transform=ax.get_xaxis_transform(), fontsize=7, va="bottom",
+                    ha="left", color="0.25")
+        ax.set_title(name, fontsize=10, pad=12 if boundaries else 6)
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(names) :]:

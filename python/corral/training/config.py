@@ -26,6 +26,7 @@ scenario's fields. Example::
     steps = 200_000
     overrides = { "robots.observer.count" = 0 }
     policies = { runner = { policy = "flee", speed = 0.5 } }   # this stage only
+    learner = { epochs = 3 }     # this stage only (not the network shapes)
 
     [selfplay]                   # SelfPlayConfig fields; absent: no self-play pool
     freeze_step = 900_000
@@ -162,8 +163,19 @@ class Stage:
     #: runners before self-play). A stage with any entry here runs without the self-play
     #: pool: its learned teams train against these policies.
     policies: dict[str, Any] = field(default_factory=dict)
+    #: `PocaConfig` fields for this stage on top of the run's `[learner]` (optimisation
+    #: only: lr, epochs, num_minibatches, beta, ...; the network shapes stay the run's).
+    learner: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        arch = sorted(set(self.learner) & set(PocaConfig.ARCH_FIELDS))
+        if arch:
+            raise ValueError(f"curriculum stage {self.name!r}: learner keys {arch} change the network shapes; "
+                             "set them in the run's [learner] table")
+        unknown = sorted(set(self.learner) - {f.name for f in fields(PocaConfig)})
+        if unknown:
+            raise ValueError(f"curriculum stage {self.name!r}: unknown learner keys {unknown}")
+        self.learner = dict(self.learner)
         if (self.metric is None) != (self.threshold is None):
             raise ValueError(f"curriculum stage {self.name!r}: give both metric and threshold, or neither")
         if self.steps is not None and int(self.steps) < 1:

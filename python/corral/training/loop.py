@@ -134,6 +134,10 @@ def train(
     actions = ActionLog(out / "actions.bin")
     enc = dict(cfg.learner.encoder_kwargs())
 
+    def learner_cfg() -> Any:
+        """The run's learner config with the current stage's optimisation overrides."""
+        return replace(cfg.learner, **cur.stage.learner) if cur.stage.learner else cfg.learner
+
     def policies() -> dict[str, Any]:
         """The run's policies with the current stage's on top."""
         return {**cfg.policies, **cur.stage.policies}
@@ -167,16 +171,16 @@ def train(
     if payload is None:
         init = None
         if sp is not None:
-            init = PocaLearner(spec, cfg.learner, seed=cfg.seed, device=device)
+            init = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device)
             sp.maybe_snapshot(0, init.actors, force=True)
-        learner = PocaLearner(spec, cfg.learner, seed=cfg.seed, device=device, teams=teams_for(spec, 0))
+        learner = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device, teams=teams_for(spec, 0))
         if init is not None:
             carry_over(init, learner)
         collector_seed = cfg.seed
         collector = make_collector(env, learner, spec, collector_seed)
         collector.reset(seed=env_seed(cfg.seed, update))
     else:
-        learner = PocaLearner(spec, cfg.learner, seed=cfg.seed, device=device, teams=payload["learner"]["teams"])
+        learner = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device, teams=payload["learner"]["teams"])
         learner.load_state_dict(payload["learner"])
         collector_seed = int(extra["collector_seed"])
         collector = make_collector(env, learner, spec, collector_seed)
@@ -187,7 +191,7 @@ def train(
 
     log = ScalarLog(out, purge_step=env_steps if payload is not None else None)
     bar = Progress(cfg.total_steps, env_steps, cfg.print_every_s, progress)
-    perf = Throughput(epochs=cfg.learner.epochs)
+    perf = Throughput(epochs=learner_cfg().epochs)
     t_start = stage_t0 = time.monotonic()
 
     def stage_record(end: int) -> dict[str, Any]:
@@ -232,7 +236,7 @@ def train(
             teams = teams_for(spec, env_steps)
             if stage_changed or teams != list(learner.teams):
                 old = learner
-                learner = PocaLearner(spec, cfg.learner, seed=cfg.seed + update, device=device, teams=teams)
+                learner = PocaLearner(spec, learner_cfg(), seed=cfg.seed + update, device=device, teams=teams)
                 carry_over(old, learner)
                 if sp is not None:
                     sp.load_latest(learner, old)
@@ -261,7 +265,7 @@ def train(
             stage_rows.extend(roll.episode_metrics)
             cur.observe(roll.episode_metrics, spec.metrics)
             record.log_update(log, env_steps, stats, roll, spec.metrics, spec.reward_terms, batch,
-                              cfg.learner.epochs, t1 - t0, t2 - t1)
+                              learner.config.epochs, t1 - t0, t2 - t1)
             log.add("curriculum/stage", float(cur.index), env_steps)
             if pooled():
                 sp.maybe_snapshot(env_steps, learner.actors)
@@ -291,7 +295,7 @@ def train(
             sources.setdefault(kind, ActorPolicy(src.policies[kind][0].actor, device, True))
     stage_cfg = replace(cfg, policies=policies())
     result = final_evaluation(stage_cfg, scenario, sources, device, record=0)
-    files = plots(out, scenario, env.spec, result, record.curves)
+    files = plots(out, scenario, env.spec, result, record.curves, stages)
     return write_summary(out, {
         "scenario": scenario.id, "env_steps": env_steps, "updates": update, "wall_time_s": wall,
         **perf.figures(session_s), "device": str(device), "torch_threads": torch.get_num_threads(),

@@ -36,7 +36,7 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -74,8 +74,15 @@ def final_evaluation(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any]
     return run_episodes(env, {**others, **sources}, episodes, seed=cfg.seed + 7919, record=record)
 
 
+def stage_boundaries(stages: Sequence[Mapping[str, Any]]) -> list[tuple[float, str]]:
+    """`(start step, short label)` of every stage after the first (the label is the stage
+    name's first word, e.g. `0b`, `2`)."""
+    return [(float(s["start_step"]), str(s["name"]).split()[0] if str(s["name"]).split() else str(s.get("index")))
+            for s in stages if int(s.get("start_step", 0)) > 0]
+
+
 def plots(out: Path, scenario: Any, spec: Mapping[str, Any], result: Mapping[str, Any],
-          curves: Mapping[str, Any]) -> list[str]:
+          curves: Mapping[str, Any], stages: Sequence[Mapping[str, Any]] = ()) -> list[str]:
     """Learning curves and the evaluation episode's trajectories (none without matplotlib)."""
     try:
         import matplotlib  # noqa: F401  (optional dependency)
@@ -89,7 +96,8 @@ def plots(out: Path, scenario: Any, spec: Mapping[str, Any], result: Mapping[str
     names = {"catch_steps": "catch steps / episode", "catching_return": "catching team return",
              "runner_return": "runner team return"}
     shown = {names[k]: v for k, v in curves.items() if k in names}
-    files.append(str(plot_learning_curves(out / "learning_curve.png", shown, title=f"MA-POCA on {scenario.id}")))
+    files.append(str(plot_learning_curves(out / "learning_curve.png", shown, title=f"MA-POCA on {scenario.id}",
+                                          boundaries=stage_boundaries(stages))))
     if "trajectory" in result:
         kinds = {k["kind"]: k for k in spec["kinds"]}
         cells = sensed_obstacle_cells(result["grids"], result["trajectory"], kinds)
