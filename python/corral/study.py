@@ -42,6 +42,10 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
+#: Episode metrics shown in the table next to catch steps.
+METRIC_COLUMNS = ("success", "observer_follow_success", "observer_follow", "comm_coverage", "robot_collisions",
+                  "obstacle_collisions")
+
 #: Team prefixes that name a checkpoint.
 CHECKPOINT_TEAMS = ("learned:", "untrained:")
 
@@ -69,6 +73,11 @@ class StudyConfig:
     observability: str = "full"
     #: Worker processes (episodes run in parallel; results do not depend on it).
     workers: int = 1
+    #: Play each team's episodes side by side in one batched env (episode i = env i of a
+    #: `VecEnv` seeded with `seed`; PERF: one network forward per step for all episodes,
+    #: ~50x faster for learned teams). Other episodes than the per-seed ones (the same for
+    #: every team, so comparisons stay paired); `workers` is then ignored.
+    batched: bool = False
     #: Seed of episode 0 (episode i uses seed + i).
     seed: int = 12345
     #: Output folder (None: print only).
@@ -198,6 +207,54 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
     return out
 
 
+def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
+    """Every episode of ``team`` at once: env i of one ``VecEnv(seed=cfg.seed)`` plays
+    episode i (its layout and noise depend only on ``(seed, i)``, so every team meets the
+    same episodes). Same rows as `run_episode`; ``seconds`` is the team's time over n."""
+    import corral
+
+    sc = corral.load_scenario(cfg.scenario, **cfg.scenario_overrides())
+    env = corral.VecEnv(sc, cfg.episodes, seed=cfg.seed)
+    try:
+        radius = float(sc.to_dict()["episode"]["catch_radius"])
+        sources, handle = _sources(cfg, team, env, cfg.seed)
+        obs, info = env.reset()
+        state = np.array(info["global_state"])
+        horizon = max(cfg.horizons)
+        flags = np.zeros((cfg.episodes, horizon), bool)
+        live = np.ones(cfg.episodes, bool)  # still in its first episode
+        metrics: list[dict[str, float] | None] = [None] * cfg.episodes
+        t0 = time.perf_counter()
+        for t in range(horizon):
+            actions = {k: np.asarray(sources[k].act(k, obs[k], state), dtype=np.float32) for k in env.kinds}
+            obs, _, _, _, info = env.step(actions)
+            state = np.array(info["global_state"])
+            flags[:, t] = catch_flags(info["state"], info["alive"], radius) & live
+            done = np.asarray(info["episode_done"]) & live
+            for i in np.flatnonzero(done):
+                metrics[i] = dict(zip(env.metric_names, (float(x) for x in np.asarray(info["metrics"])[i])))
+            live &= ~done
+            if not live.any():
+                break
+        seconds = time.perf_counter() - t0
+    finally:
+        env.close()
+    cum = np.cumsum(flags, axis=1)
+    rows = []
+    for i in range(cfg.episodes):
+        m = metrics[i]
+        if m is not None and int(m["catch_steps"]) != int(cum[i, -1]):
+            raise RuntimeError(f"catch steps counted per step ({int(cum[i, -1])}) differ from the simulator's "
+                               f"metric ({int(m['catch_steps'])}) in episode {i} of {team}")
+        rows.append({"team": team, "index": i, "seed": cfg.seed, "env": i,
+                     "catch_steps": {str(h): int(cum[i, h - 1]) for h in cfg.horizons},
+                     "metrics": m, "seconds": seconds / cfg.episodes})
+    stats = getattr(getattr(handle, "team", None), "stats", None)
+    if stats is not None and rows:
+        rows[0]["replans"] = [asdict(x) for x in stats]
+    return rows
+
+
 def _job(args: tuple[StudyConfig, str, int]) -> dict[str, Any]:
     try:
         import torch
@@ -222,7 +279,12 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
     results: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     try:
-        if cfg.workers == 1:
+        if cfg.batched:
+            for team in cfg.teams:
+                bar.set_postfix_str(team[:40])
+                results.extend(run_batched(cfg, team))
+                bar.update(cfg.episodes)
+        elif cfg.workers == 1:
             for job in jobs:
                 results.append(_job(job))
                 bar.update()
@@ -331,6 +393,15 @@ def markdown(report: Mapping[str, Any]) -> str:
             r = per_h[hs[-1]]
             lines.append(f"| {name} | {r['mean_diff']:.1f} | {r['welch']['t']:.2f} ({r['welch']['df']:.1f}) | "
                          f"{_p(r['welch']['p'])} | {r['paired']['t']:.2f} ({r['paired']['df']}) | {_p(r['paired']['p'])} |")
+    shown = [m for m in METRIC_COLUMNS if any(m in e.get("metrics", {}) for e in report["teams"].values())]
+    if shown:
+        lines += ["", "Episode metrics (mean (SD) over the episodes; rates are fractions of episodes or of time):", "",
+                  "| team | " + " | ".join(shown) + " |", "|---|" + "---:|" * len(shown)]
+        for t, entry in report["teams"].items():
+            ms = entry.get("metrics", {})
+            cells = [f"{ms[m]['mean']:.3f} ({ms[m]['sd']:.3f})" if m in ms and ms[m]["mean"] is not None
+                     and ms[m]["sd"] is not None else "n/a" for m in shown]
+            lines.append(f"| {t} | " + " | ".join(cells) + " |")
     for t, entry in report["teams"].items():
         for kind, s in entry.get("replans", {}).items():
             lines.append("")
@@ -375,6 +446,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--horizons", help="comma-separated step counts (default 100,500,1000,1500,2000,2500)")
     p.add_argument("--observability", choices=["full", "sensors"], help="default full")
     p.add_argument("--workers", type=int, help="parallel episode processes (default 1)")
+    p.add_argument("--batched", action="store_true", default=None,
+                   help="play each team's episodes side by side in one batched env (fast for learned teams)")
     p.add_argument("--seed", type=int, help="seed of episode 0 (default 12345)")
     p.add_argument("--replan-every", type=int, help="S2M2 re-plan period in steps (default 10)")
     p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
@@ -409,7 +482,7 @@ def config_from_args(args: argparse.Namespace) -> StudyConfig:
     cfg = StudyConfig(**table)
     if args.team:
         cfg.teams = list(args.team)
-    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out"):
+    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out", "batched"):
         if getattr(args, key) is not None:
             setattr(cfg, key, getattr(args, key))
     if args.horizons:

@@ -140,6 +140,7 @@ def plot_learning_curves(
                     ha="left", color="0.25")
         ax.set_title(name, fontsize=10, pad=12 if boundaries else 6)
         ax.set_xlabel(xlabel)
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 3))
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(names) :]:
         ax.axis("off")

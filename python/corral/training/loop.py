@@ -296,6 +296,10 @@ def train(
     stage_cfg = replace(cfg, policies=policies())
     result = final_evaluation(stage_cfg, scenario, sources, device, record=0)
     files = plots(out, scenario, env.spec, result, record.curves, stages)
+    if sp is not None and sp.frozen_runner is not None:
+        from .export import export_frozen_runners
+
+        files.append(str(export_frozen_runners(out)))
     return write_summary(out, {
         "scenario": scenario.id, "env_steps": env_steps, "updates": update, "wall_time_s": wall,
         **perf.figures(session_s), "device": str(device), "torch_threads": torch.get_num_threads(),
