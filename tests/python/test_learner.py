@@ -216,6 +216,46 @@ def test_baseline_excludes_the_agents_own_action():
     assert (b2[:, 1:] - b[:, 1:]).abs().min() > 1e-6  # every teammate's baseline sees a_0
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 20])
+def test_shared_baseline_attention_equals_the_per_set_pass(n):
+    """`baseline_sets` (N² per env step) gives the block's output on each of the N
+    counterfactual sets, values and gradients, on random tokens with agents out of play."""
+    gen = torch.Generator().manual_seed(n)
+    rsa = build(lambda: ResidualSelfAttention(32, 4), gen)
+    b = 6
+    g = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
+    h = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
+    mask = torch.rand(b, n, generator=gen) > 0.3
+    mask[:, 0] = True
+    fast = rsa.baseline_sets(g, h, mask)
+    eye = torch.eye(n, dtype=torch.bool).view(1, n, n, 1)
+    sets = torch.where(eye, g.unsqueeze(2), h.unsqueeze(1))
+    slow = rsa(sets.reshape(b * n, n, 32), mask.unsqueeze(1).expand(b, n, n).reshape(b * n, n)).view(b, n, n, 32)
+    used = mask.unsqueeze(1) & mask.unsqueeze(2)  # set of an agent in play, position in play
+    assert torch.allclose(fast[used], slow[used], atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(fast).all()
+    w = torch.randn(fast.shape, generator=gen)
+    gf = torch.autograd.grad((fast * w * used.unsqueeze(-1)).sum(), (g, h))
+    gs = torch.autograd.grad((slow * w * used.unsqueeze(-1)).sum(), (g, h))
+    for a, c in zip(gf, gs):
+        assert torch.isfinite(a).all() and torch.allclose(a, c, atol=1e-4, rtol=1e-4)
+
+
+def test_critic_baselines_are_the_same_on_both_attention_paths():
+    env = FakeVecEnv(ALL_KINDS)
+    critic = _catching_critic(env)
+    obs = _random_obs(env, ("catcher", "observer", "communication"), b=4, counts={"catcher": 5})
+    acts = _actions(obs)
+    alive = torch.rand(4, 7, generator=torch.Generator().manual_seed(1)) > 0.25
+    alive[:, 0] = True
+    critic.shared_baselines_from = 10**9
+    v, base = critic.value_and_baselines(obs, acts, alive)
+    critic.shared_baselines_from = 1
+    v2, base2 = critic.value_and_baselines(obs, acts, alive)
+    assert torch.allclose(v, v2, atol=1e-6)
+    assert torch.allclose(base[alive], base2[alive], atol=1e-5)
+
+
 def test_grid_encoder_or_pool_keeps_a_single_set_bit_and_is_cheap_for_100x100():
     g = torch.zeros(1, 100, 100, dtype=torch.uint8)
     g[0, 97, 2] = 1 << 6

@@ -59,6 +59,8 @@ GRID_TARGET = 32
 #: Logit given to masked keys: exp(-1e9 - max) is exactly 0 in f32, and a row with no
 #: valid key stays finite (uniform attention over junk that the caller masks out).
 MASKED_LOGIT = -1e9
+#: Team size from which the critic uses the N² baseline attention (see `TeamCritic`).
+SHARED_BASELINES_FROM = 16
 #: Bounds of the actors' log σ.
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 _HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
@@ -286,6 +288,71 @@ class ResidualSelfAttention(nn.Module):
         x = x + self.proj(y)
         return x + self.ff2(F.relu(self.ff1(self.norm2(x))))
 
+    def baseline_sets(self, g: Tensor, h: Tensor, mask: Tensor) -> Tensor:
+        """The block over the N counterfactual sets at once: set i holds agent i's obs-only
+        token `g_i` at position i and the obs-action tokens `h_j` elsewhere. `g, h (B, N, D)`,
+        key mask `(B, N)` → `(B, N, N, D)` (set i, position j), equal to `forward` on every
+        set (`test_shared_baseline_attention_equals_the_per_set_pass`).
+
+        PERF: the norms and projections run on the 2N distinct tokens, not the N² set
+        entries, and the attention costs N² per head instead of N³: in set i a query meets
+        the same keys as in the full set of `h` except that `h_i`'s key and value are
+        swapped for `g_i`'s, so its softmax sums are the full-set sums with that one term
+        exchanged. The sums leave out each query's largest key directly (no cancellation of
+        a dominant term), so the result stays within float rounding of `forward`."""
+        bsz, n, d = g.shape
+        nh, dh = self.heads, d // self.heads
+        qg, kg, vg = self.qkv(self.norm1(g)).view(bsz, n, 3, nh, dh).permute(2, 0, 3, 1, 4)  # (B, h, N, dh)
+        qh, kh, vh = self.qkv(self.norm1(h)).view(bsz, n, 3, nh, dh).permute(2, 0, 3, 1, 4)
+        scale = dh ** -0.5
+        live = mask[:, None, :]  # (B, 1, N) keys in play
+        neg = torch.finfo(g.dtype).min
+        eye = torch.eye(n, dtype=torch.bool, device=g.device)
+        # Queries h_j (j ≠ i): keys h_k (k ≠ i) and g_i.
+        a_hh = (qh @ kh.transpose(-1, -2) * scale).masked_fill(~live[:, :, None, :], neg)  # (B, h, j, k)
+        a_hg = (qh @ kg.transpose(-1, -2) * scale)  # (B, h, j, i): query h_j, key g_i
+        top2 = a_hh.topk(min(2, n), dim=-1)
+        m1 = top2.values[..., :1]  # (B, h, j, 1) largest key logit of query j
+        arg = top2.indices[..., 0]  # (B, h, j)
+        m2 = top2.values[..., 1:2] if n > 1 else torch.full_like(m1, neg)
+        e_full = torch.exp(a_hh - m1)  # (B, h, j, k), relative to m1
+        z_full = e_full.sum(-1, keepdim=True)  # (B, h, j, 1)
+        s_full = e_full @ vh  # (B, h, j, dh)
+        not_top = torch.ones_like(a_hh, dtype=torch.bool).scatter(-1, arg.unsqueeze(-1), False)
+        e_rest = torch.exp((a_hh - m2).masked_fill(~not_top, neg)) * not_top  # without the top key, rel. m2
+        z_rest = e_rest.sum(-1, keepdim=True)
+        s_rest = e_rest @ vh
+        # Per (set i, query j): the sums over k ≠ i, relative to a common stabiliser c.
+        is_top = arg.unsqueeze(-2) == torch.arange(n, device=g.device).view(1, 1, n, 1)  # (B, h, i, j)
+        m_excl = torch.where(is_top, m2.transpose(-1, -2), m1.transpose(-1, -2))  # (B, h, i, j)
+        sub = a_hg.transpose(-1, -2)  # (B, h, i, j): logit of key g_i for query h_j
+        sub = sub.masked_fill(~mask[:, None, :, None], neg)
+        c = torch.maximum(m_excl, sub)
+        e_ji = torch.exp(a_hh.transpose(-1, -2) - m1.transpose(-1, -2))  # (B, h, i, j): key h_i of query j, rel. m1
+        # NOTE: both factors are <= 1 where used; the clamps keep the unused branch finite
+        # (an inf there would turn its zero gradient into NaN).
+        f2 = torch.exp((m2.transpose(-1, -2) - c).clamp(max=0.0))
+        f1 = torch.exp((m1.transpose(-1, -2) - c).clamp(max=0.0))
+        z_excl = torch.where(is_top, z_rest.transpose(-1, -2) * f2, (z_full.transpose(-1, -2) - e_ji) * f1)
+        s_excl = torch.where(is_top.unsqueeze(-1), s_rest.unsqueeze(-3) * f2.unsqueeze(-1),
+                             (s_full.unsqueeze(-3) - e_ji.unsqueeze(-1) * vh.unsqueeze(-2)) * f1.unsqueeze(-1))  # (B, h, i, j, dh)
+        e_sub = torch.exp(sub - c)  # (B, h, i, j)
+        den = z_excl + e_sub
+        num = s_excl + e_sub.unsqueeze(-1) * vg.unsqueeze(-2)  # (B, h, i, j, dh)
+        y = num / den.clamp_min(torch.finfo(g.dtype).tiny).unsqueeze(-1)
+        # Query g_i in its own set: keys h_k (k ≠ i) and g_i itself.
+        a_gh = (qg @ kh.transpose(-1, -2) * scale)  # (B, h, i, k)
+        a_gg = (qg * kg).sum(-1) * scale  # (B, h, i)
+        logits = torch.where(eye, a_gg.unsqueeze(-1), a_gh).masked_fill(~live[:, :, None, :], neg)
+        p_own = torch.softmax(logits, dim=-1)  # (B, h, i, k)
+        diag = p_own.diagonal(dim1=-2, dim2=-1).unsqueeze(-1)  # (B, h, i, 1)
+        y_own = p_own @ vh - diag * vh + diag * vg  # (B, h, i, dh)
+        y = torch.where(eye.view(1, 1, n, n, 1), y_own.unsqueeze(-2), y)  # (B, h, i, j, dh)
+        y = y.permute(0, 2, 3, 1, 4).reshape(bsz, n, n, d)  # (B, i, j, D)
+        x = torch.where(eye.view(1, n, n, 1), g.unsqueeze(2), h.unsqueeze(1))  # set i, position j
+        x = x + self.proj(y)
+        return x + self.ff2(F.relu(self.ff1(self.norm2(x))))
+
 
 class TeamCritic(nn.Module):
     """MA-POCA centralised critic of one team: value `V(s)` and counterfactual baselines
@@ -318,6 +385,10 @@ class TeamCritic(nn.Module):
         self.obs_embed = nn.ModuleDict({k.kind: nn.Linear(hidden, embed) for k in team.kinds})
         self.obs_act_embed = nn.ModuleDict({k.kind: nn.Linear(hidden + k.act_dim, embed) for k in team.kinds})
         self.attention = ResidualSelfAttention(embed, heads)
+        #: Teams of at least this many agents compute the baselines with
+        #: `ResidualSelfAttention.baseline_sets` (N² per env step) instead of N + 1 separate
+        #: sets (N³); both give the same numbers, the per-set pass is faster for small teams.
+        self.shared_baselines_from = SHARED_BASELINES_FROM
         self.head_norm = nn.LayerNorm(embed)
         self.head_fc = nn.Linear(embed, embed)
         self.head_out = nn.Linear(embed, len(catalogue) if self.kind_heads else 1)
@@ -385,6 +456,13 @@ class TeamCritic(nn.Module):
             return v, v
         assert act_tok is not None
         heads = self.agent_heads(feats)
+        if n >= self.shared_baselines_from:
+            v = self.pooled(obs_tok, alive)  # (B, H)
+            sets = self.attention.baseline_sets(obs_tok, act_tok, alive)  # (B, N, N, D)
+            x = masked_mean(sets, alive.unsqueeze(1).expand(b, n, n))  # (B, N, D)
+            out = self.head_out(F.relu(self.head_fc(self.head_norm(x))))  # (B, N, H)
+            base = out.gather(-1, heads.view(1, n, 1).expand(b, n, 1)).squeeze(-1)
+            return v[:, self.groups], base
         eye = torch.eye(n, dtype=torch.bool, device=obs_tok.device).view(1, n, n, 1)
         rows = torch.where(eye, obs_tok.unsqueeze(1), act_tok.unsqueeze(1))  # (B, N, N, D): row i, agent j
         rows = torch.cat([obs_tok.unsqueeze(1), rows], dim=1)  # (B, N+1, N, D)
