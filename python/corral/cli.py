@@ -97,7 +97,7 @@ DELEGATED = {
 
 #: Flags that make `corral eval` the evaluation study (`corral.study`) rather than the
 #: evaluation of one checkpoint.
-STUDY_FLAGS = ("--team", "--config")
+STUDY_FLAGS = ("--team", "--config", "--merge")
 
 
 def _bench_parser(sub: Any, name: str, help_text: str, envs: tuple[int, str], steps: tuple[int, str]) -> argparse.ArgumentParser:

@@ -452,6 +452,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--replan-every", type=int, help="S2M2 re-plan period in steps (default 10)")
     p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--merge", nargs="+", metavar="EVAL_JSON",
+                   help="merge the eval.json reports of studies on the same episodes (other teams) into one, "
+                        "with every pairwise test; writes --out")
     return p
 
 
@@ -500,9 +503,56 @@ def config_from_args(args: argparse.Namespace) -> StudyConfig:
     return cfg
 
 
+#: Config fields two reports must share to be merged (the same episodes, scored alike).
+MERGE_KEYS = ("scenario", "overrides", "runners", "episodes", "horizons", "observability", "seed", "batched")
+
+
+def merge_reports(reports: list[Mapping[str, Any]]) -> dict[str, Any]:
+    """One report from studies of different teams on the same episodes (e.g. S2M2 in one
+    process, the learned teams in another): their teams side by side and the t-tests of
+    every pair, recomputed from the per-episode values. Refuses reports whose episodes or
+    scoring differ (naming the field)."""
+    if len(reports) < 2:
+        raise ValueError("--merge needs at least two eval.json reports")
+    base = reports[0]["config"]
+    for r in reports[1:]:
+        for key in MERGE_KEYS:
+            if r["config"].get(key) != base.get(key):
+                raise ValueError(f"cannot merge: the reports differ in {key} ({base.get(key)!r} vs {r['config'].get(key)!r})")
+    teams: dict[str, Any] = {}
+    for r in reports:
+        for t, entry in r["teams"].items():
+            if t in teams:
+                raise ValueError(f"cannot merge: team {t!r} is in two reports")
+            teams[t] = entry
+    cfg = dict(base, teams=list(teams))
+    tests = {}
+    for a, b in itertools.combinations(teams, 2):
+        tests[f"{a} vs {b}"] = {
+            str(h): compare(np.array(teams[a]["horizons"][str(h)]["values"], float),
+                            np.array(teams[b]["horizons"][str(h)]["values"], float))
+            for h in base["horizons"]
+        }
+    return {"config": cfg, "seconds": float(sum(r["seconds"] for r in reports)), "teams": teams, "tests": tests,
+            "merged_from": len(reports)}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral eval --team ...`: prints the table; writes ``--out``."""
     args = parser().parse_args(argv)
+    if args.merge:
+        reports = []
+        for path in args.merge:
+            try:
+                reports.append(json.loads(Path(path).read_text()))
+            except (OSError, json.JSONDecodeError) as e:
+                raise ValueError(f"--merge {path}: not a readable eval.json ({e})") from None
+        report = merge_reports(reports)
+        print(markdown(report), end="")
+        if args.out:
+            write_outputs(report, Path(args.out))
+            print(f"wrote {Path(args.out) / 'eval.json'}, table.md, bridging.png")
+        return 0
     cfg = config_from_args(args)
     report = run_study(cfg, progress=not args.no_progress)
     print(markdown(report), end="")

@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 
 import corral
 from conftest import SCENARIOS
@@ -133,3 +134,39 @@ def test_learned_team_and_frozen_runners_play_from_a_checkpoint(tmp_path):
     report = run_study(cfg, progress=False)
     for team in cfg.teams:
         assert report["teams"][team]["horizons"]["30"]["n"] == 2
+
+
+def test_batched_study_plays_every_team_on_the_same_episodes_and_merges(tmp_path):
+    """`batched`: episode i is env i of one VecEnv, for every team; an untrained team has
+    the checkpoint's networks at their initial weights; two single-team reports merge
+    into the two-team report (same values, same tests), and reports of other episodes
+    refuse to merge."""
+    from corral.learner import PocaConfig, PocaLearner, save_checkpoint
+    from corral.study import merge_reports
+
+    env = corral.VecEnv(SCENARIOS / "smoke-2v1.toml", 1, seed=0)
+    learner = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=5, teams=["catching"])
+    with torch.no_grad():
+        for p in learner.actors["catcher"].parameters():
+            p.add_(0.3)  # "trained": away from the seed-5 initial weights
+    path = save_checkpoint(tmp_path / "c.pt", learner, extra={"config": {"scenario": "scenarios/smoke-2v1.toml",
+                                                                         "seed": 5}})
+    base = dict(scenario=str(SCENARIOS / "smoke-2v1.toml"), episodes=4, horizons=[20, 60], batched=True)
+    both = run_study(StudyConfig(**base, teams=["greedy", f"untrained:{path}"]), progress=False)
+    one = run_study(StudyConfig(**base, teams=["greedy"]), progress=False)
+    other = run_study(StudyConfig(**base, teams=[f"untrained:{path}"]), progress=False)
+    assert one["teams"]["greedy"]["horizons"] == both["teams"]["greedy"]["horizons"]
+    merged = merge_reports([one, other])
+    assert merged["tests"].keys() == both["tests"].keys()
+    for name, per_h in both["tests"].items():
+        assert merged["tests"][name]["60"]["mean_diff"] == per_h["60"]["mean_diff"]
+    fresh = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=5, teams=["catching"])
+    from corral.baselines.checkpoints import checkpoint_sources
+
+    untrained = checkpoint_sources(str(path), env, ["catcher"], 0, untrained=True)["catcher"]
+    for a, b in zip(untrained.actor.parameters(), fresh.actors["catcher"].parameters()):
+        assert torch.equal(a, b)
+    moved = run_study(StudyConfig(**{**base, "seed": 1}, teams=["random"]), progress=False)
+    with pytest.raises(ValueError, match="seed"):
+        merge_reports([one, moved])
+

@@ -93,11 +93,12 @@ fn reports_age_over_max_age_and_expire_after_it() {
 ");
     out.write_env(0, &mut arena);
     assert_eq!(catcher_knows(&out, 0), (true, 0.0));
-    // The observer flies away (+x at full speed): no fresh report reaches catcher 0 after it
-    // loses the runner, so its entry ages by 0.1 s per step over 0.5 s, then is dropped.
-    let away: [&[f32]; 4] = [&[0.0, 0.0], &[0.0, 1.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]];
+    // The observer flies away from the runner (-x at full speed) until its 12 m footprint
+    // loses it: no fresh report reaches catcher 0 after that, so its entry ages by 0.1 s per
+    // step over max_age 0.5 s (the age entry is age / max_age), then is dropped.
+    let away: [&[f32]; 4] = [&[0.0, 0.0], &[-1.0, 0.0, 0.0], &[0.0, 0.0], &[0.0, 0.0]];
     let mut ages = Vec::new();
-    for _ in 0..12 {
+    for _ in 0..30 {
         drive(&mut arena, 1, away);
         out.write_env(0, &mut arena);
         ages.push(catcher_knows(&out, 0));
