@@ -129,11 +129,12 @@ def test_ablation_overrides_extend_the_paper_config():
     assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 3  # scripted, then self-play
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
-    assert load_train_config(CONFIGS / "no-location.toml").overrides == {"comms.runner_positions": "none"}
-    assert load_train_config(CONFIGS / "comm-distance-only.toml").overrides == {"rewards.comm_coverage": 0.0}
+    base = paper.overrides  # the ablations add their key to the paper's overrides
+    assert load_train_config(CONFIGS / "no-location.toml").overrides == {**base, "comms.runner_positions": "none"}
+    assert load_train_config(CONFIGS / "comm-distance-only.toml").overrides == {**base, "rewards.comm_coverage": 0.0}
     for n in range(2, 8):
         scaled = load_train_config(CONFIGS / f"scale-{n}.toml")
-        assert scaled.overrides == {"robots.catcher.count": n} and scaled.curriculum == paper.curriculum
+        assert scaled.overrides == {**base, "robots.catcher.count": n} and scaled.curriculum == paper.curriculum
     large = load_train_config(CONFIGS / "large-50v20.toml")
     assert large.scenario.endswith("large-50v20.toml") and len(large.curriculum) == 3
 
