@@ -90,13 +90,13 @@ def test_scripted_stage_then_selfplay_team_catches_a_runner_as_fast_as_it(scenar
     flee = {"policy": "flee", "sense": "grid", "speed": 1.0}
     cfg = TrainConfig.from_dict({
         "scenario": str(scenarios / "smoke-learn.toml"), "output": str(run), "env_threads": 1, "seed": 3,
-        "num_envs": 16, "num_steps": 64, "total_steps": 90_112, "checkpoint_every": 1000, "eval_episodes": 16,
+        "num_envs": 16, "num_steps": 64, "total_steps": 73_728, "checkpoint_every": 1000, "eval_episodes": 16,
         "curriculum": [
-            {"name": "scripted", "steps": 49_152, "policies": {"runner": flee},
+            {"name": "scripted", "steps": 40_960, "policies": {"runner": flee},
              "overrides": {"rewards.approach": 0.5}},
             {"name": "self-play", "overrides": {"rewards.approach": 0.25}},
         ],
-        "selfplay": {"schedule": "time-constrained", "freeze_step": 69_632, "save_steps": 8_192},
+        "selfplay": {"schedule": "time-constrained", "freeze_step": 57_344, "save_steps": 8_192},
     })
     summary = train(cfg, run, progress=False)
     assert [s["name"] for s in summary["stages"]] == ["scripted", "self-play"]
