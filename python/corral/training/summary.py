@@ -74,6 +74,11 @@ def final_evaluation(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any]
     return run_episodes(env, {**others, **sources}, episodes, seed=cfg.seed + 7919, record=record)
 
 
+#: Learning curves drawn in `learning_curve.png`, with their panel titles.
+CURVE_TITLES = {"catch_steps": "catch steps / episode", "catching_return": "catching team return",
+                "runner_return": "runner team return"}
+
+
 def stage_boundaries(stages: Sequence[Mapping[str, Any]]) -> list[tuple[float, str]]:
     """`(start step, short label)` of every stage after the first (the label is the stage
     name's first word, e.g. `0b`, `2`)."""
@@ -93,9 +98,7 @@ def plots(out: Path, scenario: Any, spec: Mapping[str, Any], result: Mapping[str
 
     arena = scenario.to_dict()["arena"]
     files = []
-    names = {"catch_steps": "catch steps / episode", "catching_return": "catching team return",
-             "runner_return": "runner team return"}
-    shown = {names[k]: v for k, v in curves.items() if k in names}
+    shown = {CURVE_TITLES[k]: v for k, v in curves.items() if k in CURVE_TITLES}
     files.append(str(plot_learning_curves(out / "learning_curve.png", shown, title=f"MA-POCA on {scenario.id}",
                                           boundaries=stage_boundaries(stages))))
     if "trajectory" in result:
@@ -137,9 +140,7 @@ def replot_learning_curves(run: str | Path) -> Path:
         cur, names_cfg = extra["curriculum"], [s["name"] for s in (extra.get("config") or {}).get("curriculum", [])]
         stages = list(extra.get("stages", [])) + [{"start_step": cur["stage_start"], "index": cur["index"],
                                                    "name": names_cfg[cur["index"]] if names_cfg else "train"}]
-    names = {"catch_steps": "catch steps / episode", "catching_return": "catching team return",
-             "runner_return": "runner team return"}
-    shown = {names[k]: v for k, v in curves.items() if k in names}
+    shown = {CURVE_TITLES[k]: v for k, v in curves.items() if k in CURVE_TITLES}
     scenario = (extra.get("config") or {}).get("scenario", "")
     return plot_learning_curves(run / "learning_curve.png", shown, title=f"MA-POCA on {Path(scenario).stem}",
                                 boundaries=stage_boundaries(stages))
