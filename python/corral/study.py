@@ -189,22 +189,22 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
         seconds = time.perf_counter() - t0
     finally:
         env.close()
-    cum = np.cumsum(flags)
-    out: dict[str, Any] = {
-        "team": team,
-        "index": index,
-        "seed": seed,
-        "catch_steps": {str(h): int(cum[h - 1]) for h in cfg.horizons},
-        "metrics": metrics,
-        "seconds": seconds,
-    }
-    if metrics is not None and int(metrics["catch_steps"]) != int(cum[-1]):
-        raise RuntimeError(f"catch steps counted per step ({int(cum[-1])}) differ from the simulator's "
-                           f"metric ({int(metrics['catch_steps'])}) in episode {index} of {team}")
+    out = _row(cfg, team, index, np.cumsum(flags), metrics, seconds, seed=seed)
     stats = getattr(getattr(handle, "team", None), "stats", None)
     if stats is not None:
         out["replans"] = [asdict(s) for s in stats]
     return out
+
+
+def _row(cfg: StudyConfig, team: str, index: int, cum: np.ndarray, metrics: Mapping[str, float] | None,
+         seconds: float, **where: Any) -> dict[str, Any]:
+    """One episode's result row from its cumulative catch flags `cum (horizon,)`, checked
+    against the simulator's `catch_steps` metric."""
+    if metrics is not None and int(metrics["catch_steps"]) != int(cum[-1]):
+        raise RuntimeError(f"catch steps counted per step ({int(cum[-1])}) differ from the simulator's "
+                           f"metric ({int(metrics['catch_steps'])}) in episode {index} of {team}")
+    return {"team": team, "index": index, **where, "catch_steps": {str(h): int(cum[h - 1]) for h in cfg.horizons},
+            "metrics": metrics, "seconds": seconds}
 
 
 def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
@@ -240,15 +240,8 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
     finally:
         env.close()
     cum = np.cumsum(flags, axis=1)
-    rows = []
-    for i in range(cfg.episodes):
-        m = metrics[i]
-        if m is not None and int(m["catch_steps"]) != int(cum[i, -1]):
-            raise RuntimeError(f"catch steps counted per step ({int(cum[i, -1])}) differ from the simulator's "
-                               f"metric ({int(m['catch_steps'])}) in episode {i} of {team}")
-        rows.append({"team": team, "index": i, "seed": cfg.seed, "env": i,
-                     "catch_steps": {str(h): int(cum[i, h - 1]) for h in cfg.horizons},
-                     "metrics": m, "seconds": seconds / cfg.episodes})
+    rows = [_row(cfg, team, i, cum[i], metrics[i], seconds / cfg.episodes, seed=cfg.seed, env=i)
+            for i in range(cfg.episodes)]
     stats = getattr(getattr(handle, "team", None), "stats", None)
     if stats is not None and rows:
         rows[0]["replans"] = [asdict(x) for x in stats]
