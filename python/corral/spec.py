@@ -24,6 +24,8 @@ class EntityLayout:
     capacity: int
     #: Fields per entry F.
     fields: int
+    #: Field names, in entry order (empty when the spec gave none).
+    names: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ class KindLayout:
                 grid_cell=float(kind_spec["grid_cell"]),
                 vec_dim=len(kind_spec["vec_fields"]),
                 entities=tuple(
-                    EntityLayout(str(e["name"]), int(e["capacity"]), len(e["fields"]))
+                    EntityLayout(str(e["name"]), int(e["capacity"]), len(e["fields"]), tuple(str(f) for f in e["fields"]))
                     for e in kind_spec["entities"]
                 ),
                 team=str(kind_spec["team"]),

@@ -26,7 +26,8 @@ from corral.learner import (
     save_checkpoint,
     team_layouts,
 )
-from corral.learner.networks import GridEncoder, build, or_pool
+from corral.learner.checkpoint import learner_from_checkpoint
+from corral.learner.networks import GridEncoder, ObsEncoder, build, or_pool, with_bearing
 from fake_env import FakeVecEnv
 
 ALL_KINDS = {"catcher": 2, "observer": 1, "communication": 1, "runner": 2}
@@ -446,6 +447,34 @@ def test_checkpoint_refuses_another_architecture(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="junk.pt"):
         load_checkpoint(tmp_path / "junk.pt", learner)
+
+
+def test_bearing_is_the_unit_direction_in_the_robot_frame_and_zero_at_zero_distance():
+    # forward, left, distance in columns 2, 3, 4 of the runner entries (RUNNER_FIELDS).
+    x = torch.tensor([[0.1, 0.2, 0.03, -0.04, 0.05, 0.0], [0.5, 0.5, 0.0, 0.0, 0.0, 0.3]])
+    out = with_bearing(x, (2, 3, 4))
+    assert out.shape == (2, 8) and torch.equal(out[:, :6], x)
+    assert torch.allclose(out[0, 6:], torch.tensor([0.6, -0.8]))
+    assert torch.equal(out[1, 6:], torch.zeros(2))
+
+
+def test_bearing_widens_only_the_runner_lists_and_is_an_arch_field(tmp_path):
+    env = FakeVecEnv(ALL_KINDS, grid={"observer": 24})
+    lay = team_layouts(env.spec)["catching"].kinds[0]
+    runners = next(e for e in lay.entities if e.name == "runners")
+    on, off = ObsEncoder(lay, 16, bearing=True), ObsEncoder(lay, 16, bearing=False)
+    assert on.entities["runners"].fc1.in_features == runners.fields + 2
+    assert off.entities["runners"].fc1.in_features == runners.fields
+    comm = next(k for k in team_layouts(env.spec)["catching"].kinds if k.kind == "communication")
+    assert ObsEncoder(comm, 16, bearing=True).entities["team"].fc1.in_features == ObsEncoder(comm, 16).entities["team"].fc1.in_features
+    # A checkpoint saved before the field existed (no `bearing` key) reads as bearing off.
+    old = PocaLearner(env.spec, PocaConfig(bearing=False, **SMALL))
+    state = old.state_dict()
+    del state["config"]["bearing"]
+    torch.save({"format": "corral-poca/v1", "learner": state, "collector": None, "extra": {}}, tmp_path / "old.pt")
+    assert learner_from_checkpoint(tmp_path / "old.pt", env.spec).config.bearing is False
+    with pytest.raises(ValueError, match="bearing=False"):
+        load_checkpoint(tmp_path / "old.pt", PocaLearner(env.spec, PocaConfig(**SMALL)))
 
 
 def test_frozen_runner_snapshot_plugs_in_as_a_policy_source():

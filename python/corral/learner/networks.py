@@ -35,6 +35,10 @@ communication): `V(s)` is then one value per kind, the value of that kind's own 
 stream, and `b_i` is read from the output of agent i's kind. The set the attention sees is
 still the whole team.
 
+Entity lists: a per-entry MLP, then a masked mean ‖ max over the entries. With `bearing`
+(`PocaConfig.bearing`) the runner entries carry two more features, their unit bearing in
+the robot's frame (`with_bearing`).
+
 Parameters are created on the meta device and initialised from an explicit
 `torch.Generator` on the CPU (orthogonal weights), so nothing draws from torch's global RNG
 and the same seed gives the same weights on every device.
@@ -49,7 +53,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from corral.spec import KindLayout, TeamLayout
+from corral.spec import EntityLayout, KindLayout, TeamLayout
 
 Obs = Mapping[str, Tensor]
 M = TypeVar("M", bound=nn.Module)
@@ -178,8 +182,32 @@ class EntityPool(nn.Module):
         return torch.cat([masked_mean(h, mask), masked_max(h, mask)], dim=-1)
 
 
+#: Entry fields a bearing is derived from (`ObsEncoder(bearing=True)`).
+BEARING_FIELDS = ("forward", "left", "distance")
+
+
+def bearing_columns(entity: EntityLayout) -> tuple[int, int, int] | None:
+    """Columns of `BEARING_FIELDS` in `entity`'s entries, or None when it lacks one."""
+    if not all(f in entity.names for f in BEARING_FIELDS):
+        return None
+    return tuple(entity.names.index(f) for f in BEARING_FIELDS)  # type: ignore[return-value]
+
+
+def with_bearing(x: Tensor, cols: tuple[int, int, int]) -> Tensor:
+    """Entries `(..., F)` followed by their unit bearing in the robot's frame `(..., 2)`:
+    `(forward, left) / distance` (zeros at zero distance). The frame coordinates are over
+    the arena size, so a runner 2 m ahead in a 50 m arena reads 0.04; the bearing is
+    scale-free, which is what a pursuit steers by."""
+    f, l, d = cols
+    dist = x[..., d : d + 1]
+    unit = torch.stack([x[..., f], x[..., l]], dim=-1) / dist.clamp_min(1e-6)
+    return torch.cat([x, torch.where(dist > 1e-6, unit, torch.zeros_like(unit))], dim=-1)
+
+
 class ObsEncoder(nn.Module):
-    """One kind's observation (grid, vec, entity lists) → `f32 (B, hidden)`."""
+    """One kind's observation (grid, vec, entity lists) → `f32 (B, hidden)`. With
+    `bearing`, entity lists with `forward`, `left` and `distance` fields (the runner lists)
+    get each entry's unit bearing as two more features (`with_bearing`)."""
 
     def __init__(
         self,
@@ -190,13 +218,16 @@ class ObsEncoder(nn.Module):
         grid_channels: tuple[int, int] = (16, 32),
         grid_target: int = GRID_TARGET,
         use_grid: bool = True,
+        bearing: bool = False,
     ) -> None:
         super().__init__()
         self.entity_names = tuple(e.name for e in layout.entities)
+        self.bearing = {e.name: cols for e in layout.entities if bearing and (cols := bearing_columns(e)) is not None}
         self.grid = (GridEncoder(layout.grid_size, hidden, grid_channels, grid_target, categories=layout.num_categories)
                      if use_grid else None)
         self.vec = nn.Linear(layout.vec_dim, vec_dim)
-        self.entities = nn.ModuleDict({e.name: EntityPool(e.fields, entity_dim) for e in layout.entities})
+        self.entities = nn.ModuleDict({e.name: EntityPool(e.fields + 2 * (e.name in self.bearing), entity_dim)
+                                       for e in layout.entities})
         total = (hidden if use_grid else 0) + vec_dim + 2 * entity_dim * len(layout.entities)
         self.fc1 = nn.Linear(total, hidden)
         self.fc2 = nn.Linear(hidden, hidden)
@@ -206,7 +237,10 @@ class ObsEncoder(nn.Module):
         if self.grid is not None:
             parts.insert(0, self.grid(obs["grid"]))
         for name in self.entity_names:
-            parts.append(self.entities[name](obs[name], obs[f"{name}_mask"]))
+            x = obs[name]
+            if name in self.bearing:
+                x = with_bearing(x, self.bearing[name])
+            parts.append(self.entities[name](x, obs[f"{name}_mask"]))
         return F.relu(self.fc2(F.relu(self.fc1(torch.cat(parts, dim=-1)))))
 
 

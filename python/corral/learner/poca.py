@@ -101,6 +101,10 @@ class PocaConfig:
     #: vector obs and entity lists only, and the update costs about half as much on CPU;
     #: the actors always read their grids).
     critic_grid: bool = True
+    #: Append each runner entry's unit bearing `(forward, left) / distance` to its fields in
+    #: every encoder (`networks.with_bearing`): the frame coordinates are over the arena
+    #: size (0.04 for a runner 2 m ahead in 50 m), the bearing is what a pursuit steers by.
+    bearing: bool = True
     #: Standardise the critic's targets by a running mean/std per team.
     normalize_values: bool = True
     #: Standardise advantages per kind over each rollout.
@@ -114,7 +118,9 @@ class PocaConfig:
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
     ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards",
-                   "critic_grid")
+                   "critic_grid", "bearing")
+    #: What a checkpoint saved before an arch field existed had instead.
+    ARCH_LEGACY = {"bearing": False}
 
     def __post_init__(self) -> None:
         self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
@@ -123,7 +129,7 @@ class PocaConfig:
 
     def encoder_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the observation encoders."""
-        return {"grid_channels": self.grid_channels, "grid_target": self.grid_target}
+        return {"grid_channels": self.grid_channels, "grid_target": self.grid_target, "bearing": self.bearing}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "PocaConfig":
@@ -515,11 +521,11 @@ class PocaLearner:
         to keep training the catching team alone against a frozen runner snapshot)."""
         saved = state["config"]
         for key in PocaConfig.ARCH_FIELDS:
-            mine, theirs = getattr(self.config, key), saved.get(key)
+            mine, theirs = getattr(self.config, key), saved.get(key, PocaConfig.ARCH_LEGACY.get(key))
             if isinstance(mine, tuple):
                 theirs = tuple(theirs) if theirs is not None else None
             if theirs != mine:
-                raise ValueError(f"checkpoint has {key}={saved.get(key)!r}, this learner {getattr(self.config, key)!r}")
+                raise ValueError(f"checkpoint has {key}={theirs!r}, this learner {getattr(self.config, key)!r}")
         if list(state["teams"]) != list(self.teams):
             if strict_teams:
                 raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
