@@ -78,10 +78,7 @@ def learner_from_checkpoint(
     payload = read_checkpoint(path)
     state = payload["learner"]
     seed = int(((payload.get("extra") or {}).get("config") or {}).get("seed", 0))
-    saved = dict(state["config"])
-    for key, legacy in PocaConfig.ARCH_LEGACY.items():
-        saved.setdefault(key, legacy)  # a checkpoint from before the field
-    learner = PocaLearner(spec, PocaConfig.from_dict(saved), seed=seed, device=device, teams=state["teams"])
+    learner = PocaLearner(spec, PocaConfig.from_dict(PocaConfig.saved(state["config"])), seed=seed, device=device, teams=state["teams"])
     if load:
         learner.load_state_dict(state)
     return learner

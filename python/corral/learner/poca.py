@@ -132,6 +132,12 @@ class PocaConfig:
         return {"grid_channels": self.grid_channels, "grid_target": self.grid_target, "bearing": self.bearing}
 
     @classmethod
+    def saved(cls, values: Mapping[str, Any]) -> dict[str, Any]:
+        """A checkpoint's stored config with `ARCH_LEGACY` filled in for arch fields it
+        predates (the one place old checkpoints are read forward)."""
+        return {**cls.ARCH_LEGACY, **values}
+
+    @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> "PocaConfig":
         """A config from a mapping; an unknown key is an error that names it."""
         return from_mapping(cls, values, "learner config")
@@ -519,9 +525,9 @@ class PocaLearner:
         teams unless `strict_teams=False`, which loads the weights and normalisers of the
         teams both sides train and leaves the optimiser, generators and counter alone (e.g.
         to keep training the catching team alone against a frozen runner snapshot)."""
-        saved = state["config"]
+        saved = PocaConfig.saved(state["config"])
         for key in PocaConfig.ARCH_FIELDS:
-            mine, theirs = getattr(self.config, key), saved.get(key, PocaConfig.ARCH_LEGACY.get(key))
+            mine, theirs = getattr(self.config, key), saved.get(key)
             if isinstance(mine, tuple):
                 theirs = tuple(theirs) if theirs is not None else None
             if theirs != mine:

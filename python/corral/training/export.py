@@ -34,7 +34,7 @@ def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Pat
     cur = Curriculum(cfg.stages)
     cur.load_state_dict(extra["curriculum"])
     stage = cfg.stages[cur.index]
-    learner_cfg: dict[str, Any] = {**payload["learner"]["config"], **stage.learner}
+    learner_cfg: dict[str, Any] = {**PocaConfig.saved(payload["learner"]["config"]), **stage.learner}
     scenario = corral.load_scenario(cfg.scenario, **cur.overrides(cfg.overrides))
     spec = corral.VecEnv(scenario, 1).spec
     learner = PocaLearner(spec, PocaConfig.from_dict(learner_cfg), seed=cfg.seed, teams=["runner"])
