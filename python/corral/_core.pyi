@@ -47,7 +47,8 @@ class VecArena:
         autoreset: str = "next_step",
         observations: bool = True,
     ) -> None: ...
-    def buffers(self) -> dict[str, Any]: ...
+    def buffers(self) -> dict[str, np.ndarray]:
+        """Read-only views of every output buffer, named `<kind>/<field>` or the per-env name."""
     def reset(self, seed: int | None = None, mask: np.ndarray | None = None) -> None: ...
     def step(
         self,

@@ -212,9 +212,7 @@ class VecEnv(BatchedEnv):
         self.kinds: tuple[str, ...] = tuple(self.layout.kinds)
         self.counts: dict[str, int] = {k: lay.count for k, lay in self.layout.kinds.items()}
         self.act_dims: dict[str, int] = {k.kind: k.act_dim for k in self.layout.all_kinds}
-        buf = dict(self._arena.buffers())
-        flat = {f"{k}/{field}": a for k, fields in buf.pop("kinds").items() for field, a in fields.items()}
-        flat.update(buf)
+        flat = dict(self._arena.buffers())
         self._obs, self._rewards, self._terminated, self._truncated, self._info = nest_outputs(flat, self.kinds)
         self._closed = False
         # NOTE: the Rust arena is reset (episode 0 of `seed`) on construction; the first

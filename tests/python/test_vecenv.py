@@ -55,6 +55,20 @@ def test_spec_shapes_and_dtypes_match_the_outputs():
     assert env.metadata["autoreset_mode"] == "next_step"
 
 
+def test_the_arena_hands_out_exactly_the_buffers_of_the_spec_flat_and_named_like_the_wire():
+    env = corral.VecEnv(SCENARIOS / "smoke-all.toml", 2)
+    views = env._arena.buffers()
+    spec = {f"{k['kind']}/{name}": b for k in env.spec["kinds"] for name, b in k["buffers"].items()}
+    spec.update(env.spec["buffers"])
+    assert set(views) == set(spec)
+    for name, b in spec.items():
+        assert views[name].dtype == np.dtype(b["dtype"]) and views[name].shape == (2, *b["shape"]), name
+    assert set(env.spec["buffers"]) == {
+        "team_reward", "terminated", "truncated", "episode_step", "reset", "episode_done", "metrics", "global_state"}
+    snap = _core.rust_rollout(env.scenario, 2, 0, [])[0]
+    assert {k: (a.dtype, a.shape) for k, a in snap.items()} == {k: (a.dtype, a.shape) for k, a in views.items()}
+
+
 def test_scenarios_without_some_kinds_only_expose_the_present_ones():
     env = corral.VecEnv(SCENARIOS / "smoke-2v1.toml", 2)
     obs, _ = env.reset()

@@ -5,7 +5,7 @@
 //! valid for the object's lifetime and are overwritten in place by every `reset`/`step`.
 
 use corral_sim::bench::BenchConfig;
-use corral_sim::output::StepOutput;
+use corral_sim::output::{Field, FieldData, StepOutput};
 use corral_sim::{AutoReset, RobotKind, VecArena, VecArenaOptions};
 use numpy::ndarray::{ArrayViewD, IxDyn};
 use numpy::{Element, PyArray, PyArrayMethods, PyReadonlyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -37,26 +37,15 @@ fn view<'py, T: Element>(owner: &Bound<'py, PyAny>, data: &[T], shape: &[usize])
     Ok(array)
 }
 
-fn kind_views<'py>(owner: &Bound<'py, PyAny>, out: &StepOutput, envs: usize) -> PyResult<Bound<'py, PyDict>> {
-    let py = owner.py();
-    let kinds = PyDict::new(py);
-    for k in &out.kinds {
-        let n = k.robots;
-        let d = PyDict::new(py);
-        let g = k.grid_size;
-        d.set_item("state", view(owner, &k.state, &[envs, n, corral_sim::STATE_DIM])?)?;
-        d.set_item("reward", view(owner, &k.reward, &[envs, n])?)?;
-        d.set_item("reward_terms", view(owner, &k.reward_terms, &[envs, n, corral_sim::RewardTerm::COUNT])?)?;
-        d.set_item("alive", view(owner, &k.alive, &[envs, n])?)?;
-        d.set_item("grid", view(owner, &k.grid, &[envs, n, g, g])?)?;
-        d.set_item("vec", view(owner, &k.vec, &[envs, n, corral_sim::obs::VEC_DIM])?)?;
-        d.set_item("runners", view(owner, &k.runners, &[envs, n, k.runner_cap, corral_sim::obs::RUNNER_DIM])?)?;
-        d.set_item("runners_mask", view(owner, &k.runners_mask, &[envs, n, k.runner_cap])?)?;
-        d.set_item("team", view(owner, &k.team, &[envs, n, k.team_cap, corral_sim::obs::TEAM_DIM])?)?;
-        d.set_item("team_mask", view(owner, &k.team_mask, &[envs, n, k.team_cap])?)?;
-        kinds.set_item(k.kind.name(), d)?;
+/// A read-only numpy view of one output field, shaped `(envs, *shape)`.
+fn field_view<'py>(owner: &Bound<'py, PyAny>, f: &Field<'_>, envs: usize) -> PyResult<Bound<'py, PyAny>> {
+    let shape = f.batched_shape(envs);
+    match f.data {
+        FieldData::F32(d) => view(owner, d, &shape),
+        FieldData::U32(d) => view(owner, d, &shape),
+        FieldData::U8(d) => view(owner, d, &shape),
+        FieldData::Bool(d) => view(owner, d, &shape),
     }
-    Ok(kinds)
 }
 
 #[pymethods]
@@ -89,9 +78,10 @@ impl PyVecArena {
         Ok(Self { inner, closed: false, views: None })
     }
 
-    /// Zero-copy read-only numpy views of every output buffer (created once, then cached):
-    /// `{"kinds": {kind: {...}}, "team_reward", "terminated", "truncated", "episode_step",
-    /// "reset", "episode_done", "metrics", "global_state"}`.
+    /// Zero-copy read-only numpy views of every output buffer (created once, then cached),
+    /// named like the wire format: `<kind>/<field>` (`catcher/grid`, …) and the per-env
+    /// `team_reward`, `terminated`, `truncated`, `episode_step`, `reset`, `episode_done`,
+    /// `metrics`, `global_state` (the field table of `corral_sim::fields`).
     fn buffers<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
         let py = slf.py();
         if let Some(v) = &slf.borrow().views {
@@ -102,16 +92,9 @@ impl PyVecArena {
         {
             let this = slf.borrow();
             let out = this.inner.output();
-            let e = out.envs;
-            d.set_item("kinds", kind_views(owner, out, e)?)?;
-            d.set_item("team_reward", view(owner, &out.team_reward, &[e, 2])?)?;
-            d.set_item("terminated", view(owner, &out.terminated, &[e])?)?;
-            d.set_item("truncated", view(owner, &out.truncated, &[e])?)?;
-            d.set_item("episode_step", view(owner, &out.episode_step, &[e])?)?;
-            d.set_item("reset", view(owner, &out.reset, &[e])?)?;
-            d.set_item("episode_done", view(owner, &out.episode_done, &[e])?)?;
-            d.set_item("metrics", view(owner, &out.metrics, &[e, corral_sim::Metric::COUNT])?)?;
-            d.set_item("global_state", view(owner, &out.global_state, &[e, out.state_dim])?)?;
+            for f in out.fields() {
+                d.set_item(f.key(), field_view(owner, &f, out.envs)?)?;
+            }
         }
         slf.borrow_mut().views = Some(d.clone().unbind());
         Ok(d)
@@ -278,34 +261,22 @@ pub fn bench(
     serde_json::to_string(&report).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
 
-/// Copies of every buffer of `out` as fresh numpy arrays (`kind/field` and top-level names).
+/// Copies of every buffer of `out` as fresh numpy arrays (named like `buffers()`).
 fn snapshot<'py>(py: Python<'py>, out: &StepOutput) -> PyResult<Bound<'py, PyDict>> {
-    fn arr<'py, T: Element + Copy>(py: Python<'py>, data: &[T], shape: &[usize]) -> PyResult<Bound<'py, PyAny>> {
-        Ok(PyArray::from_slice(py, data).reshape(shape.to_vec())?.into_any())
+    fn arr<'py, T: Element + Copy>(py: Python<'py>, data: &[T], shape: Vec<usize>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(PyArray::from_slice(py, data).reshape(shape)?.into_any())
     }
-    let e = out.envs;
     let d = PyDict::new(py);
-    for k in &out.kinds {
-        let (n, g, name) = (k.robots, k.grid_size, k.kind.name());
-        d.set_item(format!("{name}/state"), arr(py, &k.state, &[e, n, corral_sim::STATE_DIM])?)?;
-        d.set_item(format!("{name}/reward"), arr(py, &k.reward, &[e, n])?)?;
-        d.set_item(format!("{name}/reward_terms"), arr(py, &k.reward_terms, &[e, n, corral_sim::RewardTerm::COUNT])?)?;
-        d.set_item(format!("{name}/alive"), arr(py, &k.alive, &[e, n])?)?;
-        d.set_item(format!("{name}/grid"), arr(py, &k.grid, &[e, n, g, g])?)?;
-        d.set_item(format!("{name}/vec"), arr(py, &k.vec, &[e, n, corral_sim::obs::VEC_DIM])?)?;
-        d.set_item(format!("{name}/runners"), arr(py, &k.runners, &[e, n, k.runner_cap, corral_sim::obs::RUNNER_DIM])?)?;
-        d.set_item(format!("{name}/runners_mask"), arr(py, &k.runners_mask, &[e, n, k.runner_cap])?)?;
-        d.set_item(format!("{name}/team"), arr(py, &k.team, &[e, n, k.team_cap, corral_sim::obs::TEAM_DIM])?)?;
-        d.set_item(format!("{name}/team_mask"), arr(py, &k.team_mask, &[e, n, k.team_cap])?)?;
+    for f in out.fields() {
+        let shape = f.batched_shape(out.envs);
+        let a = match f.data {
+            FieldData::F32(x) => arr(py, x, shape)?,
+            FieldData::U32(x) => arr(py, x, shape)?,
+            FieldData::U8(x) => arr(py, x, shape)?,
+            FieldData::Bool(x) => arr(py, x, shape)?,
+        };
+        d.set_item(f.key(), a)?;
     }
-    d.set_item("team_reward", arr(py, &out.team_reward, &[e, 2])?)?;
-    d.set_item("terminated", arr(py, &out.terminated, &[e])?)?;
-    d.set_item("truncated", arr(py, &out.truncated, &[e])?)?;
-    d.set_item("episode_step", arr(py, &out.episode_step, &[e])?)?;
-    d.set_item("reset", arr(py, &out.reset, &[e])?)?;
-    d.set_item("episode_done", arr(py, &out.episode_done, &[e])?)?;
-    d.set_item("metrics", arr(py, &out.metrics, &[e, corral_sim::Metric::COUNT])?)?;
-    d.set_item("global_state", arr(py, &out.global_state, &[e, out.state_dim])?)?;
     Ok(d)
 }
 

@@ -22,12 +22,6 @@ use serde::ser::{SerializeMap, Serializer};
 #[error("{0}")]
 pub struct WireError(pub String);
 
-fn bytes_of<T: Copy>(s: &[T]) -> &[u8] {
-    // SAFETY: only instantiated with plain-old-data (f32, u32, u8, bool), whose bytes are
-    // all initialised; the slice covers exactly the same memory.
-    unsafe { std::slice::from_raw_parts(s.as_ptr().cast::<u8>(), std::mem::size_of_val(s)) }
-}
-
 /// One output tensor: name, dtype, shape and its bytes in the step output.
 struct Field<'a> {
     name: String,
@@ -36,32 +30,25 @@ struct Field<'a> {
     data: &'a [u8],
 }
 
-/// Every buffer of `out`, in wire order (descending dtype alignment, then name).
-fn fields(out: &StepOutput) -> Vec<Field<'_>> {
-    let e = out.envs;
-    let mut v: Vec<Field<'_>> = Vec::with_capacity(48);
-    let mut push = |name: String, dtype, shape, data| v.push(Field { name, dtype, shape, data });
-    for k in &out.kinds {
-        let (n, g, name) = (k.robots, k.grid_size, k.kind.name());
-        push(format!("{name}/state"), Dtype::F32, vec![e, n, corral_sim::STATE_DIM], bytes_of(&k.state));
-        push(format!("{name}/reward"), Dtype::F32, vec![e, n], bytes_of(&k.reward));
-        push(format!("{name}/reward_terms"), Dtype::F32, vec![e, n, corral_sim::RewardTerm::COUNT], bytes_of(&k.reward_terms));
-        push(format!("{name}/alive"), Dtype::BOOL, vec![e, n], bytes_of(&k.alive));
-        push(format!("{name}/grid"), Dtype::U8, vec![e, n, g, g], &k.grid);
-        push(format!("{name}/vec"), Dtype::F32, vec![e, n, corral_sim::obs::VEC_DIM], bytes_of(&k.vec));
-        push(format!("{name}/runners"), Dtype::F32, vec![e, n, k.runner_cap, corral_sim::obs::RUNNER_DIM], bytes_of(&k.runners));
-        push(format!("{name}/runners_mask"), Dtype::BOOL, vec![e, n, k.runner_cap], bytes_of(&k.runners_mask));
-        push(format!("{name}/team"), Dtype::F32, vec![e, n, k.team_cap, corral_sim::obs::TEAM_DIM], bytes_of(&k.team));
-        push(format!("{name}/team_mask"), Dtype::BOOL, vec![e, n, k.team_cap], bytes_of(&k.team_mask));
+/// The safetensors dtype of an output field's element type.
+fn dtype(d: corral_sim::output::Dtype) -> Dtype {
+    use corral_sim::output::Dtype as D;
+    match d {
+        D::F32 => Dtype::F32,
+        D::U32 => Dtype::U32,
+        D::U8 => Dtype::U8,
+        D::Bool => Dtype::BOOL,
     }
-    push("team_reward".into(), Dtype::F32, vec![e, 2], bytes_of(&out.team_reward));
-    push("terminated".into(), Dtype::BOOL, vec![e], bytes_of(&out.terminated));
-    push("truncated".into(), Dtype::BOOL, vec![e], bytes_of(&out.truncated));
-    push("episode_step".into(), Dtype::U32, vec![e], bytes_of(&out.episode_step));
-    push("reset".into(), Dtype::BOOL, vec![e], bytes_of(&out.reset));
-    push("episode_done".into(), Dtype::BOOL, vec![e], bytes_of(&out.episode_done));
-    push("metrics".into(), Dtype::F32, vec![e, corral_sim::Metric::COUNT], bytes_of(&out.metrics));
-    push("global_state".into(), Dtype::F32, vec![e, out.state_dim], bytes_of(&out.global_state));
+}
+
+/// Every buffer of `out` (the field table of `corral_sim::fields`), in wire order
+/// (descending dtype alignment, then name).
+fn fields(out: &StepOutput) -> Vec<Field<'_>> {
+    let mut v: Vec<Field<'_>> = out
+        .fields()
+        .into_iter()
+        .map(|f| Field { name: f.key(), dtype: dtype(f.data.dtype()), shape: f.batched_shape(out.envs), data: f.data.bytes() })
+        .collect();
     // NOTE: the same order as `safetensors::serialize`, which keeps every tensor aligned.
     v.sort_by(|a, b| b.dtype.cmp(&a.dtype).then_with(|| a.name.cmp(&b.name)));
     v
@@ -216,7 +203,7 @@ pub fn encode_actions(actions: &[(RobotKind, Vec<usize>, Vec<f32>)]) -> Result<V
     let views = actions
         .iter()
         .map(|(k, shape, data)| {
-            TensorView::new(Dtype::F32, shape.clone(), bytes_of(data))
+            TensorView::new(Dtype::F32, shape.clone(), corral_sim::output::FieldData::F32(data).bytes())
                 .map(|v| (k.name().to_string(), v))
                 .map_err(|e| WireError(format!("encoding actions[{:?}]: {e}", k.name())))
         })

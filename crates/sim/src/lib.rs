@@ -14,6 +14,7 @@
 pub mod arena;
 pub mod bench;
 pub mod error;
+pub mod fields;
 pub mod events;
 pub mod geometry;
 pub mod kind;

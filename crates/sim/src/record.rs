@@ -293,10 +293,10 @@ impl EpisodeRecorder {
         }
         for kind in RobotKind::ALL {
             let n = self.cfg.robots.count(kind);
-            if arena.robots().of(kind).len() != n || out.kind(kind).robots != n {
+            if arena.robots().of(kind).len() != n || out.kind(kind).dims.robots != n {
                 return Err(RecordError::Mismatch(format!(
                     "the recorder was made for {n} robots of kind `{kind}`, the arena or output has {}",
-                    out.kind(kind).robots
+                    out.kind(kind).dims.robots
                 )));
             }
         }
@@ -334,7 +334,7 @@ impl EpisodeRecorder {
                     z: r.z,
                     theta: r.theta,
                     alive: r.alive,
-                    reward: k.reward[env * k.robots + j],
+                    reward: k.reward[env * k.dims.robots + j],
                 });
             }
         }
@@ -349,8 +349,8 @@ impl EpisodeRecorder {
         f.grids.clear();
         for &(kind, j) in &self.grids {
             let k = out.kind(kind);
-            let cells = k.grid_size * k.grid_size;
-            let row = (env * k.robots + j) * cells;
+            let cells = k.dims.grid * k.dims.grid;
+            let row = (env * k.dims.robots + j) * cells;
             f.grids.extend_from_slice(&k.grid[row..row + cells]);
         }
         let sent = self.tx.as_ref().is_some_and(|tx| tx.send(f).is_ok());

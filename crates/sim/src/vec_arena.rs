@@ -7,7 +7,8 @@ use rayon::prelude::*;
 use crate::arena::Arena;
 use crate::error::SimError;
 use crate::kind::RobotKind;
-use crate::output::{EnvOutput, StepOutput};
+use crate::fields::EnvRows;
+use crate::output::StepOutput;
 use crate::rng::episode_rngs;
 use crate::scenario::ScenarioConfig;
 
@@ -108,8 +109,8 @@ impl VecArena {
                 // is not otherwise touched during this parallel section.
                 let mut out = unsafe { raw.env(e) };
                 let selected = mask.is_none_or(|m| m[e]);
-                *out.reset = selected;
-                *out.episode_done = false;
+                out.reset[0] = selected;
+                out.episode_done[0] = false;
                 out.metrics.fill(f32::NAN);
                 if !selected {
                     return Ok(());
@@ -154,13 +155,13 @@ impl VecArena {
                 // SAFETY: each env index is visited by exactly one worker, and `self.out`
                 // is not otherwise touched during this parallel section.
                 let mut out = unsafe { raw.env(e) };
-                *out.episode_done = false;
+                out.episode_done[0] = false;
                 out.metrics.fill(f32::NAN);
                 if slot.needs_reset {
-                    *out.reset = true;
+                    out.reset[0] = true;
                     return slot.start_episode(base, e, &mut out, observe);
                 }
-                *out.reset = false;
+                out.reset[0] = false;
                 let env_actions = RobotKind::ALL.map(|kind| {
                     let row = cfg.robots.count(kind) * kind.act_dim();
                     &actions[kind as usize][e * row..(e + 1) * row]
@@ -168,11 +169,11 @@ impl VecArena {
                 slot.arena.step(env_actions);
                 out.write_step(&slot.arena, false);
                 if observe {
-                    slot.arena.observe(&mut out.obs);
+                    slot.arena.observe(&mut out);
                 }
                 if slot.arena.terminated() || slot.arena.truncated() {
                     slot.arena.metrics().write(cfg, out.metrics);
-                    *out.episode_done = true;
+                    out.episode_done[0] = true;
                     slot.needs_reset = autoreset == AutoReset::NextStep;
                 }
                 Ok(())
@@ -220,14 +221,14 @@ impl VecArena {
 impl Slot {
     /// Starts env `e`'s next episode under base seed `seed` and writes its first state into
     /// `out` (zero rewards; observations unless `observe` is false).
-    fn start_episode(&mut self, seed: u64, e: usize, out: &mut EnvOutput<'_>, observe: bool) -> Result<(), SimError> {
+    fn start_episode(&mut self, seed: u64, e: usize, out: &mut EnvRows<'_>, observe: bool) -> Result<(), SimError> {
         let rngs = episode_rngs(seed, e as u64, self.episodes);
         self.episodes += 1;
         self.needs_reset = false;
         self.arena.reset(rngs, e)?;
         out.write_step(&self.arena, true);
         if observe {
-            self.arena.observe(&mut out.obs);
+            self.arena.observe(out);
         }
         Ok(())
     }

@@ -44,8 +44,8 @@ fn record_episodes(cfg: &ScenarioConfig, path: &PathBuf, episodes: usize, option
             .into_iter()
             .map(|(kind, j)| {
                 let k = out.kind(kind);
-                let cells = k.grid_size * k.grid_size;
-                let row = (env * k.robots + j) * cells;
+                let cells = k.dims.grid * k.dims.grid;
+                let row = (env * k.dims.robots + j) * cells;
                 (record::agent_name(kind, j), k.grid[row..row + cells].to_vec())
             })
             .collect();

@@ -15,7 +15,8 @@ use crate::geometry::{wrap_angle, Obstacle, P2};
 use crate::kind::RobotKind;
 use crate::kinematics::{Airspace, Command, Drive};
 use crate::metrics::MetricsState;
-use crate::obs::{ObsContext, ObsRows, Sensors};
+use crate::fields::EnvRows;
+use crate::obs::{ObsContext, Sensors};
 use crate::rewards::{RewardTerm, Rewards};
 use crate::rng::{standard_normal as normal, EpisodeRngs, SimRng};
 use crate::robot::{RobotId, RobotSet};
@@ -172,7 +173,7 @@ impl Arena {
     }
 
     /// Computes every observation of the current state into `rows` (after a reset or step).
-    pub fn observe(&mut self, rows: &mut ObsRows<'_>) {
+    pub fn observe(&mut self, rows: &mut EnvRows<'_>) {
         let ctx = ObsContext { cfg: &self.cfg, robots: &self.robots, movers: self.physics.movers(), step: self.step };
         self.sensors.observe(&ctx, &mut self.sensing_rng, rows);
     }

@@ -11,6 +11,7 @@ pub use spec::*;
 use corral_sensors::{Category, GridPose, GridSpec, ItemId, Scene, Shape, NORTH_UP};
 use rand::RngExt;
 
+use crate::fields::EnvRows;
 use crate::geometry::{dist, walls, Obstacle, P2};
 use crate::kind::RobotKind;
 use crate::rng::{standard_normal, SimRng};
@@ -25,24 +26,6 @@ struct Viewer {
     own: P2,
     /// Heading of its sensor frame in rad.
     theta: f32,
-}
-
-/// Mutable rows of one env's observation buffers, per kind.
-pub struct ObsRows<'a> {
-    /// `u8 (robots, N, N)` per kind.
-    pub grid: [&'a mut [u8]; RobotKind::COUNT],
-    /// `f32 (robots, VEC_DIM)` per kind.
-    pub vec: [&'a mut [f32]; RobotKind::COUNT],
-    /// `f32 (robots, K, RUNNER_DIM)` per kind.
-    pub runners: [&'a mut [f32]; RobotKind::COUNT],
-    /// `bool (robots, K)` per kind.
-    pub runners_mask: [&'a mut [bool]; RobotKind::COUNT],
-    /// `f32 (robots, K_team, TEAM_DIM)` per kind (empty but for communication robots).
-    pub team: [&'a mut [f32]; RobotKind::COUNT],
-    /// `bool (robots, K_team)` per kind.
-    pub team_mask: [&'a mut [bool]; RobotKind::COUNT],
-    /// `f32 (S)`.
-    pub state: &'a mut [f32],
 }
 
 /// Sensor state of one arena: the rasterisation scene and the communication model.
@@ -88,7 +71,7 @@ impl Sensors {
     }
 
     /// Computes every observation of `ctx`'s state into `rows`, drawing noise from `rng`.
-    pub fn observe(&mut self, ctx: &ObsContext<'_>, rng: &mut SimRng, rows: &mut ObsRows<'_>) {
+    pub fn observe(&mut self, ctx: &ObsContext<'_>, rng: &mut SimRng, rows: &mut EnvRows<'_>) {
         let (cfg, robots) = (ctx.cfg, ctx.robots);
         self.comms.update(ctx, rng);
         self.scene.clear_dynamic();
@@ -112,7 +95,7 @@ impl Sensors {
             for (j, id) in robots.ids(kind).enumerate() {
                 let r = &robots[id];
                 let theta = if kind.is_ground() { r.theta } else { NORTH_UP };
-                let grid = &mut rows.grid[k][j * cells..(j + 1) * cells];
+                let grid = &mut rows.kinds[k].grid[j * cells..(j + 1) * cells];
                 self.scene.render(&spec, GridPose { x: r.pos[0], y: r.pos[1], theta }, self.items[id.0], grid);
                 if drop > 0.0 {
                     for cell in grid.iter_mut().filter(|c| **c != 0) {
@@ -126,16 +109,16 @@ impl Sensors {
                     own[0] += noise * standard_normal(rng);
                     own[1] += noise * standard_normal(rng);
                 }
-                let v = &mut rows.vec[k][j * VEC_DIM..(j + 1) * VEC_DIM];
+                let v = &mut rows.kinds[k].vec[j * VEC_DIM..(j + 1) * VEC_DIM];
                 v[..POSE_DIM].copy_from_slice(&pose_row(r, own, size));
                 v[POSE_DIM] = time;
-                let out = &mut rows.runners[k][j * cap * RUNNER_DIM..(j + 1) * cap * RUNNER_DIM];
-                let mask = &mut rows.runners_mask[k][j * cap..(j + 1) * cap];
+                let out = &mut rows.kinds[k].runners[j * cap * RUNNER_DIM..(j + 1) * cap * RUNNER_DIM];
+                let mask = &mut rows.kinds[k].runners_mask[j * cap..(j + 1) * cap];
                 self.write_runners(ctx, Viewer { id, own, theta }, rng, out, mask);
             }
         }
         write_team(cfg, robots, size, rows);
-        write_state(robots.all(), size, time, rows.state);
+        write_state(robots.all(), size, time, rows.global_state);
     }
 
     /// The viewer's runner entries (`out`, `mask`: its rows), nearest first when over capacity.
@@ -190,12 +173,12 @@ fn pose_row(r: &Robot, pos: P2, size: f32) -> [f32; POSE_DIM] {
 }
 
 /// Team entries of the communication robots: every catching-team robot, in buffer order.
-fn write_team(cfg: &ScenarioConfig, robots: &RobotSet, size: f32, rows: &mut ObsRows<'_>) {
+fn write_team(cfg: &ScenarioConfig, robots: &RobotSet, size: f32, rows: &mut EnvRows<'_>) {
     let k = RobotKind::Communication as usize;
     let cap = team_capacity(cfg, RobotKind::Communication);
     for j in 0..robots.count(RobotKind::Communication) {
-        let out = &mut rows.team[k][j * cap * TEAM_DIM..(j + 1) * cap * TEAM_DIM];
-        let mask = &mut rows.team_mask[k][j * cap..(j + 1) * cap];
+        let out = &mut rows.kinds[k].team[j * cap * TEAM_DIM..(j + 1) * cap * TEAM_DIM];
+        let mask = &mut rows.kinds[k].team_mask[j * cap..(j + 1) * cap];
         for (slot, r) in robots.catching_team().iter().enumerate() {
             let row = &mut out[slot * TEAM_DIM..(slot + 1) * TEAM_DIM];
             row[..POSE_DIM].copy_from_slice(&pose_row(r, r.pos, size));

@@ -3,6 +3,7 @@
 use corral_sensors::Category;
 use serde::Serialize;
 
+use crate::fields::{env_field_specs, kind_field_specs, EnvDims, KindDims};
 use crate::kind::RobotKind;
 use crate::metrics::Metric;
 use crate::rewards::RewardTerm;
@@ -11,33 +12,10 @@ use crate::scenario::ScenarioConfig;
 /// Version of the observation/action/reward layout; bumped whenever any of them changes.
 pub const LAYOUT_VERSION: &str = "corral/v1";
 
-/// Fields of every robot's vector observation. Positions are divided by the arena size
-/// (`max(width, height)`), velocities by the robot's max speed, `time` is `step / max_steps`.
-pub const VEC_FIELDS: [&str; 9] = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "time"];
-/// Length of the vector observation.
-pub const VEC_DIM: usize = VEC_FIELDS.len();
-
-/// Fields of a runner entry: absolute position and position in the robot's frame (forward,
-/// left; north-up for observers) over the arena size, distance over the arena size, and the
-/// age of the information in seconds.
-pub const RUNNER_FIELDS: [&str; 6] = ["x", "y", "forward", "left", "distance", "age_s"];
-/// Length of a runner entry.
-pub const RUNNER_DIM: usize = RUNNER_FIELDS.len();
-
-/// Fields of a team entry (communication robots only): pose and velocity like the vector
-/// observation, then a one-hot of the teammate's kind.
-pub const TEAM_FIELDS: [&str; 11] =
-    ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "is_catcher", "is_observer", "is_communication"];
-/// Length of a team entry.
-pub const TEAM_DIM: usize = TEAM_FIELDS.len();
-
-/// Fields of a robot's true state row: `x, y, z` (m), `theta` (rad), `vx, vy, vz` (m/s).
-pub const STATE_FIELDS: [&str; 7] = ["x", "y", "z", "theta", "vx", "vy", "vz"];
-/// Length of a robot's true state row.
-pub const STATE_DIM: usize = STATE_FIELDS.len();
-
-/// Fields per robot of the global state; the state ends with one `time` field.
-pub const STATE_ROBOT_FIELDS: [&str; 9] = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz", "alive"];
+pub use crate::fields::{
+    global_state_dim, runner_capacity, team_capacity, RUNNER_DIM, RUNNER_FIELDS, STATE_DIM, STATE_FIELDS,
+    STATE_ROBOT_FIELDS, TEAM_DIM, TEAM_FIELDS, VEC_DIM, VEC_FIELDS,
+};
 
 /// Spec of one fixed-capacity entity list.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -114,28 +92,9 @@ pub struct ObsSpec {
     pub state_robot_fields: Vec<&'static str>,
     /// Team names in team-reward order.
     pub teams: Vec<&'static str>,
-}
-
-/// Capacity of the runner list of a scenario.
-pub fn runner_capacity(cfg: &ScenarioConfig) -> usize {
-    match cfg.comms.max_runner_entries {
-        0 => cfg.robots.count(RobotKind::Runner),
-        k => k as usize,
-    }
-}
-
-/// Capacity of the team list of `kind` (communication robots see the whole catching team).
-pub fn team_capacity(cfg: &ScenarioConfig, kind: RobotKind) -> usize {
-    if kind == RobotKind::Communication {
-        RobotKind::ALL.iter().filter(|k| k.team() == crate::kind::Team::Catching).map(|&k| cfg.robots.count(k)).sum()
-    } else {
-        0
-    }
-}
-
-/// Length of the global state.
-pub fn global_state_dim(cfg: &ScenarioConfig) -> usize {
-    cfg.robots.total() * STATE_ROBOT_FIELDS.len() + 1
+    /// Every per-env output buffer by name (`team_reward`, `terminated`, `truncated`,
+    /// `episode_step`, `reset`, `episode_done`, `metrics`, `global_state`), with dtype and shape.
+    pub buffers: std::collections::BTreeMap<&'static str, BufferSpec>,
 }
 
 impl ObsSpec {
@@ -154,23 +113,10 @@ impl ObsSpec {
                         fields: TEAM_FIELDS.to_vec(),
                     });
                 }
-                let n = cfg.robots.count(kind);
-                let (rk, tk, gs) = (runner_capacity(cfg), team_capacity(cfg, kind), g.size as usize);
-                let b = |dtype, shape: &[usize]| BufferSpec { dtype, shape: shape.to_vec() };
-                let buffers = [
-                    ("grid", b("uint8", &[n, gs, gs])),
-                    ("vec", b("float32", &[n, VEC_DIM])),
-                    ("runners", b("float32", &[n, rk, RUNNER_DIM])),
-                    ("runners_mask", b("bool", &[n, rk])),
-                    ("team", b("float32", &[n, tk, TEAM_DIM])),
-                    ("team_mask", b("bool", &[n, tk])),
-                    ("reward", b("float32", &[n])),
-                    ("reward_terms", b("float32", &[n, RewardTerm::COUNT])),
-                    ("alive", b("bool", &[n])),
-                    ("state", b("float32", &[n, STATE_FIELDS.len()])),
-                ]
-                .into_iter()
-                .collect();
+                let buffers = kind_field_specs(kind, &KindDims::new(cfg, kind))
+                    .into_iter()
+                    .map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape }))
+                    .collect();
                 KindSpec {
                     kind: kind.name(),
                     team: kind.team().name(),
@@ -198,6 +144,10 @@ impl ObsSpec {
             global_state_dim: global_state_dim(cfg),
             state_robot_fields: STATE_ROBOT_FIELDS.to_vec(),
             teams: crate::kind::Team::ALL.iter().map(|t| t.name()).collect(),
+            buffers: env_field_specs(&EnvDims::new(cfg))
+                .into_iter()
+                .map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape }))
+                .collect(),
         }
     }
 
@@ -209,5 +159,32 @@ impl ObsSpec {
     /// The spec as pretty JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fields::field_specs;
+    use crate::testing::repo_path;
+
+    fn cfg() -> ScenarioConfig {
+        ScenarioConfig::from_file(repo_path("scenarios/smoke-all.toml")).expect("scenario")
+    }
+
+    #[test]
+    fn the_obs_spec_lists_every_field_of_the_table() {
+        let cfg = cfg();
+        let spec = ObsSpec::new(&cfg);
+        for f in field_specs(&cfg) {
+            let buffers = match f.kind {
+                Some(k) => &spec.kinds[k as usize].buffers,
+                None => &spec.buffers,
+            };
+            let b = buffers.get(f.name).unwrap_or_else(|| panic!("{} missing from the spec", f.key()));
+            assert_eq!((b.dtype, &b.shape), (f.dtype.numpy(), &f.shape), "{}", f.key());
+        }
+        let listed: usize = spec.buffers.len() + spec.kinds.iter().map(|k| k.buffers.len()).sum::<usize>();
+        assert_eq!(listed, field_specs(&cfg).len());
     }
 }

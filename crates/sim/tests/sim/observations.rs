@@ -29,7 +29,7 @@ fn relay_scene(extra: &str) -> (Arena, StepOutput) {
 /// `(mask, age)` of the first runner entry of catcher `c` (age over `comms.max_age`).
 fn catcher_knows(out: &StepOutput, c: usize) -> (bool, f32) {
     let k = out.kind(Catcher);
-    (k.runners_mask[c * k.runner_cap], k.runners[c * k.runner_cap * corral_sim::obs::RUNNER_DIM + 5])
+    (k.runners_mask[c * k.dims.runner_cap], k.runners[c * k.dims.runner_cap * corral_sim::obs::RUNNER_DIM + 5])
 }
 
 #[test]
