@@ -258,6 +258,60 @@ def _job(args: tuple[StudyConfig, str, int]) -> dict[str, Any]:
     return run_episode(*args)
 
 
+def _watch_parent(parent: int, every_s: float = 1.0) -> None:
+    """Worker initializer: a daemon thread that ends this worker once its parent `parent` is
+    gone (killed, even with SIGKILL), so no episode keeps running for a study nobody reads."""
+    import os
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(every_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="corral-parent-watch", daemon=True).start()
+
+
+def _stop_workers(pool: Any) -> None:
+    """Cancels the queued episodes of `pool` and terminates its workers now (an interrupted
+    study: Ctrl-C, SIGTERM, an episode that raised)."""
+    # NOTE: `_processes` is the executor's map of worker processes (CPython 3.8+), the only
+    # handle on them; `shutdown` clears it and lets running episodes finish.
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    for proc in procs:
+        proc.join(timeout=5)
+
+
+class _QuietProgress:
+    """Progress without a bar (`--no-progress`): a line on stderr every `every_s` seconds
+    and at the end, with done/total, elapsed time and an estimate of the time left."""
+
+    def __init__(self, total: int, every_s: float = 60.0, out: Any = None) -> None:
+        self.total, self.every_s, self.done = total, every_s, 0
+        self.out = out if out is not None else sys.stderr
+        self.t0 = self.last = time.perf_counter()
+
+    def update(self, n: int = 1) -> None:
+        self.done += n
+        now = time.perf_counter()
+        if now - self.last >= self.every_s or self.done >= self.total:
+            self.last = now
+            spent = now - self.t0
+            left = spent / self.done * (self.total - self.done) if self.done else float("nan")
+            print(f"eval: {self.done}/{self.total} episodes, {spent / 60:.1f} min, ~{left / 60:.1f} min left",
+                  file=self.out, flush=True)
+
+    def set_postfix_str(self, _text: str) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
 # -------------------------------------------------------------------------- study
 
 
@@ -268,7 +322,8 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
     jobs = [(cfg, team, i) for team in cfg.teams for i in range(cfg.episodes)]
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), desc="eval", unit="ep", disable=not progress, file=sys.stderr)
+    bar: Any = (tqdm(total=len(jobs), desc="eval", unit="ep", file=sys.stderr) if progress
+                else _QuietProgress(len(jobs)))
     results: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     try:
@@ -285,11 +340,17 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor, as_completed
 
-            with ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn")) as pool:
+            pool = ProcessPoolExecutor(cfg.workers, mp_context=mp.get_context("spawn"),
+                                       initializer=_watch_parent, initargs=(os.getpid(),))
+            try:
                 futures = [pool.submit(_job, job) for job in jobs]
                 for f in as_completed(futures):
                     results.append(f.result())
                     bar.update()
+            except BaseException:
+                _stop_workers(pool)
+                raise
+            pool.shutdown()
     finally:
         bar.close()
     report = summarize(cfg, results, time.perf_counter() - t0)
@@ -444,7 +505,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed of episode 0 (default 12345)")
     p.add_argument("--replan-every", type=int, help="S2M2 re-plan period in steps (default 10)")
     p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress bar: a line on stderr every minute instead (for logs)")
     p.add_argument("--merge", nargs="+", metavar="EVAL_JSON",
                    help="merge the eval.json reports of studies on the same episodes (other teams) into one, "
                         "with every pairwise test; writes --out")
@@ -547,7 +609,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"wrote {Path(args.out) / 'eval.json'}, table.md, bridging.png")
         return 0
     cfg = config_from_args(args)
-    report = run_study(cfg, progress=not args.no_progress)
+    import signal
+    import threading
+
+    # SIGTERM ends the study like Ctrl-C: the workers are stopped, nothing is written.
+    main_thread = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, lambda *_: sys.exit(143)) if main_thread else None
+    try:
+        report = run_study(cfg, progress=not args.no_progress)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, before)
     print(markdown(report), end="")
     if cfg.out:
         print(f"wrote {Path(cfg.out) / 'eval.json'}, table.md, bridging.png")

@@ -170,3 +170,100 @@ def test_batched_study_plays_every_team_on_the_same_episodes_and_merges(tmp_path
     with pytest.raises(ValueError, match="seed"):
         merge_reports([one, moved])
 
+
+
+def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
+    import io
+
+    from corral.study import _QuietProgress
+
+    out = io.StringIO()
+    bar = _QuietProgress(3, every_s=0.0, out=out)
+    for _ in range(3):
+        bar.update()
+    lines = out.getvalue().splitlines()
+    assert [line.split(",")[0] for line in lines] == ["eval: 1/3 episodes", "eval: 2/3 episodes", "eval: 3/3 episodes"]
+    assert lines[-1].endswith("~0.0 min left")
+    quiet = io.StringIO()
+    bar = _QuietProgress(100, every_s=3600.0, out=quiet)
+    bar.update(99)
+    assert quiet.getvalue() == "", "no line before the interval, but for the last episode"
+    bar.update()
+    assert quiet.getvalue().startswith("eval: 100/100")
+
+
+def _gone(pid: int) -> bool:
+    """Whether process `pid` has exited (no such process, or a zombie awaiting its reaper)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def _wait_gone(pids, timeout_s: float = 10.0) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all(_gone(p) for p in pids):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to see the workers exit")
+def test_interrupted_study_terminates_its_workers_at_once():
+    import multiprocessing as mp
+    import os
+    import time
+    from concurrent.futures import ProcessPoolExecutor
+
+    from corral.study import _stop_workers, _watch_parent
+
+    pool = ProcessPoolExecutor(2, mp_context=mp.get_context("spawn"), initializer=_watch_parent, initargs=(os.getpid(),))
+    futures = [pool.submit(time.sleep, 60) for _ in range(4)]
+    deadline = time.monotonic() + 60
+    while len(pool._processes) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    pids = list(pool._processes)
+    assert len(pids) == 2
+    t0 = time.monotonic()
+    _stop_workers(pool)
+    assert _wait_gone(pids), "workers still running after the study was interrupted"
+    assert time.monotonic() - t0 < 30, "stopping waited for the running episodes"
+    assert all(f.cancelled() for f in futures[2:]) or all(f.done() for f in futures)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to see the worker exit")
+def test_workers_of_a_killed_study_end_themselves(tmp_path):
+    # A parent killed with SIGKILL runs no cleanup: its workers must notice on their own.
+    import os
+    import signal
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import multiprocessing as mp, os, sys, time\n"
+        "from concurrent.futures import ProcessPoolExecutor\n"
+        "from corral.study import _watch_parent\n"
+        "if __name__ == '__main__':\n"
+        "    pool = ProcessPoolExecutor(1, mp_context=mp.get_context('spawn'), initializer=_watch_parent,\n"
+        "                               initargs=(os.getpid(),))\n"
+        "    pool.submit(time.sleep, 120)\n"
+        "    while not pool._processes:\n"
+        "        time.sleep(0.05)\n"
+        "    print(list(pool._processes)[0], flush=True)\n"
+        "    time.sleep(120)\n"
+    )
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(parent.stdout.readline())
+        time.sleep(0.5)
+        assert not _gone(worker)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait(timeout=10)
+        assert _wait_gone([worker]), "the worker outlived its killed parent"
+    finally:
+        parent.kill()
+        parent.stdout.close()
