@@ -315,15 +315,18 @@ class _QuietProgress:
 # -------------------------------------------------------------------------- study
 
 
-def run_study(cfg: StudyConfig, progress: bool = True) -> dict[str, Any]:
+def run_study(cfg: StudyConfig, progress: bool | str = True) -> dict[str, Any]:
     """Plays every team on every seed; returns the ``eval.json`` report (and writes the
-    outputs when ``cfg.out`` is set)."""
+    outputs when ``cfg.out`` is set). ``progress``: a bar (True), nothing (False) or
+    ``"lines"``, a line on stderr every minute (``--no-progress``, for logs)."""
     cfg.check()
     jobs = [(cfg, team, i) for team in cfg.teams for i in range(cfg.episodes)]
     from tqdm import tqdm
 
-    bar: Any = (tqdm(total=len(jobs), desc="eval", unit="ep", file=sys.stderr) if progress
-                else _QuietProgress(len(jobs)))
+    if progress == "lines":
+        bar: Any = _QuietProgress(len(jobs))
+    else:
+        bar = tqdm(total=len(jobs), desc="eval", unit="ep", disable=not progress, file=sys.stderr)
     results: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     try:
@@ -616,7 +619,7 @@ def main(argv: list[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()
     before = signal.signal(signal.SIGTERM, lambda *_: sys.exit(143)) if main_thread else None
     try:
-        report = run_study(cfg, progress=not args.no_progress)
+        report = run_study(cfg, progress="lines" if args.no_progress else True)
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, before)

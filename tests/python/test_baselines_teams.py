@@ -159,3 +159,55 @@ def test_s2m2_plans_it_executes_are_clear_of_obstacles_and_each_other():
     assert checked >= 2
     rows = [s for s in team.stats if s.kind == "catcher"]
     assert rows and all(s.milps >= 3 for s in rows) and all(s.binaries > 0 for s in rows)
+
+
+def _obstacle_distance_one_by_one(points, shapes):
+    """The reference: each obstacle on its own, in plain geometry."""
+    import math
+
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    dist, normal = np.full((len(p), len(shapes)), np.inf), np.zeros((len(p), len(shapes), 2))
+    for j, sh in enumerate(shapes):
+        for i, x in enumerate(p):
+            if sh["shape"] == "disc":
+                v = x - np.asarray(sh["center"])
+                r = max(math.hypot(*v), 1e-9)
+                dist[i, j], normal[i, j] = r - sh["radius"], v / r
+                continue
+            c, s = math.cos(sh["angle"]), math.sin(sh["angle"])
+            rot = np.array([[c, -s], [s, c]])
+            local = (x - np.asarray(sh["center"])) @ rot
+            half = np.asarray(sh["half_extents"])
+            q = np.abs(local) - half
+            out = np.maximum(q, 0.0)
+            dist[i, j] = math.hypot(*out) + min(max(q[0], q[1]), 0.0)
+            if math.hypot(*out) > 1e-9:
+                v = local - np.clip(local, -half, half)
+            else:
+                a = int(np.argmax(q))
+                v = np.zeros(2)
+                v[a] = np.sign(local[a]) + (local[a] == 0)
+            normal[i, j] = (v / max(math.hypot(*v), 1e-9)) @ rot.T
+    return dist, normal
+
+
+def test_vectorised_obstacle_distance_matches_the_per_obstacle_geometry():
+    rng = np.random.default_rng(3)
+    shapes = []
+    for k in range(12):
+        centre = rng.uniform(0, 20, 2).tolist()
+        if k % 3 == 0:
+            shapes.append({"shape": "disc", "center": centre, "radius": float(rng.uniform(0.3, 2.0))})
+        else:
+            shapes.append({"shape": "box", "center": centre, "half_extents": rng.uniform(0.3, 2.0, 2).tolist(),
+                           "angle": float(rng.uniform(-np.pi, np.pi))})
+    # Points all over, plus points at the centres (inside every shape's own body).
+    points = np.concatenate([rng.uniform(-2, 22, (200, 2)), np.array([sh["center"] for sh in shapes])])
+    d, n = obstacle_distance(points, shapes)
+    d_ref, n_ref = _obstacle_distance_one_by_one(points, shapes)
+    assert d.shape == (len(points), len(shapes)) and n.shape == (len(points), len(shapes), 2)
+    np.testing.assert_allclose(d, d_ref, atol=1e-9)
+    np.testing.assert_allclose(n, n_ref, atol=1e-9)
+    assert (d[-len(shapes):].diagonal() < 0).all(), "a shape's centre is inside it"
+    empty_d, empty_n = obstacle_distance(points[:3], [])
+    assert empty_d.shape == (3, 0) and empty_n.shape == (3, 0, 2)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, Protocol
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
@@ -112,13 +112,36 @@ class ArenaGeometry:
         return np.asarray(state, dtype=np.float64)[:, -1]
 
 
+class ObstacleSet(list):
+    """The shape dicts of one episode's obstacles (a list), with their geometry as arrays
+    computed once (`arrays`) for `obstacle_distance`."""
+
+    _arrays: tuple[np.ndarray, ...] | None = None
+
+    @property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        if self._arrays is None:
+            self._arrays = _shape_arrays(self)
+        return self._arrays
+
+
+def _shape_arrays(shapes: Sequence[Mapping[str, Any]]) -> tuple[np.ndarray, ...]:
+    """`centre (O, 2)`, `disc (O,)`, `radius (O,)`, `half (O, 2)`, `cos (O,)`, `sin (O,)`."""
+    disc = np.array([sh["shape"] == "disc" for sh in shapes], dtype=bool)
+    centre = np.array([sh["center"] for sh in shapes], dtype=np.float64).reshape(-1, 2)
+    radius = np.array([float(sh["radius"]) if d else 0.0 for sh, d in zip(shapes, disc)])
+    half = np.array([(0.0, 0.0) if d else sh["half_extents"] for sh, d in zip(shapes, disc)], dtype=np.float64)
+    angle = np.array([0.0 if d else float(sh["angle"]) for sh, d in zip(shapes, disc)])
+    return centre, disc, radius, half.reshape(-1, 2), np.cos(angle), np.sin(angle)
+
+
 class ObstacleCache:
     """Static obstacles of each env's current episode, fetched again when an env's time
     field goes back (a new episode). ``fetch(e)`` is ``VecEnv.obstacles``."""
 
     def __init__(self, fetch: Callable[[int], list[dict[str, Any]]] | None) -> None:
         self.fetch = fetch
-        self._shapes: dict[int, list[dict[str, Any]]] = {}
+        self._shapes: dict[int, ObstacleSet] = {}
         self._time: dict[int, float] = {}
 
     def get(self, env: int, time: float) -> list[dict[str, Any]]:
@@ -126,44 +149,47 @@ class ObstacleCache:
         if self.fetch is None:
             return []
         if env not in self._shapes or time <= self._time[env]:
-            self._shapes[env] = list(self.fetch(env))
+            self._shapes[env] = ObstacleSet(self.fetch(env))
         self._time[env] = time
         return self._shapes[env]
 
 
 def obstacle_distance(points: np.ndarray, shapes: list[Mapping[str, Any]]) -> tuple[np.ndarray, np.ndarray]:
     """Signed distance in m from each point ``(P, 2)`` to each obstacle surface (negative
-    inside) and the unit outward direction ``(P, O, 2)`` from the obstacle to the point."""
+    inside) and the unit outward direction ``(P, O, 2)`` from the obstacle to the point.
+
+    Every obstacle at once (PERF: the controllers call this per env and kind each step):
+    discs and boxes are both computed over all ``O`` and the shape picks the row; an
+    `ObstacleSet` (what `ObstacleCache.get` returns) keeps its arrays between calls."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    dist = np.full((p.shape[0], len(shapes)), np.inf)
-    normal = np.zeros((p.shape[0], len(shapes), 2))
-    for j, sh in enumerate(shapes):
-        centre = np.asarray(sh["center"], dtype=np.float64)
-        if sh["shape"] == "disc":
-            d = p - centre
-            r = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-            dist[:, j] = r - float(sh["radius"])
-            normal[:, j] = d / r[:, None]
-            continue
-        c, s = math.cos(sh["angle"]), math.sin(sh["angle"])
-        rot = np.array([[c, -s], [s, c]])
-        local = (p - centre) @ rot  # (P, 2) in the box frame
-        half = np.asarray(sh["half_extents"], dtype=np.float64)
-        q = np.abs(local) - half
-        outside = np.maximum(q, 0.0)
-        out_len = np.hypot(outside[:, 0], outside[:, 1])
-        inside = np.minimum(np.maximum(q[:, 0], q[:, 1]), 0.0)
-        dist[:, j] = out_len + inside
-        # Direction: from the nearest surface point outwards (box frame), then to the world.
-        nearest = np.clip(local, -half, half)
-        d_loc = local - nearest
-        inner = out_len <= 1e-9
-        axis = np.argmax(q, axis=1)
-        face = np.zeros_like(local)
-        face[np.arange(len(p)), axis] = np.sign(local[np.arange(len(p)), axis]) + (local[np.arange(len(p)), axis] == 0)
-        d_loc = np.where(inner[:, None], face, d_loc)
-        n = np.maximum(np.hypot(d_loc[:, 0], d_loc[:, 1]), 1e-9)
-        normal[:, j] = (d_loc / n[:, None]) @ rot.T
+    if not shapes:
+        return np.full((p.shape[0], 0), np.inf), np.zeros((p.shape[0], 0, 2))
+    arrays = shapes.arrays if isinstance(shapes, ObstacleSet) else _shape_arrays(shapes)
+    centre, disc, radius, half, c, s = arrays
+    d = p[:, None, :] - centre[None]  # (P, O, 2)
+    # Discs.
+    r = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
+    disc_dist = r - radius
+    disc_normal = d / r[..., None]
+    # Boxes, in each box's frame: local = d @ rot with rot = [[c, -s], [s, c]].
+    local = np.stack([d[..., 0] * c + d[..., 1] * s, -d[..., 0] * s + d[..., 1] * c], axis=-1)  # (P, O, 2)
+    q = np.abs(local) - half
+    outside = np.maximum(q, 0.0)
+    out_len = np.hypot(outside[..., 0], outside[..., 1])
+    box_dist = out_len + np.minimum(np.maximum(q[..., 0], q[..., 1]), 0.0)
+    # Direction: from the nearest surface point outwards (box frame), then to the world; a
+    # point inside goes out through the face of its largest `q`.
+    d_loc = local - np.clip(local, -half, half)
+    axis = np.argmax(q, axis=-1)  # (P, O)
+    along = np.take_along_axis(local, axis[..., None], axis=-1)[..., 0]
+    face = np.zeros_like(local)
+    np.put_along_axis(face, axis[..., None], (np.sign(along) + (along == 0))[..., None], axis=-1)
+    d_loc = np.where((out_len <= 1e-9)[..., None], face, d_loc)
+    n = np.maximum(np.hypot(d_loc[..., 0], d_loc[..., 1]), 1e-9)
+    u = d_loc / n[..., None]
+    box_normal = np.stack([u[..., 0] * c - u[..., 1] * s, u[..., 0] * s + u[..., 1] * c], axis=-1)
+    dist = np.where(disc[None], disc_dist, box_dist)
+    normal = np.where(disc[None, :, None], disc_normal, box_normal)
     return dist, normal
 
 
