@@ -168,6 +168,8 @@ def test_short_pipeline_runs_three_stages_freezes_the_runners_and_resumes(scenar
     summary = train(cfg, out, resume=True, progress=False)
     assert [s["name"] for s in summary["stages"]] == ["1", "2", "3"]
     assert [s["steps"] for s in summary["stages"]] == [2 * batch, 2 * batch, 2 * batch]
+    for s in summary["stages"]:
+        assert s["sps"] == pytest.approx(s["steps"] / s["wall_time_s"]), "per-stage throughput"
     sp = summary["selfplay"]
     assert sp["frozen_runner"] == frozen_id
     runner_steps = [s["step"] for s in sp["pools"]["runner"]]

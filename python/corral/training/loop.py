@@ -195,8 +195,9 @@ def train(
     t_start = stage_t0 = time.monotonic()
 
     def stage_record(end: int) -> dict[str, Any]:
+        wall = stage_wall + time.monotonic() - stage_t0
         rec = {"name": cur.stage.name, "index": cur.index, "start_step": cur.stage_start, "steps": end - cur.stage_start,
-               "wall_time_s": stage_wall + time.monotonic() - stage_t0, "scenario": scenario.id,
+               "wall_time_s": wall, "sps": (end - cur.stage_start) / wall if wall > 0 else None, "scenario": scenario.id,
                "overrides": cur.overrides(cfg.overrides), "final_train_metrics": stage_metrics(list(stage_rows), list(spec.metrics)),
                "episodes_in_window": len(stage_rows)}
         if sp is not None:

@@ -16,7 +16,8 @@ key                        value
 ``device``                 torch device; ``torch_threads``: intra-op threads
 ``teams_trained``          teams the learner trained at the end
 ``stages``                 one record per stage run: ``name``, ``index``, ``start_step``,
-                           ``steps``, ``wall_time_s``, ``scenario``, ``overrides``,
+                           ``steps``, ``wall_time_s``, ``sps`` (the stage's env steps over
+                           its wall time, all sessions), ``scenario``, ``overrides``,
                            ``final_train_metrics`` (mean over the stage's last 100
                            training episodes of `STAGE_METRICS`), ``episodes_in_window``;
                            with self-play also ``elo`` (live ratings) and ``pool_elo``
