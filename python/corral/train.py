@@ -24,6 +24,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its last checkpoint")
     p.add_argument("--output", metavar="DIR", help="run folder (default: the config's `output`)")
     p.add_argument("--total-steps", type=int, help="override total_steps (env steps)")
+    p.add_argument("--init", metavar="CHECKPOINT",
+                   help="start from this checkpoint's weights (fine-tuning; overrides the config's `init`)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="override the device")
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--remote", nargs="+", metavar="ID",
@@ -56,6 +58,10 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(args.output or cfg.output)
     else:
         raise ValueError("give a training config, or --resume DIR")
+    if args.init is not None:
+        if args.resume:
+            raise ValueError("--init starts a new run; --resume continues one (give one of them)")
+        cfg.init = args.init
     if args.total_steps is not None:
         cfg.total_steps = args.total_steps
     if args.device is not None:

@@ -6,6 +6,7 @@ schema, and the test-only fake env's spec has the real spec's layout."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -178,3 +179,51 @@ def test_fake_env_spec_has_the_layout_of_the_real_spec(scenarios):
         [(k["kind"], k["team"], k["act_dim"], k["vec_fields"]) for k in real["kinds"]]
     assert [[(e["name"], e["fields"]) for e in k["entities"]] for k in fake["kinds"]] == \
         [[(e["name"], e["fields"]) for e in k["entities"]] for k in real["kinds"]]
+
+
+def test_init_starts_a_new_run_from_a_checkpoints_weights(scenarios, tmp_path):
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)
+    a = read_checkpoint(tmp_path / "a" / "checkpoint.pt")["learner"]
+    # lr 0: Adam leaves the weights where the warm start put them.
+    frozen = {**TINY, "lr": 0.0}
+    cfg = plain(scenarios, tmp_path / "b", init=str(tmp_path / "a" / "checkpoint.pt"), learner=frozen, seed=11)
+    train(cfg, tmp_path / "b", progress=False)
+    b = read_checkpoint(tmp_path / "b" / "checkpoint.pt")
+    assert b["extra"]["env_steps"] == 128 and b["extra"]["update"] == 8, "a new run, not a resumed one"
+    for group in ("actors", "critics"):
+        assert a[group].keys() == b["learner"][group].keys()
+        assert all(torch.equal(a[group][k], b["learner"][group][k]) for k in a[group]), group
+    # Without init the same seed-11 run starts elsewhere.
+    train(plain(scenarios, tmp_path / "c", learner=frozen, seed=11), tmp_path / "c", progress=False)
+    c = read_checkpoint(tmp_path / "c" / "checkpoint.pt")["learner"]
+    assert not all(torch.equal(a["actors"][k], c["actors"][k]) for k in a["actors"])
+
+
+def test_init_from_another_architecture_or_a_missing_file_is_one_line(scenarios, tmp_path):
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)
+    ckpt = str(tmp_path / "a" / "checkpoint.pt")
+    wider = {**TINY, "hidden": 32}
+    with pytest.raises(ValueError, match=r"init .*checkpoint.pt: checkpoint has hidden=16, this learner 32"):
+        train(plain(scenarios, tmp_path / "b", init=ckpt, learner=wider), tmp_path / "b", progress=False)
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        train(plain(scenarios, tmp_path / "c", init=str(tmp_path / "nope.pt")), tmp_path / "c", progress=False)
+    with pytest.raises(ValueError, match="--init starts a new run"):
+        main(["--resume", str(tmp_path / "a"), "--init", ckpt, "--quiet"])
+
+
+def test_init_carries_through_the_selfplay_pool_and_every_stage_of_a_curriculum(scenarios, tmp_path, capsys):
+    torch.set_num_threads(1)
+    train(pipeline(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)
+    a = read_checkpoint(tmp_path / "a" / "checkpoint.pt")["learner"]
+    assert a["teams"] == ["catching"], "the runners froze: the checkpoint holds the catching team only"
+    cfg = pipeline(scenarios, tmp_path / "b")
+    cfg.init = str(tmp_path / "a" / "checkpoint.pt")
+    cfg.learner = replace(cfg.learner, lr=0.0)  # the weights stay where the warm start put them
+    train(cfg, tmp_path / "b", progress=False)
+    assert "[train] init:" in capsys.readouterr().err
+    b = read_checkpoint(tmp_path / "b" / "checkpoint.pt")["learner"]
+    for group in ("actors", "critics"):
+        assert a[group].keys() == b[group].keys()
+        assert all(torch.equal(a[group][k], b[group][k]) for k in a[group]), group

@@ -525,25 +525,11 @@ class PocaLearner:
         teams unless `strict_teams=False`, which loads the weights and normalisers of the
         teams both sides train and leaves the optimiser, generators and counter alone (e.g.
         to keep training the catching team alone against a frozen runner snapshot)."""
-        saved = PocaConfig.saved(state["config"])
-        for key in PocaConfig.ARCH_FIELDS:
-            mine, theirs = getattr(self.config, key), saved.get(key)
-            if isinstance(mine, tuple):
-                theirs = tuple(theirs) if theirs is not None else None
-            if theirs != mine:
-                raise ValueError(f"checkpoint has {key}={theirs!r}, this learner {getattr(self.config, key)!r}")
+        self._check_arch(state)
         if list(state["teams"]) != list(self.teams):
             if strict_teams:
                 raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
-            for group, modules in (("actors", self.actors), ("critics", self.critics)):
-                for name, module in modules.items():
-                    prefix = f"{name}."
-                    sub = {k[len(prefix) :]: v for k, v in state[group].items() if k.startswith(prefix)}
-                    if sub:
-                        module.load_state_dict(sub)
-            for k, n in self.value_norm.items():
-                if k in state["value_norm"]:
-                    n.load_state_dict(state["value_norm"][k])
+            self.load_weights(state)
             return
         self.actors.load_state_dict(state["actors"])
         self.critics.load_state_dict(state["critics"])
@@ -553,6 +539,47 @@ class PocaLearner:
         self.sample_generator.set_state(state["sample_generator"])
         self.update_generator.set_state(state["update_generator"])
         self.updates = int(state["updates"])
+
+    def _check_arch(self, state: Mapping[str, Any]) -> None:
+        saved = PocaConfig.saved(state["config"])
+        for key in PocaConfig.ARCH_FIELDS:
+            mine, theirs = getattr(self.config, key), saved.get(key)
+            if isinstance(mine, tuple):
+                theirs = tuple(theirs) if theirs is not None else None
+            if theirs != mine:
+                raise ValueError(f"checkpoint has {key}={theirs!r}, this learner {getattr(self.config, key)!r}")
+
+    def load_weights(self, state: Mapping[str, Any], partial: bool = False,
+                     skip: "set[str] | frozenset[str]" = frozenset(), norms: bool = True) -> list[str]:
+        """Loads the actor and critic weights and the value normalisers of `state_dict()`
+        for every actor kind and team both sides have, leaving the optimiser, generators and
+        counter alone (a warm start, or a team trained on against a frozen snapshot). The
+        architecture fields must match. With `partial`, a module takes only the tensors of
+        the same name and shape (a critic whose team has other kinds present keeps its own
+        entries for the rest), and none named in `skip` (`actors.catcher.<param>`, …); `norms`
+        False leaves the value normalisers alone. Returns the loaded tensors, named so."""
+        self._check_arch(state)
+        loaded = []
+        for group, modules in (("actors", self.actors), ("critics", self.critics)):
+            for name, module in modules.items():
+                prefix = f"{name}."
+                sub = {k[len(prefix) :]: v for k, v in state[group].items() if k.startswith(prefix)}
+                if not sub:
+                    continue
+                if partial:
+                    mine = module.state_dict()
+                    sub = {k: v for k, v in sub.items()
+                           if k in mine and mine[k].shape == v.shape and f"{group}.{name}.{k}" not in skip}
+                try:
+                    module.load_state_dict(sub, strict=not partial)
+                except RuntimeError as e:
+                    first = str(e).strip().splitlines()[-1].strip()
+                    raise ValueError(f"checkpoint {group}.{name} does not fit this layout: {first}") from None
+                loaded.extend(f"{group}.{name}.{k}" for k in sub)
+        for k, n in self.value_norm.items():
+            if norms and k in state["value_norm"]:
+                n.load_state_dict(state["value_norm"][k])
+        return loaded
 
     def parameters(self) -> Iterable[nn.Parameter]:
         """Every trained parameter."""

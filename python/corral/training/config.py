@@ -291,6 +291,11 @@ class TrainConfig:
     print_every_s: float = 10.0
     #: Learner hyper-parameters.
     learner: PocaConfig = field(default_factory=PocaConfig)
+    #: Checkpoint whose weights and value normalisers start the run (fine-tuning a trained
+    #: team; relative to the config file). Its architecture must match the learner's; the
+    #: optimiser, generators and counters start fresh, and only the teams both train carry
+    #: over. Empty: the weights start from `seed`.
+    init: str = ""
     #: `kind -> policy` for kinds the learner does not train (absent kinds are learned).
     policies: dict[str, PolicyConfig] = field(default_factory=dict)
     #: `[[curriculum]]` stages; empty: the run is one stage (see `stages`).
@@ -332,6 +337,8 @@ class TrainConfig:
         if v.get("selfplay") is not None:
             v["selfplay"] = SelfPlayConfig.from_dict(v["selfplay"])
         v["scenario"] = resolve_path(str(v["scenario"]), base)
+        if v.get("init"):
+            v["init"] = resolve_path(str(v["init"]), base)
         return cls(**v)
 
     def to_dict(self) -> dict[str, Any]:

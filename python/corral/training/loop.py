@@ -27,11 +27,12 @@ them with `--set key=value`). The final evaluation runs in process.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import replace
 from collections import deque
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -91,6 +92,18 @@ class Envs:
             raise ValueError(f"--remote: no server serves the scenario of stage {stage} ({scenario.id}, "
                              f"overrides {self.cfg.stages[stage].overrides}); servers serve {served}")
         return RemoteVecEnv(ids, connect=self.connect)
+
+
+def _warm_start(learner: PocaLearner, state: Mapping[str, Any], path: str) -> None:
+    """`learner.load_weights(state)` with the checkpoint's name in every error."""
+    try:
+        loaded = learner.load_weights(state, partial=True)
+    except ValueError as e:
+        raise ValueError(f"init {path}: {e}") from None
+    if not loaded:
+        raise ValueError(f"init {path}: no actor or critic tensor of this run's kinds and teams in the checkpoint")
+    total = sum(1 for g in (learner.actors, learner.critics) for _ in g.state_dict())
+    print(f"[train] init: {len(loaded)} of {total} weight tensors from {path}", file=sys.stderr)
 
 
 def train(
@@ -168,14 +181,27 @@ def train(
             return ()
         return tuple((s, tuple(sp.opponent_ids(s, env_steps))) for s in ("catching", "runner"))
 
+    warm_cache: list[Mapping[str, Any]] = []
+
+    def warm_state() -> Mapping[str, Any]:
+        """The learner state of `cfg.init`, read once."""
+        if not warm_cache:
+            warm_cache.append(read_checkpoint(cfg.init)["learner"])
+        return warm_cache[0]
+
     if payload is None:
+        warm = warm_state() if cfg.init else None
         init = None
         if sp is not None:
             init = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device)
+            if warm is not None:
+                _warm_start(init, warm, cfg.init)
             sp.maybe_snapshot(0, init.actors, force=True)
         learner = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device, teams=teams_for(spec, 0))
         if init is not None:
             carry_over(init, learner)
+        elif warm is not None:
+            _warm_start(learner, warm, cfg.init)
         collector_seed = cfg.seed
         collector = make_collector(env, learner, spec, collector_seed)
         collector.reset(seed=env_seed(cfg.seed, update))
@@ -238,7 +264,11 @@ def train(
             if stage_changed or teams != list(learner.teams):
                 old = learner
                 learner = PocaLearner(spec, learner_cfg(), seed=cfg.seed + update, device=device, teams=teams)
-                carry_over(old, learner)
+                copied = carry_over(old, learner)
+                if cfg.init:
+                    # Kinds new to the learner (observers joining, …) start from the init
+                    # checkpoint too; what carried over from the last stage stays.
+                    learner.load_weights(warm_state(), partial=True, skip=set(copied), norms=False)
                 if sp is not None:
                     sp.load_latest(learner, old)
             new_key = opponents()
