@@ -232,7 +232,8 @@ def test_interrupted_study_terminates_its_workers_at_once():
     _stop_workers(pool)
     assert _wait_gone(pids), "workers still running after the study was interrupted"
     assert time.monotonic() - t0 < 30, "stopping waited for the running episodes"
-    assert all(f.cancelled() for f in futures[2:]) or all(f.done() for f in futures)
+    # No episode ran to its end (queued ones are cancelled, running ones die with their worker).
+    assert not any(f.done() and not f.cancelled() and f.exception() is None for f in futures)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to see the worker exit")
