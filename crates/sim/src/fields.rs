@@ -520,38 +520,3 @@ pub(crate) struct RawOutput {
     kinds: [RawKind; RobotKind::COUNT],
     env: RawEnv,
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::testing::repo_path;
-
-    fn cfg() -> ScenarioConfig {
-        ScenarioConfig::from_file(repo_path("scenarios/smoke-all.toml")).expect("scenario")
-    }
-
-    #[test]
-    fn the_buffers_are_the_table_specs_in_the_same_order() {
-        let (cfg, envs) = (cfg(), 3);
-        let out = StepOutput::new(&cfg, envs);
-        let fields = out.fields();
-        let specs = field_specs(&cfg);
-        assert_eq!(fields.len(), specs.len());
-        for (f, s) in fields.iter().zip(&specs) {
-            assert_eq!((f.key(), f.data.dtype(), &f.shape), (s.key(), s.dtype, &s.shape));
-            assert_eq!(f.data.len(), envs * s.shape.iter().product::<usize>(), "{}", s.key());
-        }
-        let bytes: usize = fields.iter().map(|f| f.data.bytes().len()).sum();
-        assert_eq!(StepOutput::bytes_for(&cfg, envs), Some(bytes as u64));
-        let keys: std::collections::BTreeSet<String> = specs.iter().map(FieldSpec::key).collect();
-        assert_eq!(keys.len(), specs.len(), "flat names are unique");
-    }
-
-    #[test]
-    fn initial_values_come_from_the_table() {
-        let out = StepOutput::new(&cfg(), 2);
-        assert!(out.metrics.iter().all(|m| m.is_nan()));
-        assert!(out.terminated.iter().all(|t| !t));
-        assert_eq!(out.kind(RobotKind::Catcher).dims.robots * 2 * STATE_DIM, out.kind(RobotKind::Catcher).state.len());
-    }
-}

@@ -525,12 +525,12 @@ class PocaLearner:
         teams unless `strict_teams=False`, which loads the weights and normalisers of the
         teams both sides train and leaves the optimiser, generators and counter alone (e.g.
         to keep training the catching team alone against a frozen runner snapshot)."""
+        if list(state["teams"]) != list(self.teams) and not strict_teams:
+            self.load_weights(state)  # checks the arch fields
+            return
         self._check_arch(state)
         if list(state["teams"]) != list(self.teams):
-            if strict_teams:
-                raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
-            self.load_weights(state)
-            return
+            raise ValueError(f"checkpoint trains teams {list(state['teams'])}, this learner {list(self.teams)}")
         self.actors.load_state_dict(state["actors"])
         self.critics.load_state_dict(state["critics"])
         self.optimizer.load_state_dict(state["optimizer"])

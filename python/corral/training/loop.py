@@ -26,6 +26,7 @@ them with `--set key=value`). The final evaluation runs in process.
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
@@ -181,13 +182,10 @@ def train(
             return ()
         return tuple((s, tuple(sp.opponent_ids(s, env_steps))) for s in ("catching", "runner"))
 
-    warm_cache: list[Mapping[str, Any]] = []
-
+    @functools.cache
     def warm_state() -> Mapping[str, Any]:
         """The learner state of `cfg.init`, read once."""
-        if not warm_cache:
-            warm_cache.append(read_checkpoint(cfg.init)["learner"])
-        return warm_cache[0]
+        return read_checkpoint(cfg.init)["learner"]
 
     if payload is None:
         warm = warm_state() if cfg.init else None

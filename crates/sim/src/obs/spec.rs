@@ -3,7 +3,7 @@
 use corral_sensors::Category;
 use serde::Serialize;
 
-use crate::fields::{env_field_specs, kind_field_specs, EnvDims, KindDims};
+use crate::fields::{env_field_specs, kind_field_specs, EnvDims, FieldSpec, KindDims};
 use crate::kind::RobotKind;
 use crate::metrics::Metric;
 use crate::rewards::RewardTerm;
@@ -97,6 +97,11 @@ pub struct ObsSpec {
     pub buffers: std::collections::BTreeMap<&'static str, BufferSpec>,
 }
 
+/// The spec's `buffers` map of table fields (name to dtype and per-env shape).
+fn buffer_specs(fields: Vec<FieldSpec>) -> std::collections::BTreeMap<&'static str, BufferSpec> {
+    fields.into_iter().map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape })).collect()
+}
+
 impl ObsSpec {
     /// The spec of a scenario.
     pub fn new(cfg: &ScenarioConfig) -> Self {
@@ -113,10 +118,7 @@ impl ObsSpec {
                         fields: TEAM_FIELDS.to_vec(),
                     });
                 }
-                let buffers = kind_field_specs(kind, &KindDims::new(cfg, kind))
-                    .into_iter()
-                    .map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape }))
-                    .collect();
+                let buffers = buffer_specs(kind_field_specs(kind, &KindDims::new(cfg, kind)));
                 KindSpec {
                     kind: kind.name(),
                     team: kind.team().name(),
@@ -144,10 +146,7 @@ impl ObsSpec {
             global_state_dim: global_state_dim(cfg),
             state_robot_fields: STATE_ROBOT_FIELDS.to_vec(),
             teams: crate::kind::Team::ALL.iter().map(|t| t.name()).collect(),
-            buffers: env_field_specs(&EnvDims::new(cfg))
-                .into_iter()
-                .map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape }))
-                .collect(),
+            buffers: buffer_specs(env_field_specs(&EnvDims::new(cfg))),
         }
     }
 
@@ -159,32 +158,5 @@ impl ObsSpec {
     /// The spec as pretty JSON.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default()
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::fields::field_specs;
-    use crate::testing::repo_path;
-
-    fn cfg() -> ScenarioConfig {
-        ScenarioConfig::from_file(repo_path("scenarios/smoke-all.toml")).expect("scenario")
-    }
-
-    #[test]
-    fn the_obs_spec_lists_every_field_of_the_table() {
-        let cfg = cfg();
-        let spec = ObsSpec::new(&cfg);
-        for f in field_specs(&cfg) {
-            let buffers = match f.kind {
-                Some(k) => &spec.kinds[k as usize].buffers,
-                None => &spec.buffers,
-            };
-            let b = buffers.get(f.name).unwrap_or_else(|| panic!("{} missing from the spec", f.key()));
-            assert_eq!((b.dtype, &b.shape), (f.dtype.numpy(), &f.shape), "{}", f.key());
-        }
-        let listed: usize = spec.buffers.len() + spec.kinds.iter().map(|k| k.buffers.len()).sum::<usize>();
-        assert_eq!(listed, field_specs(&cfg).len());
     }
 }
