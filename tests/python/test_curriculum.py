@@ -15,7 +15,7 @@ import corral
 from corral.learner import Collector, FleePolicy, PocaConfig, PocaLearner, read_checkpoint
 from corral.training import SelfPlayConfig, Stage, TrainConfig, load_train_config, train
 from corral.training.curriculum import Curriculum
-from corral.training.sources import carry_over
+from corral.training.sources import MixedSource, carry_over
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 NAMES = ["success", "catch_steps"]
@@ -125,8 +125,9 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
 
 def test_ablation_overrides_extend_the_paper_config():
     paper = load_train_config(CONFIGS / "paper.toml")
-    assert [s.name[0] for s in paper.curriculum] == list("000123")
-    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 3  # scripted, then self-play
+    assert [s.name[0] for s in paper.curriculum] == list("0001234")
+    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 4  # scripted, then self-play
+    assert [bool(s.mix) for s in paper.curriculum] == [False] * 6 + [True]  # flee runners mixed in after the freeze
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
     base = paper.overrides  # the ablations add their key to the paper's overrides
@@ -186,3 +187,68 @@ def test_short_pipeline_runs_three_stages_freezes_the_runners_and_resumes(scenar
     assert frozen.keys() == again.keys() and all(torch.equal(frozen[k], again[k]) for k in frozen)
     end = read_checkpoint(out / "checkpoint.pt")
     assert "runner" not in {k.split(".")[0] for k in end["learner"]["actors"]}
+
+
+class Const:
+    """A source that plays one constant action and counts its calls."""
+
+    def __init__(self, value: float) -> None:
+        self.value, self.calls = value, 0
+
+    def act(self, kind, obs, state):
+        self.calls += 1
+        e, n = obs["vec"].shape[:2]
+        return np.full((e, n, 2), self.value, np.float32)
+
+    def state_dict(self):
+        return {"calls": self.calls}
+
+    def load_state_dict(self, state):
+        self.calls = state["calls"]
+
+
+def test_a_mixed_source_plays_the_alternative_in_its_share_of_the_episodes():
+    mixed = MixedSource({"runner": Const(0.0)}, {"runner": Const(1.0)}, 0.25, 64, seed=1)
+    obs = {"vec": np.zeros((64, 2, 3), np.float32)}
+    shares = []
+    for _ in range(200):
+        a = mixed.act("runner", obs, None)
+        # an env's rows come from one source: the alternative exactly where it plays
+        assert np.array_equal(a[:, 0, 0] == 1.0, mixed.use_alt) and (a == a[:, :1, :1]).all()
+        shares.append(mixed.use_alt.mean())
+        before = mixed.use_alt.copy()
+        reset = np.zeros(64, bool)
+        reset[:16] = True
+        mixed.on_reset(reset)
+        assert np.array_equal(mixed.use_alt[16:], before[16:])  # only restarted episodes redraw
+    assert mixed.bases["runner"].calls == mixed.alts["runner"].calls == 200  # both act every step
+    assert abs(np.mean(shares) - 0.25) < 0.05
+    info = {"episode_done": np.ones(64, bool), "reset": np.ones(64, bool)}
+    assert np.array_equal(mixed.without_alt(info)["episode_done"], ~mixed.use_alt)
+    again = MixedSource({"runner": Const(0.0)}, {"runner": Const(1.0)}, 0.25, 64, seed=99)
+    again.load_state_dict(mixed.state_dict())
+    mixed.on_reset(np.ones(64, bool))
+    again.on_reset(np.ones(64, bool))
+    assert np.array_equal(again.use_alt, mixed.use_alt) and again.alts["runner"].calls == 200
+
+
+@pytest.mark.parametrize("stage,message", [
+    ({"mix_share": 0.5}, "mix_share without mix"),
+    ({"mix": {"runner": {"policy": "flee"}}}, "mix_share must be in (0, 1)"),
+    ({"mix": {"runner": {"policy": "flee"}}, "mix_share": 1.0}, "mix_share must be in (0, 1)"),
+    ({"mix": {"runner": {"policy": "learn"}}, "mix_share": 0.5}, "'learn' is not one"),
+    ({"mix": {"runner": {"policy": "fly"}}, "mix_share": 0.5}, "policy must be one of"),
+])
+def test_bad_mix_stages_are_errors_naming_the_stage(stage, message):
+    with pytest.raises(ValueError, match="stage 's'") as e:
+        Stage.from_dict({"name": "s", **stage})
+    assert message in str(e.value)
+
+
+def test_a_mix_for_a_kind_that_still_learns_is_an_error(scenarios, tmp_path):
+    values = {"scenario": str(scenarios / "smoke-all.toml"), "output": str(tmp_path), "num_envs": 2, "num_steps": 8,
+              "total_steps": 32, "eval_episodes": 1, "threads": 1, "env_threads": 1, "learner": TINY,
+              "selfplay": {"save_steps": 16, "freeze_step": 10_000},
+              "curriculum": [{"name": "s", "mix": {"runner": {"policy": "flee"}}, "mix_share": 0.5}]}
+    with pytest.raises(ValueError, match=r"stage 's': mix \['runner'\] while they learn"):
+        train(TrainConfig.from_dict(values), tmp_path, progress=False)

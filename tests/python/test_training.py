@@ -96,9 +96,10 @@ def test_checkpoints_do_not_touch_the_envs(scenarios, tmp_path):
     assert_same_run(tmp_path / "often", tmp_path / "never")
 
 
-def pipeline(scenarios: Path, out: Path) -> TrainConfig:
+def pipeline(scenarios: Path, out: Path, mix: bool = False) -> TrainConfig:
     """Three stages (catchers; + observers; + communication robot) of 2, 3 and 3 updates,
-    runner snapshots every update and the runners frozen after update 4."""
+    runner snapshots every update and the runners frozen after update 4 (with `mix`, flee
+    runners play instead of the frozen ones in half the episodes of stage 3)."""
     batch = 2 * 8
     short = {"episode.max_steps": 20}
     values = {
@@ -109,21 +110,23 @@ def pipeline(scenarios: Path, out: Path) -> TrainConfig:
             {"name": "1", "steps": 2 * batch, "overrides": {"robots.observer.count": 0, "robots.communication.count": 0,
                                                             "comms.runner_positions": "given", **short}},
             {"name": "2", "steps": 3 * batch, "overrides": {"robots.communication.count": 0, **short}},
-            {"name": "3", "overrides": short},
+            {"name": "3", "overrides": short,
+             **({"mix": {"runner": {"policy": "flee"}}, "mix_share": 0.5} if mix else {})},
         ],
     }
     return TrainConfig.from_dict(values)
 
 
-@pytest.mark.parametrize("kill", [5, 7], ids=["stage-2-after-the-freeze", "stage-3"])
-def test_curriculum_selfplay_run_killed_mid_stage_resumes_bit_for_bit(scenarios, tmp_path, monkeypatch, kill):
+@pytest.mark.parametrize("kill,mix", [(5, False), (7, False), (7, True)],
+                         ids=["stage-2-after-the-freeze", "stage-3", "stage-3-mixed-with-flee-runners"])
+def test_curriculum_selfplay_run_killed_mid_stage_resumes_bit_for_bit(scenarios, tmp_path, monkeypatch, kill, mix):
     torch.set_num_threads(1)
-    full = train(pipeline(scenarios, tmp_path / "full"), tmp_path / "full", progress=False)
+    full = train(pipeline(scenarios, tmp_path / "full", mix), tmp_path / "full", progress=False)
     assert [s["name"] for s in full["stages"]] == ["1", "2", "3"] and full["teams_trained"] == ["catching"]
     assert full["selfplay"]["frozen_runner"] is not None
     kill_at_update(monkeypatch, kill)
     with pytest.raises(Killed):
-        train(pipeline(scenarios, tmp_path / "cut"), tmp_path / "cut", progress=False)
+        train(pipeline(scenarios, tmp_path / "cut", mix), tmp_path / "cut", progress=False)
     monkeypatch.undo()
     assert main(["--resume", str(tmp_path / "cut"), "--quiet"]) == 0
     assert_same_run(tmp_path / "full", tmp_path / "cut")

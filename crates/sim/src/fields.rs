@@ -25,8 +25,11 @@ pub const VEC_DIM: usize = VEC_FIELDS.len();
 
 /// Fields of a runner entry: absolute position and position in the robot's frame (forward,
 /// left; north-up for observers) over the arena size, distance over the arena size, and the
-/// age of the information over `comms.max_age` (entries older than that are dropped).
-pub const RUNNER_FIELDS: [&str; 6] = ["x", "y", "forward", "left", "distance", "age_s"];
+/// age of the information over `comms.max_age` (entries older than that are dropped), and
+/// `assigned`: 1 in an observer's entry of the runner it follows (the pairing of the
+/// observer-distance reward and the follow metric, fixed at reset when observers and runners
+/// are as many, else the nearest runner), 0 everywhere else.
+pub const RUNNER_FIELDS: [&str; 7] = ["x", "y", "forward", "left", "distance", "age_s", "assigned"];
 /// Length of a runner entry.
 pub const RUNNER_DIM: usize = RUNNER_FIELDS.len();
 

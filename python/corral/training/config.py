@@ -27,6 +27,8 @@ scenario's fields. Example::
     overrides = { "robots.observer.count" = 0 }
     policies = { runner = { policy = "flee", speed = 0.5 } }   # this stage only
     learner = { epochs = 3 }     # this stage only (not the network shapes)
+    mix = { runner = { policy = "flee" } }   # instead of what would play, in ...
+    mix_share = 0.5              # ... this share of the episodes (drawn per env at reset)
 
     [selfplay]                   # SelfPlayConfig fields; absent: no self-play pool
     freeze_step = 900_000
@@ -166,6 +168,13 @@ class Stage:
     #: `PocaConfig` fields for this stage on top of the run's `[learner]` (optimisation
     #: only: lr, epochs, num_minibatches, beta, ...; the network shapes stay the run's).
     learner: dict[str, Any] = field(default_factory=dict)
+    #: `kind -> policy` (scripted or checkpoint) that plays instead of the stage's own
+    #: opponent of that kind (the self-play pool's, or `policies`') in a `mix_share` of the
+    #: episodes, drawn per env at every reset; e.g. full-speed flee runners next to the frozen
+    #: π_r^T after the freeze, so the team keeps catching both. Only for kinds not learned.
+    mix: dict[str, Any] = field(default_factory=dict)
+    #: Share of the episodes the `mix` policies play, in (0, 1) when `mix` is given.
+    mix_share: float = 0.0
 
     def __post_init__(self) -> None:
         arch = sorted(set(self.learner) & set(PocaConfig.ARCH_FIELDS))
@@ -182,6 +191,12 @@ class Stage:
             raise ValueError(f"curriculum stage {self.name!r}: steps must be >= 1, got {self.steps}")
         if self.window < 1:
             raise ValueError(f"curriculum stage {self.name!r}: window must be >= 1, got {self.window}")
+        if self.mix and not 0.0 < self.mix_share < 1.0:
+            raise ValueError(f"curriculum stage {self.name!r}: mix_share must be in (0, 1) with mix, got {self.mix_share}")
+        if not self.mix and self.mix_share != 0.0:
+            raise ValueError(f"curriculum stage {self.name!r}: mix_share without mix policies")
+        if any(isinstance(p, LearnPolicy) for p in self.mix.values()):
+            raise ValueError(f"curriculum stage {self.name!r}: mix policies are opponents; 'learn' is not one")
         self.overrides = dict(self.overrides)
 
     @classmethod
@@ -191,8 +206,12 @@ class Stage:
         pols = v.get("policies", {})
         if not isinstance(pols, Mapping):
             raise ValueError(f"{where}: policies must be a table of kind = {{ policy = ... }} entries")
+        mix = v.get("mix", {})
+        if not isinstance(mix, Mapping):
+            raise ValueError(f"{where}: mix must be a table of kind = {{ policy = ... }} entries")
         try:
             v["policies"] = {str(k): _stage_policy(str(k), p) for k, p in pols.items()}
+            v["mix"] = {str(k): _stage_policy(str(k), p) for k, p in mix.items()}
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
         return from_mapping(cls, v, where)

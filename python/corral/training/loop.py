@@ -52,7 +52,7 @@ from .curriculum import Curriculum
 from .log import Progress, RunRecord, ScalarLog, Throughput
 from .replay import ActionLog, LoggedEnv
 from .selfplay import EpisodeHooks, SelfPlay
-from .sources import build_sources, carry_over, trained_teams
+from .sources import MixedSource, build_sources, carry_over, trained_teams
 from .summary import final_evaluation, plots, stage_metrics, write_summary
 
 #: Finished training episodes a stage's `final_train_metrics` average over.
@@ -168,13 +168,23 @@ def train(
 
     def make_collector(env: Any, learner: PocaLearner, spec: Spec, seed: int) -> Collector:
         sources = build_sources(spec, policies(), seed, device)
-        hooks = []
+        hooks: list[Any] = []
         if pooled():
             frozen = sp.build_sources(spec, env_steps, env.num_envs, seed, device, cfg.learner.hidden,
                                       cfg.learner.log_std_init, enc)
             sources.update(frozen)
             hooks.append(sp.observe)
         sources = {k: v for k, v in sources.items() if k not in learner.kinds}
+        mix = {k: p for k, p in cur.stage.mix.items() if k in spec.kinds}
+        if mix:
+            learned = sorted(set(mix) & set(learner.kinds))
+            if learned:
+                raise ValueError(f"curriculum stage {cur.stage.name!r}: mix {learned} while they learn; "
+                                 "mix replaces opponents only (after the self-play freeze, or scripted kinds)")
+            alts = build_sources(spec, mix, seed + 7777, device)
+            mixed = MixedSource({k: sources[k] for k in mix}, alts, cur.stage.mix_share, env.num_envs, seed + 7778)
+            sources.update({k: mixed for k in mix})
+            hooks = [lambda info, f=h: f(mixed.without_alt(info)) for h in hooks] + [lambda info: mixed.on_reset(np.asarray(info["reset"]))]
         return Collector(EpisodeHooks(LoggedEnv(env, actions), hooks), learner, cfg.num_steps, sources)
 
     def opponents() -> tuple[Any, ...]:

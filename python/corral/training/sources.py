@@ -2,7 +2,8 @@
 
 `trained_teams` reads the typed policies of a `TrainConfig` against the env spec,
 `build_sources` builds the scripted / checkpoint `PolicySource` of every kind the learner
-does not train, and `carry_over` moves weights, Adam moments, value normalisers and
+does not train, `MixedSource` lets a stage's `mix` policy play instead of a kind's own
+opponent in a share of the episodes, and `carry_over` moves weights, Adam moments, value normalisers and
 generators from one `PocaLearner` to the next (a curriculum stage that adds kinds, the
 self-play freeze that drops the runners).
 """
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
+import numpy as np
 import torch
 
 from corral.learner.checkpoint import policy_from_checkpoint
@@ -56,6 +58,53 @@ def build_sources(
         elif isinstance(pol, CheckpointPolicyConfig):
             out[kind] = policy_from_checkpoint(pol.path, sp, kind, device, deterministic=pol.deterministic, seed=s)
     return out
+
+
+class MixedSource:
+    """A `PolicySource` for the kinds of a stage's `mix`: in a `share` of the episodes
+    `alts[kind]` plays instead of `bases[kind]`. Env `e` plays the alternatives (for every
+    mixed kind at once) while `use_alt[e]`, drawn with probability `share` at the start and
+    again for each env whose episode restarts (`on_reset`, an `EpisodeHooks` hook). Both
+    sources act every step (so their random streams advance the same whatever the draw);
+    the rows of the envs the alternative plays are taken from it."""
+
+    def __init__(self, bases: Mapping[str, PolicySource], alts: Mapping[str, PolicySource], share: float,
+                 num_envs: int, seed: int) -> None:
+        if not 0.0 < share < 1.0:
+            raise ValueError(f"mix share must be in (0, 1), got {share}")
+        if set(bases) != set(alts):
+            raise ValueError(f"mix: kinds {sorted(alts)} but opponents for {sorted(bases)}")
+        self.bases, self.alts, self.share = dict(bases), dict(alts), float(share)
+        self.rng = np.random.default_rng(seed)
+        self.use_alt = self.rng.random(num_envs) < self.share
+
+    def on_reset(self, reset: np.ndarray) -> None:
+        idx = np.flatnonzero(reset)
+        if idx.size:
+            self.use_alt[idx] = self.rng.random(idx.size) < self.share
+
+    def act(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> np.ndarray:
+        a = np.asarray(self.bases[kind].act(kind, obs, state), np.float32)
+        b = np.asarray(self.alts[kind].act(kind, obs, state), np.float32)
+        return np.where(self.use_alt[:, None, None], b, a)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state, "use_alt": torch.from_numpy(self.use_alt.copy()),
+                "bases": {k: s.state_dict() for k, s in self.bases.items()},
+                "alts": {k: s.state_dict() for k, s in self.alts.items()}}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.use_alt = np.asarray(state["use_alt"], bool).copy()
+        for k, s in self.bases.items():
+            s.load_state_dict(state["bases"][k])
+        for k, s in self.alts.items():
+            s.load_state_dict(state["alts"][k])
+
+    def without_alt(self, info: Mapping[str, Any]) -> dict[str, Any]:
+        """`info` with `episode_done` cleared for the envs the alternatives play (so a
+        self-play pool scores only the episodes its own opponents played)."""
+        return {**info, "episode_done": np.asarray(info["episode_done"]) & ~self.use_alt}
 
 
 def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:

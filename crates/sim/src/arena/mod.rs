@@ -174,7 +174,13 @@ impl Arena {
 
     /// Computes every observation of the current state into `rows` (after a reset or step).
     pub fn observe(&mut self, rows: &mut EnvRows<'_>) {
-        let ctx = ObsContext { cfg: &self.cfg, robots: &self.robots, movers: self.physics.movers(), step: self.step };
+        let ctx = ObsContext {
+            cfg: &self.cfg,
+            robots: &self.robots,
+            movers: self.physics.movers(),
+            step: self.step,
+            assignment: &self.assignment,
+        };
         self.sensors.observe(&ctx, &mut self.sensing_rng, rows);
     }
 

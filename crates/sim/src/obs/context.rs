@@ -1,5 +1,6 @@
 //! What the sensors read of one arena's state: the scenario, the robots, the movers, the step.
 
+use crate::events::ObserverAssignment;
 use crate::geometry::P2;
 use crate::robot::RobotSet;
 use crate::scenario::ScenarioConfig;
@@ -15,6 +16,8 @@ pub struct ObsContext<'a> {
     pub movers: &'a [(P2, P2, f32)],
     /// Decision steps since the reset.
     pub step: u32,
+    /// Which runner each observer follows (marks the `assigned` field of its runner entries).
+    pub assignment: &'a ObserverAssignment,
 }
 
 impl ObsContext<'_> {

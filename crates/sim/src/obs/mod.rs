@@ -15,7 +15,7 @@ use crate::fields::EnvRows;
 use crate::geometry::{dist, walls, Obstacle, P2};
 use crate::kind::RobotKind;
 use crate::rng::{standard_normal, SimRng};
-use crate::robot::{Robot, RobotId, RobotSet, RunnerIdx};
+use crate::robot::{ObserverIdx, Robot, RobotId, RobotSet, RunnerIdx};
 use crate::scenario::ScenarioConfig;
 
 /// The robot whose runner list is being written, with what it believes of its own pose.
@@ -26,6 +26,8 @@ struct Viewer {
     own: P2,
     /// Heading of its sensor frame in rad.
     theta: f32,
+    /// The runner it follows (observers only).
+    follows: Option<RunnerIdx>,
 }
 
 /// Sensor state of one arena: the rasterisation scene and the communication model.
@@ -114,7 +116,8 @@ impl Sensors {
                 v[POSE_DIM] = time;
                 let out = &mut rows.kinds[k].runners[j * cap * RUNNER_DIM..(j + 1) * cap * RUNNER_DIM];
                 let mask = &mut rows.kinds[k].runners_mask[j * cap..(j + 1) * cap];
-                self.write_runners(ctx, Viewer { id, own, theta }, rng, out, mask);
+                let follows = (kind == RobotKind::Observer).then(|| ctx.assignment.target(robots, ObserverIdx(j))).flatten();
+                self.write_runners(ctx, Viewer { id, own, theta, follows }, rng, out, mask);
             }
         }
         write_team(cfg, robots, size, rows);
@@ -156,6 +159,7 @@ impl Sensors {
                 (-s * d[0] + c * d[1]) / size,
                 d[0].hypot(d[1]) / size,
                 age,
+                if viewer.follows == Some(r) { 1.0 } else { 0.0 },
             ]);
             mask[slot] = true;
         }

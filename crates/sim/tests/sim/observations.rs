@@ -199,3 +199,45 @@ fn localisation_and_sensor_noise_perturb_observations_only() {
     assert_eq!(out_again.kind(Catcher).vec, n.vec);
     assert_eq!(out_again.kind(Catcher).grid, n.grid);
 }
+
+/// `(x, assigned)` of every valid runner entry of robot `j` of `kind`.
+fn runner_entries(out: &StepOutput, kind: corral_sim::RobotKind, j: usize) -> Vec<(f32, f32)> {
+    let k = out.kind(kind);
+    let (cap, dim) = (k.dims.runner_cap, corral_sim::obs::RUNNER_DIM);
+    let assigned = corral_sim::obs::RUNNER_FIELDS.iter().position(|f| *f == "assigned").expect("assigned field");
+    (0..cap)
+        .filter(|s| k.runners_mask[j * cap + s])
+        .map(|s| {
+            let e = &k.runners[(j * cap + s) * dim..(j * cap + s + 1) * dim];
+            (e[0] * 20.0, e[assigned])
+        })
+        .collect()
+}
+
+#[test]
+fn an_observer_is_told_which_runner_it_follows_and_nobody_else_is() {
+    // Observer 0 starts over runner 1 (x = 15), observer 1 over runner 0 (x = 4): the reset
+    // pairs them nearest first, so each observer's entry of its own runner reads 1.
+    let cfg = config([1, 2, 0, 2], "[comms]\nrunner_positions = \"given\"\n");
+    let mut arena = Scene::new()
+        .with(Catcher, at(10.0, 10.0, 0.0))
+        .with(Observer, up(15.0, 15.0, 5.0))
+        .with(Observer, up(4.0, 4.0, 5.0))
+        .with(Runner, at(4.0, 5.0, 0.0))
+        .with(Runner, at(15.0, 14.0, 0.0))
+        .build(&cfg);
+    let mut out = StepOutput::new(&cfg, 1);
+    for _ in 0..3 {
+        out.write_env(0, &mut arena);
+        let mut o0 = runner_entries(&out, Observer, 0);
+        let mut o1 = runner_entries(&out, Observer, 1);
+        o0.sort_by(|a, b| a.0.total_cmp(&b.0));
+        o1.sort_by(|a, b| a.0.total_cmp(&b.0));
+        assert_eq!(o0.len(), 2, "{o0:?}");
+        assert!(o0[0].1 == 0.0 && o0[1].1 == 1.0, "observer 0 follows the runner at x = 15: {o0:?}");
+        assert!(o1[0].1 == 1.0 && o1[1].1 == 0.0, "observer 1 follows the runner at x = 4: {o1:?}");
+        let c = runner_entries(&out, Catcher, 0);
+        assert!(c.len() == 2 && c.iter().all(|e| e.1 == 0.0), "catchers follow nobody: {c:?}");
+        drive(&mut arena, 1, IDLE);
+    }
+}
