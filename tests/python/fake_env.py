@@ -151,7 +151,7 @@ class FakeVecEnv:
             vec[..., 5:7] = self.vel[:, sl[k]]
             vec[..., 8] = (self.step_count / self.max_steps)[:, None]
             d = runners[:, None] - p[:, :, None]  # (E, n, R, 2)
-            ent = np.zeros((e, n, self.counts["runner"], 6), dtype=np.float32)
+            ent = np.zeros((e, n, self.counts["runner"], len(RUNNER_FIELDS)), dtype=np.float32)
             ent[..., 0:2] = runners[:, None]
             ent[..., 2:4] = d
             ent[..., 4] = np.linalg.norm(d, axis=-1)

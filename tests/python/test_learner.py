@@ -27,7 +27,7 @@ from corral.learner import (
     team_layouts,
 )
 from corral.learner.checkpoint import learner_from_checkpoint
-from corral.learner.networks import GridEncoder, ObsEncoder, build, or_pool, with_bearing
+from corral.learner.networks import GridEncoder, ObsEncoder, build, masked_mean, or_pool, with_bearing
 from fake_env import FakeVecEnv
 
 ALL_KINDS = {"catcher": 2, "observer": 1, "communication": 1, "runner": 2}
@@ -139,9 +139,9 @@ def _random_obs(env: FakeVecEnv, kinds, b: int, counts=None, seed: int = 0):
     return out
 
 
-def _catching_critic(env, seed=0, single=False) -> TeamCritic:
+def _catching_critic(env, seed=0, single=False, critic_ff="tokens") -> TeamCritic:
     team = team_layouts(env.spec)["catching"]
-    return build(lambda: TeamCritic(team, 32, 32, 2, single), torch.Generator().manual_seed(seed))
+    return build(lambda: TeamCritic(team, 32, 32, 2, single, ff=critic_ff), torch.Generator().manual_seed(seed))
 
 
 def _actions(obs, seed=0):
@@ -240,6 +240,56 @@ def test_shared_baseline_attention_equals_the_per_set_pass(n):
     gs = torch.autograd.grad((slow * w * used.unsqueeze(-1)).sum(), (g, h))
     for a, c in zip(gf, gs):
         assert torch.isfinite(a).all() and torch.allclose(a, c, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 20])
+def test_pooled_baseline_attention_equals_the_per_set_pass(n):
+    """`pooled_baseline_sets` (no N² × D tensor) gives the masked mean of the attention
+    half of the block on each of the N counterfactual sets, values and gradients, on random
+    tokens with agents out of play."""
+    gen = torch.Generator().manual_seed(100 + n)
+    rsa = build(lambda: ResidualSelfAttention(32, 4), gen)
+    b = 6
+    g = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
+    h = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
+    mask = torch.rand(b, n, generator=gen) > 0.3
+    mask[:, 0] = True
+    fast = rsa.pooled_baseline_sets(g, h, mask)
+    eye = torch.eye(n, dtype=torch.bool).view(1, n, n, 1)
+    sets = torch.where(eye, g.unsqueeze(2), h.unsqueeze(1)).reshape(b * n, n, 32)
+    keys = mask.unsqueeze(1).expand(b, n, n).reshape(b * n, n)
+    slow = masked_mean(rsa.attend(sets, keys), keys).view(b, n, 32)
+    assert torch.allclose(fast[mask], slow[mask], atol=1e-5, rtol=1e-5)
+    assert torch.isfinite(fast).all()
+    w = torch.randn(fast.shape, generator=gen)
+    gf = torch.autograd.grad((fast * w * mask.unsqueeze(-1)).sum(), (g, h))
+    gs = torch.autograd.grad((slow * w * mask.unsqueeze(-1)).sum(), (g, h))
+    for a, c in zip(gf, gs):
+        assert torch.isfinite(a).all() and torch.allclose(a, c, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("ff", ["tokens", "pooled"])
+def test_critic_value_and_baselines_are_the_same_on_both_attention_paths(ff):
+    """Value and baselines of the whole critic, N² path against the N + 1 separate sets,
+    for either place of the feed-forward (values and the gradient of every parameter)."""
+    env = FakeVecEnv(ALL_KINDS)
+    critic = _catching_critic(env, critic_ff=ff)
+    obs = _random_obs(env, ("catcher", "observer", "communication"), b=4, counts={"catcher": 5})
+    acts = _actions(obs)
+    alive = torch.rand(4, 7, generator=torch.Generator().manual_seed(2)) > 0.25
+    alive[:, 0] = True
+    out = {}
+    for name, start in (("sets", 10**9), ("shared", 1)):
+        critic.shared_baselines_from = start
+        critic.zero_grad()
+        v, base = critic.value_and_baselines(obs, acts, alive)
+        (v.sum() + (base * alive).sum()).backward()
+        out[name] = (v, base, {k: p.grad.clone() for k, p in critic.named_parameters() if p.grad is not None})
+    (v1, b1, g1), (v2, b2, g2) = out["sets"], out["shared"]
+    assert torch.allclose(v1, v2, atol=1e-6) and torch.allclose(b1[alive], b2[alive], atol=1e-5, rtol=1e-5)
+    assert g1.keys() == g2.keys() and len(g1) > 0
+    for k in g1:
+        assert torch.allclose(g1[k], g2[k], atol=1e-4, rtol=1e-4), k
 
 
 def test_critic_baselines_are_the_same_on_both_attention_paths():
@@ -493,3 +543,36 @@ def test_frozen_runner_snapshot_plugs_in_as_a_policy_source():
     assert "runner/policy_loss" not in stats and "catcher/policy_loss" in stats
     with pytest.raises(ValueError, match="no policy for kinds"):
         Collector(env, catching, num_steps=6)
+
+
+def test_minibatch_robots_bounds_the_robot_samples_of_every_minibatch_and_critic_call(monkeypatch):
+    """`minibatch_robots`: an epoch has enough minibatches that none holds more robot-samples
+    than that, and `prepare`'s critic calls are chunked by it without changing the targets."""
+    env, learner, collector = _trained_setup()
+    collector.reset(seed=1)
+    buf = collector.collect()  # 12 steps × 3 envs; catching team 4 robots, runners 2
+    robots = learner.robots_per_step(buf, list(learner.teams))
+    assert robots == 6
+    assert learner.minibatches(36, robots) == 2  # num_minibatches = 2 without the bound
+    bounded = PocaLearner(env.spec, PocaConfig(**SMALL, num_minibatches=2, minibatch_robots=30), seed=0)
+    assert bounded.minibatches(36, robots) == 8  # ⌈36 · 6 / 30⌉: at most 5 env-steps, 30 robot-samples
+    assert bounded.minibatches(3, 100) == 3  # never more minibatches than env-steps (one each)
+    assert all(torch.equal(p, q) for p, q in zip(bounded.parameters(), learner.parameters()))  # same seed
+    calls: list[int] = []
+    original = TeamCritic.value_and_baselines
+
+    def counted(self, obs, actions, alive):
+        calls.append(alive.shape[0] * alive.shape[1])  # robot-samples of this call
+        return original(self, obs, actions, alive)
+
+    monkeypatch.setattr(TeamCritic, "value_and_baselines", counted)
+    chunked = bounded.prepare(buf)
+    assert calls and max(calls) <= 30 and len(calls) > len(bounded.teams)
+    calls.clear()
+    whole = learner.prepare(buf)
+    assert len(calls) == len(learner.teams)  # one call per team without the bound
+    for team in whole:
+        for key in ("returns", "old_values", "agent_returns", "old_baselines", "advantages"):
+            assert torch.allclose(getattr(chunked[team], key), getattr(whole[team], key), atol=1e-5), (team, key)
+    with pytest.raises(ValueError, match="minibatch_robots must be >= 1"):
+        PocaConfig(minibatch_robots=0)

@@ -47,7 +47,7 @@ and the same seed gives the same weights on every device.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Mapping, TypeVar
+from typing import Any, Callable, Mapping, NamedTuple, TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -65,6 +65,8 @@ GRID_TARGET = 32
 MASKED_LOGIT = -1e9
 #: Team size from which the critic uses the N² baseline attention (see `TeamCritic`).
 SHARED_BASELINES_FROM = 16
+#: Where the critic block's feed-forward runs (`TeamCritic(ff=...)`).
+CRITIC_FF = ("tokens", "pooled")
 #: Bounds of the actors' log σ.
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 _HALF_LOG_2PI_E = 0.5 * math.log(2.0 * math.pi * math.e)
@@ -311,6 +313,10 @@ class ResidualSelfAttention(nn.Module):
         self.ff2 = nn.Linear(dim, dim)
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        return self.feed_forward(self.attend(x, mask))
+
+    def attend(self, x: Tensor, mask: Tensor) -> Tensor:
+        """The attention half of the block: `x + proj(attention(norm1(x)))`."""
         r, m, d = x.shape
         h, dh = self.heads, d // self.heads
         q, k, v = self.qkv(self.norm1(x)).view(r, m, 3, h, dh).permute(2, 0, 3, 1, 4)  # (R, h, M, dh)
@@ -319,7 +325,10 @@ class ResidualSelfAttention(nn.Module):
         )  # (R, 1, 1, M) additive key mask
         # PERF: SDPA is 2-3x faster than explicit matmuls on CPU for 7..64 agents.
         y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias).transpose(1, 2).reshape(r, m, d)  # (R, M, D)
-        x = x + self.proj(y)
+        return x + self.proj(y)
+
+    def feed_forward(self, x: Tensor) -> Tensor:
+        """The feed-forward half: `x + ff2(relu(ff1(norm2(x))))`, per token (any shape `(..., D)`)."""
         return x + self.ff2(F.relu(self.ff1(self.norm2(x))))
 
     def baseline_sets(self, g: Tensor, h: Tensor, mask: Tensor) -> Tensor:
@@ -334,6 +343,51 @@ class ResidualSelfAttention(nn.Module):
         swapped for `g_i`'s, so its softmax sums are the full-set sums with that one term
         exchanged. The sums leave out each query's largest key directly (no cancellation of
         a dominant term), so the result stays within float rounding of `forward`."""
+        t = self._counterfactual(g, h, mask)
+        bsz, n, d = g.shape
+        s_excl = torch.where(t.is_top.unsqueeze(-1), t.s_rest.unsqueeze(-3) * t.f2.unsqueeze(-1),
+                             (t.s_full.unsqueeze(-3) - t.e_ji.unsqueeze(-1) * t.vh.unsqueeze(-2)) * t.f1.unsqueeze(-1))  # (B, h, i, j, dh)
+        num = s_excl + t.e_sub.unsqueeze(-1) * t.vg.unsqueeze(-2)  # (B, h, i, j, dh)
+        y = num / t.den.clamp_min(torch.finfo(g.dtype).tiny).unsqueeze(-1)
+        eye = torch.eye(n, dtype=torch.bool, device=g.device)
+        y = torch.where(eye.view(1, 1, n, n, 1), t.y_own.unsqueeze(-2), y)  # (B, h, i, j, dh)
+        y = y.permute(0, 2, 3, 1, 4).reshape(bsz, n, n, d)  # (B, i, j, D)
+        x = torch.where(eye.view(1, n, n, 1), g.unsqueeze(2), h.unsqueeze(1))  # set i, position j
+        return self.feed_forward(x + self.proj(y))
+
+    def pooled_baseline_sets(self, g: Tensor, h: Tensor, mask: Tensor) -> Tensor:
+        """The attention half of the block over the N counterfactual sets, mean-pooled over
+        each set's positions in play: `g, h (B, N, D)`, key mask `(B, N)` → `(B, N, D)`,
+        equal to `masked_mean(attend(set_i), mask)` for every set i
+        (`test_pooled_baseline_attention_equals_the_per_set_pass`).
+
+        PERF: no `(B, N, N, D)` tensor at all. The mean over positions j of set i's
+        attention output is a weighted sum of the same per-query sums `baseline_sets` uses
+        (the full-set and the without-the-top-key sums of query j, the value of h_i, the
+        value of g_i), so it is two `(N, N) @ (N, dh)` matmuls per head: N² per head and
+        N²·D flops per env step, against the N²·D² of a feed-forward on every set entry. The
+        projection is linear and the weights of a set sum to 1, so it runs after the mean."""
+        t = self._counterfactual(g, h, mask)
+        bsz, n, d = g.shape
+        eye = torch.eye(n, dtype=torch.bool, device=g.device)
+        live = mask.to(g.dtype)  # (B, N)
+        count = live.sum(-1).clamp(min=1.0)  # (B,)
+        wpos = (live / count[:, None])[:, None, None, :]  # (B, 1, 1, j): mean weight of position j
+        inv = 1.0 / t.den.clamp_min(torch.finfo(g.dtype).tiny)  # (B, h, i, j)
+        w = torch.where(eye, torch.zeros((), dtype=g.dtype, device=g.device), wpos * inv)  # positions j ≠ i
+        top = t.is_top.to(g.dtype)
+        w_rest, w_full = w * top * t.f2, w * (1.0 - top) * t.f1
+        y = (w_rest @ t.s_rest + w_full @ t.s_full
+             - t.vh * (w_full * t.e_ji).sum(-1, keepdim=True)
+             + t.vg * (w * t.e_sub).sum(-1, keepdim=True))  # (B, h, i, dh)
+        y = y + t.y_own * (live / count[:, None])[:, None, :, None]  # position i holds g_i's own output
+        y = y.permute(0, 2, 1, 3).reshape(bsz, n, d)  # (B, i, D)
+        hsum = (h * live.unsqueeze(-1)).sum(1, keepdim=True)  # (B, 1, D)
+        x = (hsum - h * live.unsqueeze(-1) + g * live.unsqueeze(-1)) / count[:, None, None]  # mean token of set i
+        return x + self.proj(y)
+
+    def _counterfactual(self, g: Tensor, h: Tensor, mask: Tensor) -> "_Counterfactual":
+        """The per-head sums both baseline passes are built from (see `baseline_sets`)."""
         bsz, n, d = g.shape
         nh, dh = self.heads, d // self.heads
         qg, kg, vg = self.qkv(self.norm1(g)).view(bsz, n, 3, nh, dh).permute(2, 0, 3, 1, 4)  # (B, h, N, dh)
@@ -368,12 +422,8 @@ class ResidualSelfAttention(nn.Module):
         f2 = torch.exp((m2.transpose(-1, -2) - c).clamp(max=0.0))
         f1 = torch.exp((m1.transpose(-1, -2) - c).clamp(max=0.0))
         z_excl = torch.where(is_top, z_rest.transpose(-1, -2) * f2, (z_full.transpose(-1, -2) - e_ji) * f1)
-        s_excl = torch.where(is_top.unsqueeze(-1), s_rest.unsqueeze(-3) * f2.unsqueeze(-1),
-                             (s_full.unsqueeze(-3) - e_ji.unsqueeze(-1) * vh.unsqueeze(-2)) * f1.unsqueeze(-1))  # (B, h, i, j, dh)
         e_sub = torch.exp(sub - c)  # (B, h, i, j)
         den = z_excl + e_sub
-        num = s_excl + e_sub.unsqueeze(-1) * vg.unsqueeze(-2)  # (B, h, i, j, dh)
-        y = num / den.clamp_min(torch.finfo(g.dtype).tiny).unsqueeze(-1)
         # Query g_i in its own set: keys h_k (k ≠ i) and g_i itself.
         a_gh = (qg @ kh.transpose(-1, -2) * scale)  # (B, h, i, k)
         a_gg = (qg * kg).sum(-1) * scale  # (B, h, i)
@@ -381,11 +431,27 @@ class ResidualSelfAttention(nn.Module):
         p_own = torch.softmax(logits, dim=-1)  # (B, h, i, k)
         diag = p_own.diagonal(dim1=-2, dim2=-1).unsqueeze(-1)  # (B, h, i, 1)
         y_own = p_own @ vh - diag * vh + diag * vg  # (B, h, i, dh)
-        y = torch.where(eye.view(1, 1, n, n, 1), y_own.unsqueeze(-2), y)  # (B, h, i, j, dh)
-        y = y.permute(0, 2, 3, 1, 4).reshape(bsz, n, n, d)  # (B, i, j, D)
-        x = torch.where(eye.view(1, n, n, 1), g.unsqueeze(2), h.unsqueeze(1))  # set i, position j
-        x = x + self.proj(y)
-        return x + self.ff2(F.relu(self.ff1(self.norm2(x))))
+        return _Counterfactual(vg, vh, s_full, s_rest, is_top, f1, f2, e_ji, e_sub, den, y_own)
+
+
+class _Counterfactual(NamedTuple):
+    """What `ResidualSelfAttention._counterfactual` hands both baseline passes: values of
+    g and h `(B, h, N, dh)`; per query j the full-set and without-the-top-key sums
+    `s_full, s_rest (B, h, j, dh)`; per (set i, query j) `(B, h, i, j)`: whether h_i is j's
+    top key, the rescaling factors of the two sums, j's weight on key h_i, its weight on
+    key g_i and the softmax denominator; and each g_i's own output `y_own (B, h, i, dh)`."""
+
+    vg: Tensor
+    vh: Tensor
+    s_full: Tensor
+    s_rest: Tensor
+    is_top: Tensor
+    f1: Tensor
+    f2: Tensor
+    e_ji: Tensor
+    e_sub: Tensor
+    den: Tensor
+    y_own: Tensor
 
 
 class TeamCritic(nn.Module):
@@ -406,9 +472,15 @@ class TeamCritic(nn.Module):
         single_agent_groups: bool = False,
         kind_heads: bool = False,
         use_grid: bool = True,
+        ff: str = "tokens",
         **encoder: Any,
     ) -> None:
         super().__init__()
+        if ff not in CRITIC_FF:
+            raise ValueError(f"critic feed-forward must be one of {CRITIC_FF}, got {ff!r}")
+        #: Where the block's feed-forward runs: on every token before the pool (`tokens`) or
+        #: once on the pooled vector (`pooled`; see `PocaConfig.critic_ff`).
+        self.ff = ff
         self.kinds = tuple(k.kind for k in team.kinds)
         self.single_agent_groups = single_agent_groups
         self.kind_heads = kind_heads and not single_agent_groups
@@ -454,7 +526,14 @@ class TeamCritic(nn.Module):
 
     def pooled(self, tokens: Tensor, mask: Tensor) -> Tensor:
         """Attention, masked mean and head: `(R, M, D)`, `(R, M)` → `(R, H)` (H heads)."""
-        x = masked_mean(self.attention(tokens, mask), mask)
+        if self.ff == "pooled":
+            x = self.attention.feed_forward(masked_mean(self.attention.attend(tokens, mask), mask))
+        else:
+            x = masked_mean(self.attention(tokens, mask), mask)
+        return self.head(x)
+
+    def head(self, x: Tensor) -> Tensor:
+        """The MLP head on pooled vectors `(..., D)` → `(..., H)`."""
         return self.head_out(F.relu(self.head_fc(self.head_norm(x))))
 
     @property
@@ -492,9 +571,12 @@ class TeamCritic(nn.Module):
         heads = self.agent_heads(feats)
         if n >= self.shared_baselines_from:
             v = self.pooled(obs_tok, alive)  # (B, H)
-            sets = self.attention.baseline_sets(obs_tok, act_tok, alive)  # (B, N, N, D)
-            x = masked_mean(sets, alive.unsqueeze(1).expand(b, n, n))  # (B, N, D)
-            out = self.head_out(F.relu(self.head_fc(self.head_norm(x))))  # (B, N, H)
+            if self.ff == "pooled":
+                x = self.attention.feed_forward(self.attention.pooled_baseline_sets(obs_tok, act_tok, alive))  # (B, N, D)
+            else:
+                sets = self.attention.baseline_sets(obs_tok, act_tok, alive)  # (B, N, N, D)
+                x = masked_mean(sets, alive.unsqueeze(1).expand(b, n, n))  # (B, N, D)
+            out = self.head(x)  # (B, N, H)
             base = out.gather(-1, heads.view(1, n, 1).expand(b, n, 1)).squeeze(-1)
             return v[:, self.groups], base
         eye = torch.eye(n, dtype=torch.bool, device=obs_tok.device).view(1, n, n, 1)

@@ -101,6 +101,13 @@ class PocaConfig:
     #: vector obs and entity lists only, and the update costs about half as much on CPU;
     #: the actors always read their grids).
     critic_grid: bool = True
+    #: Where the critic's attention block runs its feed-forward: `tokens`, on every token
+    #: before the mean pool (a transformer block, MA-POCA's RSA); `pooled`, once on the
+    #: pooled vector. With `pooled` the N counterfactual baselines cost N² per head and
+    #: N²·D per env step (`ResidualSelfAttention.pooled_baseline_sets`) instead of the
+    #: N²·D² of a feed-forward on every entry of the N sets of N: what large teams need
+    #: (issue: 50 catchers vs 20 runners).
+    critic_ff: str = "tokens"
     #: Append each runner entry's unit bearing `(forward, left) / distance` to its fields in
     #: every encoder (`networks.with_bearing`): the frame coordinates are over the arena
     #: size (0.04 for a runner 2 m ahead in 50 m), the bearing is what a pursuit steers by.
@@ -115,17 +122,26 @@ class PocaConfig:
     baseline_coef: float = 0.5
     #: Env-steps per critic call in `prepare` (bounds memory; no effect on results).
     critic_chunk: int = 2048
+    #: Most robot-samples (env-steps × robots of the trained teams) per minibatch and per
+    #: critic call of `prepare`: with it, an epoch has `max(num_minibatches, ⌈samples /
+    #: minibatch_robots⌉)` minibatches, so memory stays bounded as teams grow (70 robots of
+    #: `large-50v20` against 9 of `paper-sim`). None: `num_minibatches` alone.
+    minibatch_robots: int | None = None
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
     ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards",
-                   "critic_grid", "bearing")
+                   "critic_grid", "bearing", "critic_ff")
     #: What a checkpoint saved before an arch field existed had instead.
-    ARCH_LEGACY = {"bearing": False}
+    ARCH_LEGACY = {"bearing": False, "critic_ff": "tokens"}
 
     def __post_init__(self) -> None:
         self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
         if len(self.grid_channels) != 2:
             raise ValueError(f"grid_channels needs 2 entries, got {list(self.grid_channels)}")
+        if self.minibatch_robots is not None and self.minibatch_robots < 1:
+            raise ValueError(f"minibatch_robots must be >= 1, got {self.minibatch_robots}")
+        if self.critic_ff not in ("tokens", "pooled"):
+            raise ValueError(f"critic_ff must be 'tokens' or 'pooled', got {self.critic_ff!r}")
 
     def encoder_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the observation encoders."""
@@ -294,7 +310,7 @@ class PocaLearner:
                 name: build(
                     lambda team=team: TeamCritic(
                         team, cfg.hidden, cfg.embed, cfg.heads, cfg.diff_beha, cfg.kind_rewards,
-                        cfg.critic_grid, **cfg.encoder_kwargs(),
+                        cfg.critic_grid, cfg.critic_ff, **cfg.encoder_kwargs(),
                     ),
                     init,
                     self.device,
@@ -377,8 +393,11 @@ class PocaLearner:
         for name, team in self.teams.items():
             critic, norm = self.critics[name], self.value_norm[name]
             values, baselines = [], []
-            for start in range(0, t_steps * e, cfg.critic_chunk):
-                rows = slice(start, min(start + cfg.critic_chunk, t_steps * e))
+            chunk = cfg.critic_chunk
+            if cfg.minibatch_robots is not None:
+                chunk = max(1, min(chunk, cfg.minibatch_robots // max(1, self.robots_per_step(buffer, [name]))))
+            for start in range(0, t_steps * e, chunk):
+                rows = slice(start, min(start + chunk, t_steps * e))
                 obs, actions, alive = self._team_obs(team, buffer, rows)
                 v, b = critic.value_and_baselines(obs, actions, alive)
                 values.append(v)
@@ -469,6 +488,18 @@ class PocaLearner:
         terms["loss"] = total.detach()
         return total, terms
 
+    def robots_per_step(self, buffer: RolloutBuffer, teams: Sequence[str]) -> int:
+        """Robots of `teams` in one env-step of `buffer` (every slot, in play or not)."""
+        return sum(int(buffer.alive[k.kind].shape[-1]) for t in teams for k in self.teams[t].kinds)
+
+    def minibatches(self, env_steps: int, robots: int) -> int:
+        """Minibatches per epoch for `env_steps` rows of `robots` robots each (see
+        `PocaConfig.minibatch_robots`)."""
+        n = self.config.num_minibatches
+        if self.config.minibatch_robots is not None:
+            n = max(n, math.ceil(env_steps * robots / self.config.minibatch_robots))
+        return max(1, min(n, max(env_steps, 1)))
+
     def update(self, buffer: RolloutBuffer) -> dict[str, float]:
         """Prepares the targets and runs `epochs × num_minibatches` Adam steps; returns the
         mean of every loss term and the rollout's target stats."""
@@ -480,9 +511,10 @@ class PocaLearner:
         rows = any_valid.nonzero().squeeze(-1).cpu()
         sums: dict[str, float] = {}
         count = 0
+        splits = self.minibatches(rows.numel(), self.robots_per_step(buffer, list(self.teams)))
         for _ in range(cfg.epochs):
             order = rows[torch.randperm(rows.numel(), generator=self.update_generator)]
-            for mb in order.tensor_split(cfg.num_minibatches):
+            for mb in order.tensor_split(splits):
                 if mb.numel() == 0:
                     continue
                 loss, terms = self.loss(buffer, batch, mb.to(self.device))
