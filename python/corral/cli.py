@@ -92,6 +92,8 @@ DELEGATED = {
     "train": ("corral.train", "train robot teams with MA-POCA from a training config (TOML)"),
     "eval": ("corral.evaluate", "evaluate a checkpoint (JSON), or with --team/--config compare teams: "
                                 "catch steps at horizons, t-tests, eval.json, bridging.png"),
+    "sweep": ("corral.sweep", "train one run per config and plot the final teams' catch steps against a "
+                              "scenario value (team size, Fig. 14(a))"),
 }
 
 

@@ -1,0 +1,72 @@
+"""`corral sweep`: one run per config, every final team evaluated on the same episodes,
+`sweep.json` and `sweep.png`; a finished run is not trained again; bad input before any run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from corral.cli import main as cli
+
+TINY = '{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2 }'
+
+
+def write_config(folder: Path, scenarios: Path, name: str, catchers: int) -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(f'''scenario = "{scenarios / 'smoke-learn.toml'}"
+seed = 1
+num_envs = 2
+num_steps = 8
+total_steps = 64
+eval_episodes = 2
+threads = 1
+env_threads = 1
+learner = {TINY}
+
+[overrides]
+"robots.catcher.count" = {catchers}
+"episode.max_steps" = 25
+
+[policies.runner]
+policy = "flee"
+speed = 0.5
+''')
+    return path
+
+
+def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(scenarios, tmp_path, capsys):
+    torch.set_num_threads(1)
+    configs = [str(write_config(tmp_path, scenarios, f"size-{n}", n)) for n in (1, 3)]
+    out = tmp_path / "sweep"
+    assert cli(["sweep", *configs, "--out", str(out), "--episodes", "3", "--total-steps", "32", "--quiet"]) == 0
+    report = json.loads((out / "sweep.json").read_text())
+    assert report["key"] == "robots.catcher.count" and [r["x"] for r in report["rows"]] == [1, 3]
+    for row in report["rows"]:
+        assert row["env_steps"] == 32  # --total-steps reached every run
+        ev = row["eval"]
+        assert ev["n"] == 3 and len(ev["values"]) == 3 and ev["horizon"] == 25
+        assert all(0 <= v <= 25 for v in ev["values"])
+    assert (out / "sweep.png").stat().st_size > 0
+    assert "| robots.catcher.count | catch steps mean | SD | n |" in capsys.readouterr().out
+    # Again: the finished runs are taken as they are; the evaluation is the same.
+    stamp = {c: (out / Path(c).stem / "checkpoint.pt").stat().st_mtime_ns for c in configs}
+    assert cli(["sweep", *configs, "--out", str(out), "--episodes", "3", "--total-steps", "32", "--quiet"]) == 0
+    assert stamp == {c: (out / Path(c).stem / "checkpoint.pt").stat().st_mtime_ns for c in configs}
+    again = json.loads((out / "sweep.json").read_text())
+    assert [r["eval"]["values"] for r in again["rows"]] == [r["eval"]["values"] for r in report["rows"]]
+    assert "finished before" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra,message", [
+    (["--key", "robots.catcher.speed"], "--key robots.catcher.speed: not a scenario key"),
+    (["--episodes", "1"], "--episodes must be >= 2"),
+])
+def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
+    config = str(write_config(tmp_path, scenarios, "size-2", 2))
+    out = tmp_path / "sweep"
+    assert cli(["sweep", config, "--out", str(out), *extra]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
