@@ -92,6 +92,7 @@ DELEGATED = {
     "train": ("corral.train", "train robot teams with MA-POCA from a training config (TOML)"),
     "eval": ("corral.evaluate", "evaluate a checkpoint (JSON), or with --team/--config compare teams: "
                                 "catch steps at horizons, t-tests, eval.json, bridging.png"),
+    "export": ("corral.export", "export a checkpoint's actors as ONNX with a JSON manifest, checked with onnxruntime"),
     "sweep": ("corral.sweep", "train one run per config and plot the final teams' catch steps against a "
                               "scenario value (team size, Fig. 14(a))"),
 }

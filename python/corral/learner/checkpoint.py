@@ -80,7 +80,12 @@ def learner_from_checkpoint(
     seed = int(((payload.get("extra") or {}).get("config") or {}).get("seed", 0))
     learner = PocaLearner(spec, PocaConfig.from_dict(PocaConfig.saved(state["config"])), seed=seed, device=device, teams=state["teams"])
     if load:
-        learner.load_state_dict(state)
+        try:
+            learner.load_state_dict(state)
+        except RuntimeError as e:
+            first = next((line.strip() for line in str(e).splitlines() if "size mismatch" in line), str(e).splitlines()[0])
+            raise ValueError(f"{path}: its networks do not fit the observations of this scenario ({first}); it was "
+                             "trained on another observation layout (another scenario or Corral version)") from None
     return learner
 
 

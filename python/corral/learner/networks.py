@@ -120,8 +120,10 @@ def or_pool(grid: Tensor, p: int) -> Tensor:
 
 def expand_bits(grid: Tensor, channels: int) -> Tensor:
     """Bit masks to float channels: `u8 (B, N, N) -> f32 (B, C, N, N)`, channel c = bit c."""
-    shifts = torch.arange(channels, device=grid.device, dtype=torch.uint8).view(1, channels, 1, 1)
-    return ((grid.unsqueeze(1) >> shifts) & 1).to(torch.float32)
+    # NOTE: an AND with each bit's mask rather than a shift: the same numbers, and ONNX
+    # exporters map `&` on uint8 (BitwiseAnd) but not `>>` (see `corral export`).
+    bits = torch.tensor([1 << c for c in range(channels)], device=grid.device, dtype=torch.uint8).view(1, channels, 1, 1)
+    return ((grid.unsqueeze(1) & bits) != 0).to(torch.float32)
 
 
 def masked_mean(x: Tensor, mask: Tensor) -> Tensor:
