@@ -184,14 +184,16 @@ def test_fake_env_spec_has_the_layout_of_the_real_spec(scenarios):
         [[(e["name"], e["fields"]) for e in k["entities"]] for k in real["kinds"]]
 
 
-def test_init_starts_a_new_run_from_a_checkpoints_weights(scenarios, tmp_path):
+def test_init_starts_a_new_run_from_a_checkpoints_weights(scenarios, tmp_path, capsys):
     torch.set_num_threads(1)
     train(plain(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)
     a = read_checkpoint(tmp_path / "a" / "checkpoint.pt")["learner"]
     # lr 0: Adam leaves the weights where the warm start put them.
     frozen = {**TINY, "lr": 0.0}
     cfg = plain(scenarios, tmp_path / "b", init=str(tmp_path / "a" / "checkpoint.pt"), learner=frozen, seed=11)
+    capsys.readouterr()
     train(cfg, tmp_path / "b", progress=False)
+    assert "[train] init:" not in capsys.readouterr().err  # quiet means quiet
     b = read_checkpoint(tmp_path / "b" / "checkpoint.pt")
     assert b["extra"]["env_steps"] == 128 and b["extra"]["update"] == 8, "a new run, not a resumed one"
     for group in ("actors", "critics"):
@@ -224,7 +226,7 @@ def test_init_carries_through_the_selfplay_pool_and_every_stage_of_a_curriculum(
     cfg = pipeline(scenarios, tmp_path / "b")
     cfg.init = str(tmp_path / "a" / "checkpoint.pt")
     cfg.learner = replace(cfg.learner, lr=0.0)  # the weights stay where the warm start put them
-    train(cfg, tmp_path / "b", progress=False)
+    train(cfg, tmp_path / "b", progress=True)
     assert "[train] init:" in capsys.readouterr().err
     b = read_checkpoint(tmp_path / "b" / "checkpoint.pt")["learner"]
     for group in ("actors", "critics"):

@@ -95,8 +95,9 @@ class Envs:
         return RemoteVecEnv(ids, connect=self.connect)
 
 
-def _warm_start(learner: PocaLearner, state: Mapping[str, Any], path: str) -> None:
-    """`learner.load_weights(state)` with the checkpoint's name in every error."""
+def _warm_start(learner: PocaLearner, state: Mapping[str, Any], path: str, quiet: bool = False) -> None:
+    """`learner.load_weights(state)` with the checkpoint's name in every error (and a line
+    on stderr saying what was loaded, unless `quiet`)."""
     try:
         loaded = learner.load_weights(state, partial=True)
     except ValueError as e:
@@ -104,7 +105,8 @@ def _warm_start(learner: PocaLearner, state: Mapping[str, Any], path: str) -> No
     if not loaded:
         raise ValueError(f"init {path}: no actor or critic tensor of this run's kinds and teams in the checkpoint")
     total = sum(1 for g in (learner.actors, learner.critics) for _ in g.state_dict())
-    print(f"[train] init: {len(loaded)} of {total} weight tensors from {path}", file=sys.stderr)
+    if not quiet:
+        print(f"[train] init: {len(loaded)} of {total} weight tensors from {path}", file=sys.stderr)
 
 
 def train(
@@ -203,13 +205,13 @@ def train(
         if sp is not None:
             init = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device)
             if warm is not None:
-                _warm_start(init, warm, cfg.init)
+                _warm_start(init, warm, cfg.init, quiet=not progress)
             sp.maybe_snapshot(0, init.actors, force=True)
         learner = PocaLearner(spec, learner_cfg(), seed=cfg.seed, device=device, teams=teams_for(spec, 0))
         if init is not None:
             carry_over(init, learner)
         elif warm is not None:
-            _warm_start(learner, warm, cfg.init)
+            _warm_start(learner, warm, cfg.init, quiet=not progress)
         collector_seed = cfg.seed
         collector = make_collector(env, learner, spec, collector_seed)
         collector.reset(seed=env_seed(cfg.seed, update))
