@@ -113,20 +113,9 @@ def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
     parameters, the value normalisers of common teams, both generators and the update
     counter. Parameters new in `dst` start fresh (no Adam state). Returns the copied weight
     keys (`actors.<kind>.…`, `critics.<team>.…`)."""
-    copied: list[str] = []
+    copied = dst.load_weights(src.state_dict(), partial=True)  # weights and value normalisers
     theirs_params = {f"{g}.{n}": p for g in ("actors", "critics") for n, p in getattr(src, g).named_parameters()}
     adam_state = src.optimizer.state
-    for group in ("actors", "critics"):
-        s_mod, d_mod = getattr(src, group), getattr(dst, group)
-        for name, module in d_mod.items():
-            if name not in s_mod:
-                continue
-            theirs = s_mod[name].state_dict()
-            with torch.no_grad():
-                for key, t in module.state_dict().items():
-                    if key in theirs and theirs[key].shape == t.shape:
-                        t.copy_(theirs[key].to(t.device))
-                        copied.append(f"{group}.{name}.{key}")
     for key, p in ((f"{g}.{n}", p) for g in ("actors", "critics") for n, p in getattr(dst, g).named_parameters()):
         old = theirs_params.get(key)
         if old is None or old.shape != p.shape or old not in adam_state:
@@ -134,9 +123,6 @@ def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
         dst.optimizer.state[p] = {k: v.detach().clone().to(p.device) if torch.is_tensor(v) and v.dim() > 0
                                   else (v.detach().clone() if torch.is_tensor(v) else v)
                                   for k, v in adam_state[old].items()}
-    for team, norm in dst.value_norm.items():
-        if team in src.value_norm:
-            norm.load_state_dict(src.value_norm[team].state_dict())
     dst.sample_generator.set_state(src.sample_generator.get_state())
     dst.update_generator.set_state(src.update_generator.get_state())
     dst.updates = src.updates
