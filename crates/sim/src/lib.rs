@@ -13,6 +13,7 @@
 
 pub mod arena;
 pub mod bench;
+pub mod control;
 pub mod error;
 pub mod fields;
 pub mod events;
