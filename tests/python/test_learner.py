@@ -217,29 +217,42 @@ def test_baseline_excludes_the_agents_own_action():
     assert (b2[:, 1:] - b[:, 1:]).abs().min() > 1e-6  # every teammate's baseline sees a_0
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 7, 20])
-def test_shared_baseline_attention_equals_the_per_set_pass(n):
-    """`baseline_sets` (N² per env step) gives the block's output on each of the N
-    counterfactual sets, values and gradients, on random tokens with agents out of play."""
-    gen = torch.Generator().manual_seed(n)
+def _counterfactual_case(seed: int, n: int, b: int = 6):
+    """A seeded attention block, random tokens `g, h (b, n, 32)` with agents out of play,
+    and the N counterfactual sets written out `(b·n, n, 32)` with their key masks."""
+    gen = torch.Generator().manual_seed(seed)
     rsa = build(lambda: ResidualSelfAttention(32, 4), gen)
-    b = 6
     g = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
     h = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
     mask = torch.rand(b, n, generator=gen) > 0.3
     mask[:, 0] = True
-    fast = rsa.baseline_sets(g, h, mask)
     eye = torch.eye(n, dtype=torch.bool).view(1, n, n, 1)
-    sets = torch.where(eye, g.unsqueeze(2), h.unsqueeze(1))
-    slow = rsa(sets.reshape(b * n, n, 32), mask.unsqueeze(1).expand(b, n, n).reshape(b * n, n)).view(b, n, n, 32)
+    sets = torch.where(eye, g.unsqueeze(2), h.unsqueeze(1)).reshape(b * n, n, 32)
+    keys = mask.unsqueeze(1).expand(b, n, n).reshape(b * n, n)
+    return gen, rsa, g, h, mask, sets, keys
+
+
+def _assert_same_gradients(fast, slow, used, inputs, gen) -> None:
+    """Equal gradients of a random weighting of the `used` entries of `fast` and `slow`."""
+    w = torch.randn(fast.shape, generator=gen)
+    gf = torch.autograd.grad((fast * w * used.unsqueeze(-1)).sum(), inputs)
+    gs = torch.autograd.grad((slow * w * used.unsqueeze(-1)).sum(), inputs)
+    for a, c in zip(gf, gs):
+        assert torch.isfinite(a).all() and torch.allclose(a, c, atol=1e-4, rtol=1e-4)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7, 20])
+def test_shared_baseline_attention_equals_the_per_set_pass(n):
+    """`baseline_sets` (N² per env step) gives the block's output on each of the N
+    counterfactual sets, values and gradients, on random tokens with agents out of play."""
+    gen, rsa, g, h, mask, sets, keys = _counterfactual_case(n, n)
+    b = g.shape[0]
+    fast = rsa.baseline_sets(g, h, mask)
+    slow = rsa(sets, keys).view(b, n, n, 32)
     used = mask.unsqueeze(1) & mask.unsqueeze(2)  # set of an agent in play, position in play
     assert torch.allclose(fast[used], slow[used], atol=1e-5, rtol=1e-5)
     assert torch.isfinite(fast).all()
-    w = torch.randn(fast.shape, generator=gen)
-    gf = torch.autograd.grad((fast * w * used.unsqueeze(-1)).sum(), (g, h))
-    gs = torch.autograd.grad((slow * w * used.unsqueeze(-1)).sum(), (g, h))
-    for a, c in zip(gf, gs):
-        assert torch.isfinite(a).all() and torch.allclose(a, c, atol=1e-4, rtol=1e-4)
+    _assert_same_gradients(fast, slow, used, (g, h), gen)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 7, 20])
@@ -247,25 +260,13 @@ def test_pooled_baseline_attention_equals_the_per_set_pass(n):
     """`pooled_baseline_sets` (no N² × D tensor) gives the masked mean of the attention
     half of the block on each of the N counterfactual sets, values and gradients, on random
     tokens with agents out of play."""
-    gen = torch.Generator().manual_seed(100 + n)
-    rsa = build(lambda: ResidualSelfAttention(32, 4), gen)
-    b = 6
-    g = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
-    h = (torch.randn(b, n, 32, generator=gen) * 3).requires_grad_()
-    mask = torch.rand(b, n, generator=gen) > 0.3
-    mask[:, 0] = True
+    gen, rsa, g, h, mask, sets, keys = _counterfactual_case(100 + n, n)
+    b = g.shape[0]
     fast = rsa.pooled_baseline_sets(g, h, mask)
-    eye = torch.eye(n, dtype=torch.bool).view(1, n, n, 1)
-    sets = torch.where(eye, g.unsqueeze(2), h.unsqueeze(1)).reshape(b * n, n, 32)
-    keys = mask.unsqueeze(1).expand(b, n, n).reshape(b * n, n)
     slow = masked_mean(rsa.attend(sets, keys), keys).view(b, n, 32)
     assert torch.allclose(fast[mask], slow[mask], atol=1e-5, rtol=1e-5)
     assert torch.isfinite(fast).all()
-    w = torch.randn(fast.shape, generator=gen)
-    gf = torch.autograd.grad((fast * w * mask.unsqueeze(-1)).sum(), (g, h))
-    gs = torch.autograd.grad((slow * w * mask.unsqueeze(-1)).sum(), (g, h))
-    for a, c in zip(gf, gs):
-        assert torch.isfinite(a).all() and torch.allclose(a, c, atol=1e-4, rtol=1e-4)
+    _assert_same_gradients(fast, slow, mask, (g, h), gen)
 
 
 @pytest.mark.parametrize("ff", ["tokens", "pooled"])
