@@ -9,10 +9,13 @@ of that kind, from any number of arenas), and one output `action` f32 `(B, A)`: 
 deterministic action `tanh(mean)` in `[-1, 1]`, the action the simulator takes (it scales
 each component to the kind's limits, see `corral.env`).
 
-`manifest.json` (`format: corral-onnx/v1`): the scenario id and dt, the checkpoint, and per
-kind its file, robot count, input names, dtypes and shapes (`-1` for the batch), the action
-dim and the kind's layout from the env spec (vector fields, entity fields, grid size and
-categories), so a runtime can build the inputs without Corral.
+`manifest.json` (`format: corral-onnx/v1`): the scenario id and dt, the observation layout
+version and grid categories (bit order), the checkpoint, and per kind its file, robot count,
+input names, dtypes and shapes (`-1` for the batch), the action dim and the kind's layout
+from the env spec (vector fields, entity fields, grid size), so a runtime can build the
+inputs without Corral. `samples.safetensors` holds observations recorded during the check
+(`<kind>/<input>`) with both actions (`<kind>/action_torch`, `<kind>/action_onnxruntime`),
+so another runtime can be checked on the same rows (`corral-server policy check DIR`).
 
 The check: the exported actors drive a seeded env of the scenario for `--steps` steps; at
 every step the onnxruntime actions of every kind are compared with PyTorch's on the same
@@ -42,6 +45,11 @@ FORMAT = "corral-onnx/v1"
 TOLERANCE = 1e-5
 #: ONNX opset of the exported graphs (BitwiseAnd / BitwiseOr need 18).
 OPSET = 18
+#: Recorded observations with the PyTorch and onnxruntime actions, for checks of other
+#: runtimes (`corral-server policy check DIR` runs them through tract).
+SAMPLES = "samples.safetensors"
+#: Every how many steps of the check the observations are recorded.
+SAMPLE_EVERY = 5
 
 
 class DeterministicActor(nn.Module):
@@ -114,8 +122,9 @@ def export_onnx(checkpoint: str | Path, out: str | Path, scenario: Any = None, s
         obs, _ = env.reset()
         layouts = {k["kind"]: k for k in env.spec["kinds"]}
         manifest: dict[str, Any] = {"format": FORMAT, "scenario_id": scenario.id,
+                                    "layout_version": env.spec["version"], "categories": list(env.spec["categories"]),
                                     "dt": float(scenario.to_dict()["arena"]["dt"]), "checkpoint": str(path),
-                                    "opset": OPSET, "kinds": {}}
+                                    "opset": OPSET, "kinds": {}, "samples": SAMPLES}
         modules = {}
         for kind in kinds:
             names = input_names(layouts[kind])
@@ -124,7 +133,7 @@ def export_onnx(checkpoint: str | Path, out: str | Path, scenario: Any = None, s
             batch = torch.export.Dim("batch", min=1, max=1 << 20)
             onnx_path = out / f"{kind}.onnx"
             # The exporter prints its progress and warns about the shared batch axis name.
-            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+            with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()), _quiet_logger("torch.onnx"):
                 warnings.simplefilter("ignore")
                 torch.onnx.export(module, example, str(onnx_path), input_names=names, output_names=["action"],
                                   dynamic_shapes=(tuple({0: batch} for _ in names),), opset_version=OPSET,
@@ -139,8 +148,9 @@ def export_onnx(checkpoint: str | Path, out: str | Path, scenario: Any = None, s
             }
         sessions = {k: ort.InferenceSession(str(out / f"{k}.onnx"), providers=["CPUExecutionProvider"]) for k in kinds}
         worst = {k: 0.0 for k in kinds}
+        recorded: dict[str, list[np.ndarray]] = {}
         rng = np.random.default_rng(seed)
-        for _ in range(max(steps, 1)):
+        for step in range(max(steps, 1)):
             actions = {}
             for kind in env.kinds:
                 n_robots, dim = int(layouts[kind]["count"]), int(layouts[kind]["act_dim"])
@@ -153,17 +163,37 @@ def export_onnx(checkpoint: str | Path, out: str | Path, scenario: Any = None, s
                 with torch.no_grad():
                     ref = modules[kind](*(torch.from_numpy(feed[n]) for n in names)).numpy()
                 worst[kind] = max(worst[kind], float(np.abs(got - ref).max(initial=0.0)))
+                if step % SAMPLE_EVERY == 0:
+                    for key, value in [*feed.items(), ("action_torch", ref), ("action_onnxruntime", got)]:
+                        recorded.setdefault(f"{kind}/{key}", []).append(value)
                 actions[kind] = got.reshape(env.num_envs, n_robots, dim)
             obs, _, _, _, _ = env.step(actions)
     finally:
         env.close()
     for kind, diff in worst.items():
         manifest["kinds"][kind]["check_max_abs_diff"] = diff
+    from safetensors.numpy import save_file
+
+    save_file({k: np.ascontiguousarray(np.concatenate(v)) for k, v in recorded.items()}, str(out / SAMPLES))
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     bad = {k: d for k, d in worst.items() if not d <= TOLERANCE}
     if bad:
         raise ValueError(f"onnxruntime differs from PyTorch by more than {TOLERANCE}: {bad}")
     return manifest
+
+
+@contextlib.contextmanager
+def _quiet_logger(name: str) -> Any:
+    """Only errors from logger `name` (the exporter logs every op it cannot register)."""
+    import logging
+
+    logger = logging.getLogger(name)
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def _flat(x: Any) -> Tensor:

@@ -82,6 +82,9 @@ class StudyConfig:
     seed: int = 12345
     #: Output folder (None: print only).
     out: str | None = None
+    #: Folder for per-episode trajectories `<team>-<seed>[-env<i>].csv` (`t_s,robot,x,y,z,theta`
+    #: of every robot at every step, true poses; None: none written).
+    trajectories: str | None = None
     #: `S2m2Options` fields for the s2m2 team (e.g. replan_every).
     s2m2: dict[str, Any] = field(default_factory=dict)
 
@@ -149,6 +152,23 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
     return sources, handle
 
 
+def write_trajectory(path: Path, dt: float, steps: list[Mapping[str, np.ndarray]], env: int = 0) -> None:
+    """Writes env ``env``'s trajectory from ``info["state"]`` of every step (``{kind: (E, n,
+    7)}``: x, y, z, θ, vx, vy, vz) as CSV ``t_s,robot,x,y,z,theta`` (robots by agent name)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+        f.write("t_s,robot,x,y,z,theta\n")
+        for t, state in enumerate(steps):
+            for kind, rows in state.items():
+                for j, r in enumerate(np.asarray(rows)[env]):
+                    f.write(f"{t * dt:.3f},{kind}_{j},{r[0]:.4f},{r[1]:.4f},{r[2]:.4f},{r[3]:.5f}\n")
+
+
+def _trajectory_path(cfg: StudyConfig, team: str, seed: int, env: int | None = None) -> Path:
+    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in team.split("/")[-1] if team) or "team"
+    return Path(cfg.trajectories or ".") / (f"{name}-{seed}" + ("" if env is None else f"-env{env}") + ".csv")
+
+
 def catch_flags(state: Mapping[str, np.ndarray], alive: Mapping[str, np.ndarray], radius: float) -> np.ndarray:
     """Whether some catcher is within ``radius`` of an alive runner, per env ``bool (E,)``,
     from ``info["state"]`` (f32 centre distances, as the simulator's catch-steps metric)."""
@@ -177,18 +197,23 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
         horizon = max(cfg.horizons)
         flags = np.zeros(horizon, bool)
         metrics = None
+        track = [{k: np.array(v) for k, v in info["state"].items()}] if cfg.trajectories else None
         t0 = time.perf_counter()
         for t in range(horizon):
             actions = {k: np.asarray(sources[k].act(k, obs[k], state), dtype=np.float32) for k in env.kinds}
             obs, _, _, _, info = env.step(actions)
             state = np.array(info["global_state"])
             flags[t] = catch_flags(info["state"], info["alive"], radius)[0]
+            if track is not None:
+                track.append({k: np.array(v) for k, v in info["state"].items()})
             if info["episode_done"][0]:
                 metrics = dict(zip(env.metric_names, (float(x) for x in np.asarray(info["metrics"])[0])))
                 break
         seconds = time.perf_counter() - t0
     finally:
         env.close()
+    if track is not None:
+        write_trajectory(_trajectory_path(cfg, team, seed), float(sc.to_dict()["arena"]["dt"]), track)
     out = _row(cfg, team, index, np.cumsum(flags), metrics, seconds, seed=seed)
     stats = getattr(getattr(handle, "team", None), "stats", None)
     if stats is not None:
@@ -224,12 +249,17 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
         flags = np.zeros((cfg.episodes, horizon), bool)
         live = np.ones(cfg.episodes, bool)  # still in its first episode
         metrics: list[dict[str, float] | None] = [None] * cfg.episodes
+        track = [{k: np.array(v) for k, v in info["state"].items()}] if cfg.trajectories else None
+        ends = np.full(cfg.episodes, horizon)
         t0 = time.perf_counter()
         for t in range(horizon):
             actions = {k: np.asarray(sources[k].act(k, obs[k], state), dtype=np.float32) for k in env.kinds}
             obs, _, _, _, info = env.step(actions)
             state = np.array(info["global_state"])
             flags[:, t] = catch_flags(info["state"], info["alive"], radius) & live
+            if track is not None:
+                track.append({k: np.array(v) for k, v in info["state"].items()})
+                ends[np.asarray(info["episode_done"]) & live] = t + 1
             done = np.asarray(info["episode_done"]) & live
             for i in np.flatnonzero(done):
                 metrics[i] = dict(zip(env.metric_names, (float(x) for x in np.asarray(info["metrics"])[i])))
@@ -239,6 +269,10 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
         seconds = time.perf_counter() - t0
     finally:
         env.close()
+    if track is not None:
+        dt = float(sc.to_dict()["arena"]["dt"])
+        for i in range(cfg.episodes):
+            write_trajectory(_trajectory_path(cfg, team, cfg.seed, env=i), dt, track[: ends[i] + 1], env=i)
     cum = np.cumsum(flags, axis=1)
     rows = [_row(cfg, team, i, cum[i], metrics[i], seconds / cfg.episodes, seed=cfg.seed, env=i)
             for i in range(cfg.episodes)]
@@ -508,6 +542,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed of episode 0 (default 12345)")
     p.add_argument("--replan-every", type=int, help="S2M2 re-plan period in steps (default 10)")
     p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
+    p.add_argument("--trajectories", metavar="DIR",
+                   help="write every episode's trajectories (t_s,robot,x,y,z,theta per robot and step) as CSV into DIR")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar: a line on stderr every minute instead (for logs)")
     p.add_argument("--merge", nargs="+", metavar="EVAL_JSON",
@@ -543,7 +579,7 @@ def config_from_args(args: argparse.Namespace) -> StudyConfig:
     cfg = StudyConfig(**table)
     if args.team:
         cfg.teams = list(args.team)
-    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out", "batched"):
+    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out", "batched", "trajectories"):
         if getattr(args, key) is not None:
             setattr(cfg, key, getattr(args, key))
     if args.horizons:

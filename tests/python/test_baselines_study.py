@@ -268,3 +268,23 @@ def test_workers_of_a_killed_study_end_themselves(tmp_path):
     finally:
         parent.kill()
         parent.stdout.close()
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_trajectories_are_written_per_episode_as_csv_of_every_robot(tmp_path, batched):
+    cfg = StudyConfig(scenario=str(SCENARIOS / "smoke-2v1.toml"), teams=["greedy"], episodes=2, horizons=[30],
+                      batched=batched, trajectories=str(tmp_path))
+    run_study(cfg, progress=False)
+    files = sorted(p.name for p in tmp_path.glob("*.csv"))
+    assert files == (["greedy-12345-env0.csv", "greedy-12345-env1.csv"] if batched else
+                     ["greedy-12345.csv", "greedy-12346.csv"])
+    rows = [line.split(",") for line in (tmp_path / files[1]).read_text().splitlines()]
+    assert rows[0] == ["t_s", "robot", "x", "y", "z", "theta"]
+    robots = {r[1] for r in rows[1:]}
+    assert robots == {"catcher_0", "catcher_1", "runner_0"}
+    assert len(rows) - 1 == 3 * 31  # the reset state and 30 steps
+    assert float(rows[-1][0]) == pytest.approx(3.0)
+    # The same episode gives the same trajectory.
+    again = tmp_path / "again"
+    run_study(StudyConfig(**{**cfg.__dict__, "trajectories": str(again)}), progress=False)
+    assert (again / files[1]).read_text() == (tmp_path / files[1]).read_text()

@@ -103,3 +103,50 @@ def test_a_checkpoint_of_another_layout_or_no_checkpoint_is_one_line(tmp_path, c
     err = capsys.readouterr().err
     assert "do not fit the observations of this scenario" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "y").exists()
+
+
+def test_the_recorded_samples_hold_every_input_and_both_reference_actions(exported):
+    from safetensors.numpy import load_file
+
+    learner, out, _ = exported
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["layout_version"] == corral.LAYOUT_VERSION
+    assert manifest["categories"] == corral.categories()
+    samples = load_file(str(out / manifest["samples"]))
+    for kind, entry in manifest["kinds"].items():
+        rows = samples[f"{kind}/action_torch"].shape[0]
+        assert rows == 2 * entry["count"] * 2  # 2 envs, steps 0 and 5 of the 10-step check
+        for spec in entry["inputs"]:
+            x = samples[f"{kind}/{spec['name']}"]
+            assert str(x.dtype) == spec["dtype"] and x.shape == (rows, *spec["shape"][1:])
+        session = ort.InferenceSession(str(out / entry["file"]))
+        feed = {i["name"]: samples[f"{kind}/{i['name']}"] for i in entry["inputs"]}
+        again = session.run(["action"], feed)[0]
+        np.testing.assert_array_equal(again, samples[f"{kind}/action_onnxruntime"])
+        assert np.abs(samples[f"{kind}/action_torch"] - again).max() <= 1e-5
+
+
+def test_tract_in_corral_server_acts_like_pytorch_and_onnxruntime_on_the_samples(exported, server_bin):
+    import subprocess
+
+    _, out, scenario = exported
+    run = subprocess.run([server_bin, "policy", "check", str(out), "--scenario", str(scenario)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert any(line.startswith("fits scenario smoke-all_v1") for line in lines)
+    for kind in ("catcher", "observer", "communication", "runner"):
+        for reference in ("torch", "onnxruntime"):
+            [line] = [x for x in lines if x.startswith(f"{kind}:") and f"tract - {reference}|" in x]
+            assert float(line.rsplit(" ", 1)[1]) <= 1e-5, line
+
+
+def test_corral_server_rejects_an_export_for_other_observations_with_one_line(exported, server_bin):
+    import subprocess
+
+    _, out, _ = exported
+    run = subprocess.run([server_bin, "policy", "check", str(out), "--scenario", str(SCENARIOS / "paper-sim.toml")],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 1
+    err = run.stderr.strip().splitlines()
+    assert len(err) == 1 and "does not fit scenario paper-sim_v1" in err[0] and "grid size" in err[0], err

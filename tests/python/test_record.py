@@ -75,3 +75,33 @@ def test_record_bad_path_is_a_clear_error(server_bin, tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert done.returncode != 0
     assert "missing-dir" in done.stderr and "No such file" in done.stderr
+
+
+def _tf_positions(path: Path) -> dict[str, list[tuple[float, float]]]:
+    """Every robot's recorded (x, y), per frame id, from the transforms."""
+    out: dict[str, list[tuple[float, float]]] = {}
+    with open(path, "rb") as f:
+        for _, channel, message in mcap_reader.make_reader(f).iter_messages(topics=["/corral/v1/tf"]):
+            data = json.loads(message.data)
+            t = data["translation"]
+            out.setdefault(data["child_frame_id"], []).append((t["x"], t["y"]))
+    return out
+
+
+def test_record_with_an_exported_policy_drives_its_kinds(server_bin, tmp_path):
+    policy = Path(__file__).resolve().parents[2] / "crates" / "policy" / "tests" / "fixtures" / "smoke-all"
+    (tmp_path / "zero").mkdir()
+    (tmp_path / "policy").mkdir()
+    zero, _ = record(server_bin, tmp_path / "zero", "--actions", "zero", "--seed", "5")
+    driven, _ = record(server_bin, tmp_path / "policy", "--actions", "zero", "--seed", "5", "--policy", str(policy))
+    still, moved = _tf_positions(zero), _tf_positions(driven)
+    assert still.keys() == moved.keys()
+    robots = [k for k in moved if any(a in k for a in AGENTS)]
+    assert robots, moved.keys()
+    # Without the policy nothing moves; with it every robot of the export's kinds does.
+    for frame in robots:
+        assert len(set(still[frame])) == 1, frame
+        assert len(set(moved[frame])) > 1, frame
+    bad = subprocess.run([server_bin, "record", "--scenario", str(SCENARIOS / "paper-sim.toml"), "--out",
+                          str(tmp_path / "x.mcap"), "--policy", str(policy)], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 1 and "does not fit scenario paper-sim_v1" in bad.stderr

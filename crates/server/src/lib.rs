@@ -1,9 +1,13 @@
 //! The Corral env server: zenoh serving, wire format, and the CLI's subcommands.
 
 pub mod bench;
+pub mod deploy;
+pub mod fleet;
 pub mod lease;
 mod outputs;
+pub mod policy;
 pub mod record;
+pub mod robots;
 mod request;
 pub mod serve;
 pub mod slots;

@@ -1,5 +1,6 @@
-//! `corral-server record`: run episodes of one env with seeded random (or zero) actions and
-//! write them to an MCAP file (see [`corral_sim::record`]) for Foxglove or Lichtblick.
+//! `corral-server record`: run episodes of one env with seeded random (or zero) actions, or
+//! an exported policy's (`--policy`), and write them to an MCAP file (see
+//! [`corral_sim::record`]) for Foxglove or Lichtblick.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -36,6 +37,10 @@ pub struct RecordArgs {
     /// Actions: uniform in [-1, 1] from the seed (`random`) or all zero (`zero`).
     #[arg(long, value_enum, default_value_t = Actions::Random)]
     pub actions: Actions,
+    /// Export folder of `corral export --onnx`: its actors drive their kinds (the other
+    /// kinds take `--actions`).
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
     /// Robots whose grid observations are written.
     #[arg(long, value_enum, default_value_t = Grids::All)]
     pub grids: Grids,
@@ -69,6 +74,18 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")?;
 
+    let policy = match &args.policy {
+        Some(dir) => {
+            let p = corral_policy::OnnxPolicy::load(dir)?;
+            crate::policy::fits(&p, &cfg)?;
+            Some(p)
+        }
+        None => None,
+    };
+    let driven: Vec<RobotKind> = RobotKind::ALL
+        .into_iter()
+        .filter(|k| cfg.robots.count(*k) > 0 && policy.as_ref().is_some_and(|p| p.actor(k.name()).is_some()))
+        .collect();
     let envs = args.env + 1;
     let mut v = VecArena::new(cfg.clone(), envs, args.seed, VecArenaOptions { threads: Some(1), ..Default::default() })?;
     let grids = match args.grids {
@@ -87,6 +104,11 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         if args.actions == Actions::Random {
             for a in actions.iter_mut().flatten() {
                 *a = rng.random_range(-1.0..1.0);
+            }
+        }
+        if let Some(p) = &policy {
+            for &kind in &driven {
+                actions[kind as usize] = crate::policy::act(p, kind, v.output())?;
             }
         }
         v.step(actions.each_ref().map(|a| a.as_slice()))?;

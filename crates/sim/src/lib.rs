@@ -34,7 +34,7 @@ pub mod testing;
 pub mod units;
 pub mod vec_arena;
 
-pub use arena::{Arena, Layout};
+pub use arena::{Arena, Layout, Measured};
 pub use robot::{ObserverIdx, Robot, RobotId, RobotSet, RunnerIdx};
 pub use error::SimError;
 pub use kind::{RobotKind, Team};

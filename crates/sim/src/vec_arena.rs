@@ -182,6 +182,27 @@ impl VecArena {
         Ok(&self.out)
     }
 
+    /// Deploy: env `e` takes the measured robot states (one per robot, buffer order; see
+    /// [`Arena::set_measured`]) instead of a physics step, and its rows of the outputs
+    /// (observations, events, rewards) are written for them. Other envs keep their rows.
+    pub fn set_measured(&mut self, e: usize, states: &[crate::arena::Measured]) -> Result<&StepOutput, SimError> {
+        if e >= self.slots.len() {
+            return Err(SimError::Invalid(format!("env {e} out of range: the batch has {} envs", self.slots.len())));
+        }
+        let slot = &mut self.slots[e];
+        slot.arena.set_measured(states)?;
+        let raw = self.out.raw();
+        // SAFETY: one env's rows, and `self.out` is not otherwise touched meanwhile.
+        let mut out = unsafe { raw.env(e) };
+        out.reset[0] = false;
+        out.episode_done[0] = false;
+        out.write_step(&slot.arena, false);
+        if !self.options.skip_observations {
+            slot.arena.observe(&mut out);
+        }
+        Ok(&self.out)
+    }
+
     /// The latest outputs.
     pub fn output(&self) -> &StepOutput {
         &self.out

@@ -26,6 +26,28 @@ use physics::Physics;
 /// Whole-layout draws tried before a reset gives up on a crowded scenario.
 pub const LAYOUT_RETRIES: u32 = 20;
 
+/// A robot's measured state (see [`Arena::set_measured`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Measured {
+    /// Position in m.
+    pub pos: P2,
+    /// Altitude in m (observers).
+    pub z: f32,
+    /// Heading in rad (ground robots).
+    pub theta: f32,
+    /// Velocity in m/s `(vx, vy, vz)`.
+    pub vel: [f32; 3],
+    /// Whether the robot is in play.
+    pub alive: bool,
+}
+
+impl Measured {
+    fn is_finite(&self) -> bool {
+        self.pos.iter().all(|p| p.is_finite()) && self.z.is_finite() && self.theta.is_finite()
+            && self.vel.iter().all(|v| v.is_finite())
+    }
+}
+
 /// One arena.
 pub struct Arena {
     cfg: Arc<ScenarioConfig>,
@@ -135,6 +157,41 @@ impl Arena {
         let runners = self.robots.runners();
         let all_removed = removed && !runners.is_empty() && runners.iter().all(|r| !r.alive);
         self.terminated = (cfg.episode.end_on_success && success) || all_removed;
+    }
+
+    /// Replaces every robot's state with a measured one (deploy: poses from motion capture
+    /// or odometry instead of the physics), advances the clock one decision step and
+    /// computes that step's events (catches, contacts, coverage), rewards and metrics;
+    /// [`Arena::observe`] then builds the observations of the measured state with the same
+    /// sensor code as a simulated step. `states` holds one entry per robot in buffer order
+    /// ([`RobotKind::ALL`]); ground robots keep `z = 0`, observers `θ = 0`.
+    pub fn set_measured(&mut self, states: &[Measured]) -> Result<(), SimError> {
+        if states.len() != self.robots.len() {
+            return Err(SimError::Invalid(format!(
+                "{} measured states given for the {} robots of {}",
+                states.len(),
+                self.robots.len(),
+                self.cfg.id
+            )));
+        }
+        if let Some((i, _)) = states.iter().enumerate().find(|(_, m)| !m.is_finite()) {
+            let kind = self.robots.all()[i].kind;
+            let j = i - self.robots.range(kind).start;
+            return Err(SimError::Invalid(format!("measured state of {}_{j} is not finite", kind.agent_prefix())));
+        }
+        let cfg = self.cfg.clone();
+        for (robot, m) in self.robots.all_mut().iter_mut().zip(states) {
+            robot.pos = m.pos;
+            robot.z = if robot.kind.is_ground() { 0.0 } else { m.z };
+            robot.theta = if robot.kind.is_ground() { wrap_angle(m.theta) } else { 0.0 };
+            robot.vel = m.vel;
+            robot.alive = m.alive;
+        }
+        self.step += 1;
+        self.events.compute(&cfg, &self.robots, &self.obstacles, self.physics.movers(), &self.assignment);
+        self.rewards.compute(&cfg, &self.robots, &self.events);
+        self.metrics.update(&cfg, &self.robots, &self.events, &self.rewards, self.physics.movers());
+        Ok(())
     }
 
     /// Turns actions into commands: action noise, clamping, then each robot's own scaling.

@@ -212,3 +212,55 @@ fn observation_noise_does_not_change_the_dynamics() {
     };
     assert_eq!(run(false), run(true));
 }
+
+/// The measured states of env 0 of `out`: what each robot's true-state row says.
+fn measured(out: &StepOutput) -> Vec<corral_sim::Measured> {
+    let mut states = Vec::new();
+    for k in &out.kinds {
+        for (row, &alive) in k.state.chunks_exact(corral_sim::STATE_DIM).zip(&k.alive) {
+            states.push(corral_sim::Measured {
+                pos: [row[0], row[1]],
+                z: row[2],
+                theta: row[3],
+                vel: [row[4], row[5], row[6]],
+                alive,
+            });
+        }
+    }
+    states
+}
+
+#[test]
+fn measured_states_give_the_observations_of_the_simulated_step_they_came_from() {
+    // Deploy rebuilds observations from measured poses with the simulator's sensor code:
+    // fed the states a simulated step produced, an arena that never steps its physics must
+    // observe (grids, vectors, relayed entries with their ages, rewards) exactly what the
+    // simulated arena observed. paper-sim has the relay and all four kinds; no moving
+    // obstacles (the measured arena does not move them).
+    let mut cfg = scenario("paper-sim");
+    cfg.arena.moving_obstacles.count = 0;
+    let opts = VecArenaOptions { threads: Some(1), autoreset: AutoReset::Disabled, ..Default::default() };
+    let mut sim = VecArena::new(cfg.clone(), 1, 7, opts).expect("builds");
+    let mut deployed = VecArena::new(cfg.clone(), 1, 7, opts).expect("builds");
+    assert_eq!(fingerprint(sim.output()), fingerprint(deployed.output()));
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(3);
+    for t in 0..40 {
+        let a = random_actions(&cfg, 1, &mut rng);
+        let want = step(&mut sim, &a).expect("steps");
+        let got = deployed.set_measured(0, &measured(&want)).expect("takes the states").clone();
+        assert_eq!(fingerprint(&got), fingerprint(&want), "step {t}");
+    }
+}
+
+#[test]
+fn bad_measured_states_are_errors_naming_the_robot() {
+    let cfg = scenario("smoke-all");
+    let mut v = VecArena::new(cfg, 1, 0, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("builds");
+    let mut states = measured(v.output());
+    let few = v.set_measured(0, &states[1..]).unwrap_err().to_string();
+    assert!(few.contains(&format!("{} measured states given for the {} robots", states.len() - 1, states.len())), "{few}");
+    states[1].theta = f32::NAN;
+    let nan = v.set_measured(0, &states).unwrap_err().to_string();
+    assert!(nan.contains("measured state of catcher_1 is not finite"), "{nan}");
+    assert!(v.set_measured(3, &states).unwrap_err().to_string().contains("env 3 out of range"));
+}
