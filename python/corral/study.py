@@ -165,7 +165,7 @@ def write_trajectory(path: Path, dt: float, steps: list[Mapping[str, np.ndarray]
 
 
 def _trajectory_path(cfg: StudyConfig, team: str, seed: int, env: int | None = None) -> Path:
-    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in team.split("/")[-1] if team) or "team"
+    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in team.split("/")[-1]) or "team"
     return Path(cfg.trajectories or ".") / (f"{name}-{seed}" + ("" if env is None else f"-env{env}") + ".csv")
 
 

@@ -492,9 +492,10 @@ pub mod samples {
         Ok(out)
     }
 
-    /// Largest |tract − `reference`| action difference over every kind's recorded rows
-    /// (`reference`: `torch` or `onnxruntime`), by kind.
-    pub fn max_abs_diff(policy: &OnnxPolicy, reference: &str) -> Result<BTreeMap<String, f32>, PolicyError> {
+    /// Largest |tract − reference| action difference over every kind's recorded rows, by
+    /// kind and by reference runtime (every `<kind>/action_<runtime>` of the samples:
+    /// `torch`, `onnxruntime`); tract runs once per kind.
+    pub fn max_abs_diff(policy: &OnnxPolicy) -> Result<BTreeMap<String, BTreeMap<String, f32>>, PolicyError> {
         let name = policy.manifest().samples.clone().unwrap_or_else(|| "samples.safetensors".into());
         let path = policy.dir().join(name);
         let recorded = read(&path)?;
@@ -508,12 +509,18 @@ pub mod samples {
                 .iter()
                 .map(|s| rec.inputs.get(&s.name).map(Values::input).ok_or_else(|| bad(format!("no {kind}/{} samples", s.name))))
                 .collect::<Result<Vec<_>, _>>()?;
-            let want = rec.actions.get(reference).ok_or_else(|| bad(format!("no {kind}/action_{reference} samples")))?;
-            let got = actor.act(rec.rows, &inputs)?;
-            if got.len() != want.len() {
-                return Err(bad(format!("{kind}: {} reference actions for {} computed", want.len(), got.len())));
+            if rec.actions.is_empty() {
+                return Err(bad(format!("no {kind}/action_<runtime> samples")));
             }
-            let worst = got.iter().zip(want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            let got = actor.act(rec.rows, &inputs)?;
+            let mut worst = BTreeMap::new();
+            for (reference, want) in &rec.actions {
+                if got.len() != want.len() {
+                    return Err(bad(format!("{kind}: {} {reference} actions for {} computed", want.len(), got.len())));
+                }
+                let d = got.iter().zip(want).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+                worst.insert(reference.clone(), d);
+            }
             out.insert(kind.to_string(), worst);
         }
         Ok(out)

@@ -15,10 +15,11 @@ fn fixture() -> PathBuf {
 fn tract_acts_like_pytorch_and_onnxruntime_on_the_recorded_observations() {
     let policy = OnnxPolicy::load(fixture()).unwrap();
     assert_eq!(policy.kinds().collect::<Vec<_>>(), ["catcher", "communication", "observer", "runner"]);
-    for reference in ["torch", "onnxruntime"] {
-        let diffs = samples::max_abs_diff(&policy, reference).unwrap();
-        assert_eq!(diffs.len(), 4);
-        for (kind, d) in diffs {
+    let diffs = samples::max_abs_diff(&policy).unwrap();
+    assert_eq!(diffs.len(), 4);
+    for (kind, by_reference) in diffs {
+        assert_eq!(by_reference.keys().collect::<Vec<_>>(), ["onnxruntime", "torch"], "{kind}");
+        for (reference, d) in by_reference {
             assert!(d <= 1e-5, "{kind} vs {reference}: {d}");
         }
     }

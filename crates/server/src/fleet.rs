@@ -173,7 +173,7 @@ pub fn run(args: &FleetArgs) -> anyhow::Result<()> {
                 next_step = now + dt;
             }
             let cmds = commands.lock().unwrap().clone();
-            let state = rows(&arena);
+            let state = history.back().expect("the reset state is kept").1.clone();
             let catchers: Vec<[f32; 2]> = robots.iter().zip(&state).filter(|(t, _)| t.kind == RobotKind::Catcher).map(|(_, s)| [s[0], s[1]]).collect();
             let mut actions: [Vec<f32>; RobotKind::COUNT] = Default::default();
             for (i, t) in robots.iter().enumerate() {

@@ -63,12 +63,15 @@ fn check(args: &CheckArgs) -> anyhow::Result<()> {
         println!("fits scenario {} ({})", cfg.id, file.display());
     }
     let mut bad = Vec::new();
-    for reference in ["torch", "onnxruntime"] {
-        let diffs = samples::max_abs_diff(&policy, reference)
-            .with_context(|| format!("{}: comparing with the recorded {reference} actions", args.dir.display()))?;
-        for (kind, d) in diffs {
-            let actor = policy.actor(&kind).expect("checked kind");
-            let names: Vec<&str> = actor.inputs().iter().map(|i| i.name.as_str()).collect();
+    let diffs = samples::max_abs_diff(&policy)
+        .with_context(|| format!("{}: comparing with the recorded actions", args.dir.display()))?;
+    for (kind, by_reference) in diffs {
+        let actor = policy.actor(&kind).expect("checked kind");
+        let names: Vec<&str> = actor.inputs().iter().map(|i| i.name.as_str()).collect();
+        for reference in ["torch", "onnxruntime"] {
+            let d = *by_reference
+                .get(reference)
+                .with_context(|| format!("{}: no recorded {reference} actions of {kind}", args.dir.display()))?;
             println!("{kind}: inputs {names:?} -> action ({} values); max |tract - {reference}| {d:.2e}", actor.act_dim());
             if !(d <= TOLERANCE) {
                 bad.push(format!("{kind} vs {reference}: {d:.2e}"));
