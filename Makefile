@@ -14,7 +14,7 @@ SCENARIO ?= scenarios/paper-sim.toml
 CONSTRAINTS := $(CURDIR)/constraints.txt
 PIN := PIP_CONSTRAINT=$(CONSTRAINTS)
 # The extras the lock covers: everything the suite, the learner and the remote client use.
-EXTRAS := test,learn,remote,pettingzoo,baselines,export
+EXTRAS := test,learn,remote,pettingzoo,baselines,export,replay
 LATEST_VENV ?= .venv-latest
 
 .PHONY: all build test-build install demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help

@@ -1,4 +1,4 @@
-"""The ``corral`` command line: ``train``, ``eval``, ``bench``, ``bench-remote``, ``bench-learner``."""
+"""The ``corral`` command line: ``train``, ``eval``, ``export``, ``replay``, ``sweep``, ``bench``, ``bench-remote``, ``bench-learner``, ``bench-record``."""
 
 from __future__ import annotations
 
@@ -93,6 +93,8 @@ DELEGATED = {
     "eval": ("corral.evaluate", "evaluate a checkpoint (JSON), or with --team/--config compare teams: "
                                 "catch steps at horizons, t-tests, eval.json, bridging.png"),
     "export": ("corral.export", "export a checkpoint's actors as ONNX with a JSON manifest, checked with onnxruntime"),
+    "replay": ("corral.replay", "draw a recording (MCAP): trajectories, end scene, coverage (Figs. 11, 17, 19, 20) "
+                                "and an animated GIF"),
     "sweep": ("corral.sweep", "train one run per config and plot the final teams' catch steps against a "
                               "scenario value (team size, Fig. 14(a))"),
 }
@@ -112,6 +114,22 @@ def _bench_parser(sub: Any, name: str, help_text: str, envs: tuple[int, str], st
     b.add_argument("--seed", type=int, default=0, help="seed of arenas and actions (default: %(default)s)")
     b.add_argument("--json", action="store_true", help="print one JSON object")
     return b
+
+
+def _bench_record(args: argparse.Namespace) -> int:
+    from corral.bench import record_overhead
+
+    if not args.json:
+        print(f"timing corral eval {args.checkpoint} ({args.episodes} episodes x {args.steps} steps, {args.envs} envs) "
+              f"without and with --record, {args.repeats} times...", file=sys.stderr)
+    r = record_overhead(args.checkpoint, args.episodes, args.steps, args.envs, args.repeats, args.seed, args.grids)
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(f"{r['scenario']}: eval {r['plain_median_s']:.2f} s, eval --record {r['record_median_s']:.2f} s "
+              f"(medians of {r['repeats']}): {100 * r['slowdown']:+.1f} %, "
+              f"{r['mcap_bytes_per_episode'] / 1e6:.2f} MB per {r['steps']}-step episode")
+    return 0
 
 
 def parser() -> argparse.ArgumentParser:
@@ -146,6 +164,18 @@ def parser() -> argparse.ArgumentParser:
                     help="training config whose [learner], num_envs, num_steps, env_threads and scenario to time "
                          "(flags given explicitly win)")
     lb.set_defaults(func=_bench_learner)
+    rb = sub.add_parser("bench-record", help="corral eval of a checkpoint without and with --record (MCAP): "
+                                             "the recording overhead")
+    rb.add_argument("--checkpoint", default="models/paper-sim/checkpoint.pt", help="checkpoint (default: %(default)s)")
+    rb.add_argument("--episodes", type=_positive, default=8, help="episodes per eval (default: %(default)s)")
+    rb.add_argument("--steps", type=_positive, default=1000, help="episode length (default: %(default)s)")
+    rb.add_argument("--envs", type=_positive, default=8, help="envs stepped together (default: %(default)s)")
+    rb.add_argument("--repeats", type=_positive, default=3, help="interleaved pairs, medians (default: %(default)s)")
+    rb.add_argument("--seed", type=int, default=12345, help="seed of the episodes (default: %(default)s)")
+    rb.add_argument("--grids", choices=["all", "first", "none"], default="all",
+                    help="grids recorded (default: %(default)s)")
+    rb.add_argument("--json", action="store_true", help="print one JSON object")
+    rb.set_defaults(func=_bench_record)
     return p
 
 

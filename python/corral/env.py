@@ -184,6 +184,40 @@ class BatchedEnv:
         self.close()
 
 
+class Recording:
+    """An MCAP recording or live view attached to one env of a :class:`VecEnv` (see
+    :meth:`VecEnv.record`, :meth:`VecEnv.live`); a context manager. ``close()`` finishes the
+    file (or stops the server) and returns ``{"path", "messages", "frames", "episodes",
+    "bytes", "dropped"}``."""
+
+    def __init__(self, env: "VecEnv", rid: int, target: str, port: int | None = None) -> None:
+        self._env = env
+        self._id = rid
+        #: The MCAP file, or the live view's ``ws://HOST:PORT``.
+        self.target = target
+        #: The live view's TCP port (``None`` for a file).
+        self.port = port
+        self.summary: dict[str, Any] | None = None
+
+    def close(self) -> dict[str, Any]:
+        if self.summary is None:
+            if self._env.closed:
+                # Closing the env finished the recording already.
+                self.summary = {"path": None if self.port else self.target}
+            else:
+                self.summary = dict(self._env._arena.stop_recording(self._id))
+        return self.summary
+
+    def __enter__(self) -> "Recording":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Recording({self.target!r})"
+
+
 class VecEnv(BatchedEnv):
     """``num_envs`` arenas of one scenario, stepped in parallel in Rust (see module docs)."""
 
@@ -275,8 +309,29 @@ class VecEnv(BatchedEnv):
         with ``center``, ``half_extents``, ``angle``; ``"disc"`` with ``center``, ``radius``)."""
         return self._arena.obstacles(int(env))
 
+    def record(self, env_index: int, path: "str | os.PathLike[str]", grids: str = "all") -> "Recording":
+        """Records env ``env_index`` to the MCAP file ``path`` (Foxglove's schemas, protobuf):
+        its current output now, then after every ``reset``/``step`` until the returned
+        :class:`Recording` is closed (or this env is). ``grids``: ``"all"``, ``"first"`` (robot
+        0 of each kind) or ``"none"``. Writing happens on a Rust thread."""
+        self._check_open()
+        rid, _ = self._arena.start_recording(self._env_index(env_index), path=os.fspath(path), grids=grids)
+        return Recording(self, rid, os.fspath(path))
+
+    def live(self, env_index: int = 0, addr: str = "127.0.0.1:8765", speed: float = 1.0,
+             grids: str = "all") -> "Recording":
+        """Streams env ``env_index`` to the Foxglove app through the SDK's WebSocket server on
+        ``addr`` (loopback by default; port 0 picks a free one, see ``Recording.port``),
+        paced to ``speed`` simulated seconds per second (0: as fast as it steps). Connect the
+        app to ``ws://ADDR``. Stops when the returned :class:`Recording` is closed."""
+        self._check_open()
+        if not isinstance(addr, str) or ":" not in addr:
+            raise ValueError(f"addr must be 'HOST:PORT', got {addr!r}")
+        rid, port = self._arena.start_recording(self._env_index(env_index), live=addr, grids=grids, speed=float(speed))
+        return Recording(self, rid, f"ws://{addr.rsplit(':', 1)[0]}:{port}", port=port)
+
     def close(self) -> None:
-        """Closes the env; later ``reset``/``step`` raise ``RuntimeError``."""
+        """Closes the env (finishing its recordings); later ``reset``/``step`` raise ``RuntimeError``."""
         self._closed = True
         self._arena.close()
 
@@ -288,6 +343,11 @@ class VecEnv(BatchedEnv):
     def _check_open(self) -> None:
         if self._closed:
             raise RuntimeError("this VecEnv is closed")
+
+    def _env_index(self, env_index: int) -> int:
+        if not isinstance(env_index, (int, np.integer)) or not 0 <= env_index < self.num_envs:
+            raise ValueError(f"env_index must be an int in [0, {self.num_envs}), got {env_index!r}")
+        return int(env_index)
 
     def _check_actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
         return check_actions(actions, self.kinds, self.counts, self.act_dims, self.num_envs)

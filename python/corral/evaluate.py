@@ -1,5 +1,6 @@
 """`corral eval <checkpoint> --episodes N --steps S`: deterministic-action evaluation of a
-trained checkpoint with the DESIGN §5 metrics (mean, SD) as JSON.
+trained checkpoint with the DESIGN §5 metrics (mean, SD) as JSON; `--record DIR` writes every
+episode as MCAP, `--live` streams env 0 to the Foxglove app.
 
 The scenario and overrides (those of the checkpoint's curriculum stage, then the
 config's own) come from the training config stored in the checkpoint, read through the
@@ -33,6 +34,10 @@ def evaluate(
     seed: int = 12345,
     num_envs: int = 16,
     device: str = "cpu",
+    record: str | None = None,
+    live: str | None = None,
+    live_speed: float = 1.0,
+    record_grids: str = "all",
 ) -> dict[str, Any]:
     """Runs the evaluation; returns the JSON-ready report."""
     extra = read_checkpoint(checkpoint)["extra"]
@@ -63,8 +68,17 @@ def evaluate(
     missing = [k for k in env.kinds if k not in sources]
     if missing:
         raise ValueError(f"no policy for kinds {missing}: the checkpoint does not train them; pass --runner")
-    result = run_episodes(env, sources, episodes, seed=seed)
+    view = None
+    if live is not None:
+        view = env.live(0, live, speed=live_speed)
+        print(f"live view of env 0 on {view.target}: connect the Foxglove app", file=sys.stderr)
+    try:
+        result = run_episodes(env, sources, episodes, seed=seed, mcap_dir=record, mcap_grids=record_grids)
+    finally:
+        if view is not None:
+            view.close()
     own_runner = policies.get("runner")
+    extra_out = {"recordings": result["recordings"]} if record is not None else {}
     return {
         "checkpoint": str(checkpoint),
         "scenario": sc.id,
@@ -72,6 +86,7 @@ def evaluate(
         "max_steps": int(sc.to_dict()["episode"]["max_steps"]),
         "runner": runner or (own_runner.policy if own_runner is not None else "learned"),
         "metrics": summarize(result["metrics"], result["metric_names"]),
+        **extra_out,
     }
 
 
@@ -85,6 +100,13 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation episodes (default: %(default)s)")
     p.add_argument("--envs", type=int, default=16, help="envs stepped together (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    p.add_argument("--record", metavar="DIR",
+                   help="write every episode as MCAP into DIR (episode-<k>.mcap, k the episode's row; Foxglove, "
+                        "corral replay)")
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="stream env 0 to the Foxglove app over WebSocket (default 127.0.0.1:8765, loopback)")
+    p.add_argument("--live-speed", type=float, default=1.0, metavar="X",
+                   help="live view pace, simulated seconds per second (default 1; 0 unpaced)")
     return p
 
 
@@ -94,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     report = evaluate(args.checkpoint, args.episodes, args.steps, args.runner, args.scenario, args.seed, args.envs,
-                      args.device)
+                      args.device, record=args.record, live=args.live, live_speed=args.live_speed)
     print(json.dumps(json_safe(report), indent=2, allow_nan=False))
     return 0
 

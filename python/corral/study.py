@@ -85,6 +85,16 @@ class StudyConfig:
     #: Folder for per-episode trajectories `<team>-<seed>[-env<i>].csv` (`t_s,robot,x,y,z,theta`
     #: of every robot at every step, true poses; None: none written).
     trajectories: str | None = None
+    #: Folder for per-episode MCAP recordings `<team>-<seed>[-env<i>].mcap` (Foxglove; `corral
+    #: replay` draws them; None: none written).
+    record: str | None = None
+    #: Robots whose grid observations the recordings hold: all | first | none.
+    record_grids: str = "all"
+    #: Stream the first episode of each team live to the Foxglove app at this `HOST:PORT`
+    #: (None: no live view).
+    live: str | None = None
+    #: Pace of the live view, simulated seconds per second (0: as fast as it runs).
+    live_speed: float = 1.0
     #: `S2m2Options` fields for the s2m2 team (e.g. replan_every).
     s2m2: dict[str, Any] = field(default_factory=dict)
 
@@ -115,6 +125,12 @@ class StudyConfig:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if not os.path.isfile(self.scenario):
             raise ValueError(f"scenario file {self.scenario!r} not found")
+        if self.record_grids not in ("all", "first", "none"):
+            raise ValueError(f"record_grids must be all, first or none, got {self.record_grids!r}")
+        if self.live is not None and ":" not in self.live:
+            raise ValueError(f"live must be HOST:PORT, got {self.live!r}")
+        if not self.live_speed >= 0:
+            raise ValueError(f"live_speed must be >= 0, got {self.live_speed}")
 
     def scenario_overrides(self) -> dict[str, Any]:
         """The overrides every episode's scenario gets."""
@@ -164,9 +180,27 @@ def write_trajectory(path: Path, dt: float, steps: list[Mapping[str, np.ndarray]
                     f.write(f"{t * dt:.3f},{kind}_{j},{r[0]:.4f},{r[1]:.4f},{r[2]:.4f},{r[3]:.5f}\n")
 
 
-def _trajectory_path(cfg: StudyConfig, team: str, seed: int, env: int | None = None) -> Path:
+def _trajectory_path(cfg: StudyConfig, team: str, seed: int, env: int | None = None, *, folder: str | None = None,
+                     suffix: str = ".csv") -> Path:
     name = "".join(c if c.isalnum() or c in "-_." else "_" for c in team.split("/")[-1]) or "team"
-    return Path(cfg.trajectories or ".") / (f"{name}-{seed}" + ("" if env is None else f"-env{env}") + ".csv")
+    where = folder if folder is not None else cfg.trajectories
+    return Path(where or ".") / (f"{name}-{seed}" + ("" if env is None else f"-env{env}") + suffix)
+
+
+def _start_recordings(cfg: StudyConfig, team: str, env: Any, seed: int, batched: bool, first: bool) -> tuple[list, Any]:
+    """The study's recordings of ``env`` (one per env, see `StudyConfig.record`) and its live
+    view (env 0 of the team's first episode), attached before its first step."""
+    recs = []
+    if cfg.record:
+        Path(cfg.record).mkdir(parents=True, exist_ok=True)
+        for i in range(env.num_envs):
+            path = _trajectory_path(cfg, team, seed, i if batched else None, folder=cfg.record, suffix=".mcap")
+            recs.append(env.record(i, path, grids=cfg.record_grids))
+    view = None
+    if cfg.live and first:
+        view = env.live(0, cfg.live, speed=cfg.live_speed, grids=cfg.record_grids)
+        print(f"live view of {team} (episode seed {seed}) on {view.target}: connect the Foxglove app", file=sys.stderr)
+    return recs, view
 
 
 def catch_flags(state: Mapping[str, np.ndarray], alive: Mapping[str, np.ndarray], radius: float) -> np.ndarray:
@@ -192,6 +226,7 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
     try:
         radius = float(sc.to_dict()["episode"]["catch_radius"])
         sources, handle = _sources(cfg, team, env, seed)
+        recs, view = _start_recordings(cfg, team, env, seed, batched=False, first=index == 0)
         obs, info = env.reset()
         state = np.array(info["global_state"])
         horizon = max(cfg.horizons)
@@ -210,6 +245,8 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
                 metrics = dict(zip(env.metric_names, (float(x) for x in np.asarray(info["metrics"])[0])))
                 break
         seconds = time.perf_counter() - t0
+        for r in [*recs, *([view] if view else [])]:
+            r.close()
     finally:
         env.close()
     if track is not None:
@@ -243,6 +280,7 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
     try:
         radius = float(sc.to_dict()["episode"]["catch_radius"])
         sources, handle = _sources(cfg, team, env, cfg.seed)
+        recs, view = _start_recordings(cfg, team, env, cfg.seed, batched=True, first=True)
         obs, info = env.reset()
         state = np.array(info["global_state"])
         horizon = max(cfg.horizons)
@@ -263,10 +301,16 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
             done = np.asarray(info["episode_done"]) & live
             for i in np.flatnonzero(done):
                 metrics[i] = dict(zip(env.metric_names, (float(x) for x in np.asarray(info["metrics"])[i])))
+                if recs:
+                    recs[i].close()  # one file per episode: not the env's next one
+                if view is not None and i == 0:
+                    view.close()
             live &= ~done
             if not live.any():
                 break
         seconds = time.perf_counter() - t0
+        for r in [*recs, *([view] if view else [])]:
+            r.close()
     finally:
         env.close()
     if track is not None:
@@ -544,6 +588,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
     p.add_argument("--trajectories", metavar="DIR",
                    help="write every episode's trajectories (t_s,robot,x,y,z,theta per robot and step) as CSV into DIR")
+    p.add_argument("--record", metavar="DIR",
+                   help="record every episode as MCAP (Foxglove; corral replay draws it) into DIR: <team>-<seed>[-env<i>].mcap")
+    p.add_argument("--record-grids", choices=["all", "first", "none"],
+                   help="grid observations in the recordings: every robot's, robot 0 of each kind, none (default all)")
+    p.add_argument("--live", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="stream each team's first episode to the Foxglove app over WebSocket "
+                        "(default 127.0.0.1:8765, loopback; other addresses only when given)")
+    p.add_argument("--live-speed", type=float, metavar="X",
+                   help="live view pace in simulated seconds per second (default 1, real time; 0 unpaced)")
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar: a line on stderr every minute instead (for logs)")
     p.add_argument("--merge", nargs="+", metavar="EVAL_JSON",
@@ -579,7 +632,8 @@ def config_from_args(args: argparse.Namespace) -> StudyConfig:
     cfg = StudyConfig(**table)
     if args.team:
         cfg.teams = list(args.team)
-    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out", "batched", "trajectories"):
+    for key in ("runners", "scenario", "episodes", "observability", "workers", "seed", "out", "batched", "trajectories",
+                "record", "record_grids", "live", "live_speed"):
         if getattr(args, key) is not None:
             setattr(cfg, key, getattr(args, key))
     if args.horizons:

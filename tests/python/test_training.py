@@ -232,3 +232,29 @@ def test_init_carries_through_the_selfplay_pool_and_every_stage_of_a_curriculum(
     for group in ("actors", "critics"):
         assert a[group].keys() == b[group].keys()
         assert all(torch.equal(a[group][k], b[group][k]) for k in a[group]), group
+
+
+def test_record_every_writes_an_evaluation_episode_per_checkpoint_and_leaves_training_alone(scenarios, tmp_path):
+    """`record_every = 1`: an MCAP evaluation episode of the current stage at every checkpoint
+    (updates 3 and 6 of the self-play pipeline), and the run trains exactly as without."""
+    pytest.importorskip("mcap.reader", reason="the mcap package is not installed (pip install 'corral[replay]')")
+    from mcap.reader import make_reader
+
+    torch.set_num_threads(1)
+    train(pipeline(scenarios, tmp_path / "plain"), tmp_path / "plain", progress=False)
+    cfg = replace(pipeline(scenarios, tmp_path / "rec"), record_every=1)
+    train(cfg, tmp_path / "rec", progress=False)
+    assert_same_run(tmp_path / "plain", tmp_path / "rec")
+    files = sorted((tmp_path / "rec" / "recordings").glob("*.mcap"))
+    assert [p.name for p in files] == ["step-000000048.mcap", "step-000000096.mcap"]
+    for path, comms in zip(files, (0, 1)):  # stage 2 (no comm robot), then stage 3
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        topics = {c.topic for c in summary.channels.values()}
+        assert ("/corral/v1/grid/comm_0" in topics) == bool(comms), topics
+        # One 20-step episode: its reset frame and 20 steps.
+        steps = sum(n for c, n in summary.statistics.channel_message_counts.items()
+                    if summary.channels[c].topic == "/corral/v1/step")
+        assert steps == 21
+    with pytest.raises(ValueError, match="record_every"):
+        replace(cfg, record_every=-1).__post_init__()

@@ -13,6 +13,8 @@ use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+use corral_record::{EpisodeRecorder, GridSelection, LiveOptions, RecordError, RecordSummary, RecorderOptions};
+
 use crate::convert::{sim_err, PyScenario};
 
 /// `envs` arenas of one scenario, stepped in parallel in Rust.
@@ -21,6 +23,53 @@ pub struct PyVecArena {
     inner: VecArena,
     closed: bool,
     views: Option<Py<PyDict>>,
+    /// Recordings and live views attached to an env, by id; each records after every
+    /// `reset`/`step`.
+    recorders: Vec<(u64, usize, EpisodeRecorder)>,
+    next_recorder: u64,
+}
+
+fn record_err(e: RecordError) -> PyErr {
+    match e {
+        RecordError::Io { .. } => pyo3::exceptions::PyOSError::new_err(e.to_string()),
+        RecordError::Mismatch(_) => PyValueError::new_err(e.to_string()),
+        _ => PyRuntimeError::new_err(e.to_string()),
+    }
+}
+
+fn summary_dict<'py>(py: Python<'py>, s: &RecordSummary) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("path", s.path.as_ref().map(|p| p.display().to_string()))?;
+    d.set_item("messages", s.messages)?;
+    d.set_item("frames", s.frames)?;
+    d.set_item("episodes", s.episodes)?;
+    d.set_item("bytes", s.bytes)?;
+    d.set_item("dropped", s.dropped)?;
+    Ok(d)
+}
+
+impl PyVecArena {
+    /// Records every attached recorder; a failing one is detached and its error raised.
+    fn record_attached(&mut self, py: Python<'_>) -> PyResult<()> {
+        if self.recorders.is_empty() {
+            return Ok(());
+        }
+        let (inner, recorders) = (&self.inner, &mut self.recorders);
+        let mut failed = None;
+        for (i, (_, env, rec)) in recorders.iter_mut().enumerate() {
+            if let Err(e) = py.detach(|| rec.record_env(inner, *env)) {
+                failed = Some((i, e));
+                break;
+            }
+        }
+        match failed {
+            Some((i, e)) => {
+                self.recorders.remove(i);
+                Err(record_err(e))
+            }
+            None => Ok(()),
+        }
+    }
 }
 
 /// A read-only numpy view of `data` shaped `shape`, kept alive by `owner`.
@@ -75,7 +124,7 @@ impl PyVecArena {
         let opts = VecArenaOptions { threads, autoreset, skip_observations: !observations };
         let cfg = scenario.cfg.clone();
         let inner = py.detach(|| VecArena::new(cfg, num_envs, seed, opts)).map_err(|e| sim_err(py, e))?;
-        Ok(Self { inner, closed: false, views: None })
+        Ok(Self { inner, closed: false, views: None, recorders: Vec::new(), next_recorder: 0 })
     }
 
     /// Zero-copy read-only numpy views of every output buffer (created once, then cached),
@@ -110,7 +159,8 @@ impl PyVecArena {
             None => None,
         };
         let inner = &mut self.inner;
-        py.detach(|| inner.reset(seed, mask).map(|_| ())).map_err(|e| sim_err(py, e))
+        py.detach(|| inner.reset(seed, mask).map(|_| ())).map_err(|e| sim_err(py, e))?;
+        self.record_attached(py)
     }
 
     /// Steps every env with `float32 (envs, robots, act_dim)` C-contiguous actions per kind
@@ -157,7 +207,60 @@ impl PyVecArena {
             }
         }
         let inner = &mut self.inner;
-        py.detach(|| inner.step(slices).map(|_| ())).map_err(|e| sim_err(py, e))
+        py.detach(|| inner.step(slices).map(|_| ())).map_err(|e| sim_err(py, e))?;
+        self.record_attached(py)
+    }
+
+    /// Attaches a recorder of env `env`: to the MCAP file `path`, or, with `live` set to
+    /// `"HOST:PORT"`, a Foxglove WebSocket server there (paced to `speed` simulated seconds
+    /// per second, 0 unpaced). It records the current output now and after every
+    /// `reset`/`step` until `stop_recording`. `grids` is `"all"`, `"first"` or `"none"`.
+    /// Returns `(id, port)` (`port` of the live view, else `None`).
+    #[pyo3(signature = (env, path = None, live = None, grids = "all", speed = 1.0))]
+    fn start_recording(
+        &mut self,
+        py: Python<'_>,
+        env: usize,
+        path: Option<std::path::PathBuf>,
+        live: Option<&str>,
+        grids: &str,
+        speed: f64,
+    ) -> PyResult<(u64, Option<u16>)> {
+        self.check_open()?;
+        if env >= self.inner.num_envs() {
+            return Err(PyValueError::new_err(format!("env {env} out of range for {} envs", self.inner.num_envs())));
+        }
+        let grids: GridSelection = grids.parse().map_err(record_err)?;
+        let options = RecorderOptions { grids, ..Default::default() };
+        let cfg = self.inner.config();
+        let mut rec = match (path, live) {
+            (Some(path), None) => EpisodeRecorder::create(path, cfg, options),
+            (None, Some(addr)) => {
+                let addr = addr.parse().map_err(|e| PyValueError::new_err(format!("live address {addr:?}: {e} (want HOST:PORT)")))?;
+                py.detach(|| EpisodeRecorder::live(cfg, options, LiveOptions { addr, speed }))
+            }
+            _ => return Err(PyValueError::new_err("give exactly one of path (an MCAP file) and live (HOST:PORT)")),
+        }
+        .map_err(record_err)?;
+        rec.record_env(&self.inner, env).map_err(record_err)?;
+        let id = self.next_recorder;
+        self.next_recorder += 1;
+        let port = rec.port();
+        self.recorders.push((id, env, rec));
+        Ok((id, port))
+    }
+
+    /// Detaches recorder `id`, finishes its file (or stops its server) and returns what it
+    /// wrote: `{"path", "messages", "frames", "episodes", "bytes", "dropped"}`.
+    fn stop_recording<'py>(&mut self, py: Python<'py>, id: u64) -> PyResult<Bound<'py, PyDict>> {
+        let i = self
+            .recorders
+            .iter()
+            .position(|(r, ..)| *r == id)
+            .ok_or_else(|| PyValueError::new_err(format!("no recording {id} is attached (already stopped?)")))?;
+        let (_, _, rec) = self.recorders.remove(i);
+        let summary = py.detach(|| rec.finish()).map_err(record_err)?;
+        summary_dict(py, &summary)
     }
 
     /// The observation/action spec as JSON text.
@@ -197,8 +300,11 @@ impl PyVecArena {
 
     /// Marks the arena closed: later `reset`/`step` calls raise. The buffers stay readable
     /// (numpy views keep them alive) and are freed with the object.
-    fn close(&mut self) {
+    fn close(&mut self, py: Python<'_>) {
         self.closed = true;
+        // Attached recordings are finished (their files stay readable); errors go to stderr.
+        let recorders = std::mem::take(&mut self.recorders);
+        py.detach(|| drop(recorders));
     }
 
     /// Whether `close()` was called.

@@ -1,13 +1,13 @@
 //! `corral-server record`: run episodes of one env with seeded random (or zero) actions, or
 //! an exported policy's (`--policy`), and write them to an MCAP file (see
-//! [`corral_sim::record`]) for Foxglove or Lichtblick.
+//! [`corral_record`], on the Foxglove SDK) for Foxglove or Lichtblick.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::Context as _;
-use corral_sim::record::{EpisodeRecorder, GridSelection, RecorderOptions};
+use corral_record::{EpisodeRecorder, GridSelection, RecorderOptions};
 use corral_sim::{RobotKind, VecArena, VecArenaOptions};
 use rand::{RngExt, SeedableRng};
 
@@ -16,7 +16,8 @@ use crate::ScenarioArgs;
 /// Arguments of `record`.
 #[derive(clap::Args, Debug)]
 #[command(after_help = "The file opens in Foxglove or Lichtblick (3D panel: /corral/v1/scene, \
-/corral/v1/tf, /corral/v1/grid/<agent>) and with the Python `mcap` package. \
+/corral/v1/tf, /corral/v1/grid/<agent>; Raw Messages or Plot: /corral/v1/step) and with the Python \
+`mcap` package (protobuf messages, schemas in the file). `corral replay FILE` draws it. \
 Ctrl-C or SIGTERM stops early and still finishes the file.")]
 pub struct RecordArgs {
     #[command(flatten)]
@@ -118,7 +119,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     let s = rec.finish()?;
     println!(
         "{}: {} messages, {} episodes ({} complete), {} steps, {} bytes, {:.2} s{}",
-        s.path.display(),
+        args.out.display(),
         s.messages,
         s.episodes,
         done,

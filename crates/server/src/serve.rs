@@ -142,6 +142,14 @@ pub struct ServeArgs {
     /// takes its lease (it keeps driving while nobody else asks).
     #[arg(long, value_name = "SECONDS", default_value = "30", value_parser = positive_seconds)]
     pub lease_timeout: Duration,
+    /// Stream env `--foxglove-env` live to the Foxglove app over the SDK's WebSocket server at
+    /// ADDR (default 127.0.0.1:8765, loopback; another address only when given). Frames are
+    /// dropped rather than slowing the learner when the viewer falls behind.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = corral_record::DEFAULT_LIVE_ADDR)]
+    pub foxglove: Option<std::net::SocketAddr>,
+    /// The env the live view shows.
+    #[arg(long, value_name = "K", default_value_t = 0, requires = "foxglove")]
+    pub foxglove_env: usize,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
 }
@@ -188,6 +196,8 @@ struct Server {
     /// The last step's output for `…/obs` (`true`: on the streaming publisher) and the
     /// attachment naming its client, sent after the reply.
     pending_obs: Option<(bool, ZBytes, String)>,
+    /// The live Foxglove view (`--foxglove`) and the env it shows.
+    live: Option<(corral_record::EpisodeRecorder, usize)>,
 }
 
 impl Server {
@@ -294,6 +304,13 @@ impl Server {
     /// `client=<id>` of the client served, so streaming clients take only their own outputs.
     fn finish_step(&mut self, client: &ClientId, streamed: bool, out: Out) -> Result<ZBytes, WireError> {
         self.steps += 1;
+        if let Some((view, env)) = &mut self.live {
+            // A failing view never stops serving: it is turned off with a warning.
+            if let Err(e) = view.record_env(&self.envs, *env) {
+                tracing::warn!("live view stopped: {e}");
+                self.live = None;
+            }
+        }
         let attachment = format!("client={}", client.as_str());
         let slot_reply = match (out, &mut self.slots) {
             (Out::Slot, Some(slots)) => {
@@ -460,6 +477,25 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("--envs {}: {e}", args.envs))?;
     let opts = VecArenaOptions { threads: args.threads, ..Default::default() };
     let envs = VecArena::new(cfg.clone(), args.envs, args.seed, opts)?;
+    let live = match args.foxglove {
+        Some(addr) => {
+            anyhow::ensure!(
+                args.foxglove_env < args.envs,
+                "--foxglove-env {} is out of range for --envs {}",
+                args.foxglove_env,
+                args.envs
+            );
+            if !addr.ip().is_loopback() {
+                tracing::warn!("the live view listens on {addr}, reachable from other hosts");
+            }
+            let options = corral_record::RecorderOptions { drop_when_behind: true, ..Default::default() };
+            let live = corral_record::LiveOptions { addr, speed: 0.0 };
+            let view = corral_record::EpisodeRecorder::live(&cfg, options, live).context("starting the live view")?;
+            eprintln!("corral-server: live view of env {} on {} (Foxglove: open connection)", args.foxglove_env, view.target());
+            Some((view, args.foxglove_env))
+        }
+        None => None,
+    };
     let config = args.zenoh.config()?;
     let outputs = Outputs::new(&config, wire::encode_output(envs.output(), &args.id, 0)?.len());
     let slots = if outputs.shared() {
@@ -537,6 +573,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         outputs,
         slots,
         pending_obs: None,
+        live,
     };
     let endpoints = match &args.zenoh.zenoh_config {
         Some(p) => format!("config {}", p.display()),

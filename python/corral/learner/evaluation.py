@@ -7,6 +7,7 @@ breaking ties), so the result depends only on the seed, the sources and `episode
 
 from __future__ import annotations
 
+import os
 from typing import Any, Mapping
 
 import numpy as np
@@ -23,6 +24,8 @@ def run_episodes(
     seed: int | None = None,
     max_env_steps: int | None = None,
     record: int | None = None,
+    mcap_dir: str | None = None,
+    mcap_grids: str = "all",
 ) -> dict[str, Any]:
     """Plays until `episodes` episodes have finished; returns `{"metrics": f32 (episodes, M),
     "metric_names": [...], "trajectory": ...}`.
@@ -31,6 +34,10 @@ def run_episodes(
     (steps + 1, n, 7)}` (true x, y, z, θ, vx, vy, vz from `info["state"]`), `alive =
     {kind: bool (steps + 1, n)}` and the grids `grids = {kind: u8 (steps + 1, n, N, N)}`;
     when the env has `obstacles(e)` (a list of shape dicts), also `obstacles`.
+
+    With `mcap_dir` (an env with `record(e, path)`, e.g. `corral.VecEnv`), every finished
+    episode is written as MCAP: `episode-<k>.mcap`, k in the order the episodes finish (the
+    row of `metrics`); `result["recordings"]` lists the files.
     """
     kinds = kind_layouts(env.spec)
     missing = [k for k in kinds if k not in sources]
@@ -56,6 +63,13 @@ def run_episodes(
         keep(obs, info)
         layout = getattr(env, "obstacles", None)  # optional env API: obstacle shapes of one env
         obstacles = layout(record) if callable(layout) else None
+    recs: dict[int, Any] = {}
+    files: list[str] = []
+    if mcap_dir is not None:
+        os.makedirs(mcap_dir, exist_ok=True)
+        tmp = os.path.join(mcap_dir, ".recording-env{}-{}.mcap")
+        starts = {e: 0 for e in range(env.num_envs)}
+        recs = {e: env.record(e, tmp.format(e, 0), grids=mcap_grids) for e in range(env.num_envs)}
     limit = max_env_steps if max_env_steps is not None else 10**9
     steps = 0
     while len(rows) < episodes:
@@ -71,12 +85,28 @@ def run_episodes(
                 recording = False
             else:
                 keep(obs, info)
+        if mcap_dir is not None:
+            for e in np.flatnonzero(np.asarray(info["reset"])):
+                if e not in recs:  # its next episode starts at this reset frame
+                    starts[e] += 1
+                    recs[e] = env.record(int(e), tmp.format(e, starts[e]), grids=mcap_grids)
         if done.any():
-            rows.extend(np.array(info["metrics"])[done])
+            for e in np.flatnonzero(done):
+                if len(rows) < episodes:
+                    rows.append(np.array(info["metrics"][e]))
+                    if e in recs:
+                        recs.pop(e).close()
+                        files.append(os.path.join(mcap_dir, f"episode-{len(rows) - 1:04d}.mcap"))
+                        os.replace(tmp.format(e, starts[e]), files[-1])
+    for e, r in recs.items():  # episodes not finished (or not needed): not kept
+        r.close()
+        os.remove(tmp.format(e, starts[e]))
     result: dict[str, Any] = {
         "metrics": np.stack(rows[:episodes]).astype(np.float32),
         "metric_names": list(env.spec["metrics"]),
     }
+    if mcap_dir is not None:
+        result["recordings"] = files
     if record is not None and any(traj.values()):
         result["trajectory"] = {k: np.stack(v) for k, v in traj.items() if v}
         result["alive"] = {k: np.stack(v) for k, v in alive.items() if v}

@@ -306,6 +306,9 @@ class TrainConfig:
     replay_limit: int = 1_000_000
     #: Deterministic evaluation episodes at the end (for `summary.json`).
     eval_episodes: int = 16
+    #: Every this many checkpoints, one deterministic evaluation episode of the current stage
+    #: is recorded as MCAP to `<output>/recordings/step-<env steps>.mcap` (0: never).
+    record_every: int = 0
     #: Seconds between plain progress lines when stderr is not a TTY.
     print_every_s: float = 10.0
     #: Learner hyper-parameters.
@@ -326,6 +329,8 @@ class TrainConfig:
         for name in ("num_envs", "num_steps", "total_steps", "checkpoint_every", "replay_limit"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"training config: {name} must be >= 1, got {getattr(self, name)}")
+        if int(self.record_every) < 0:
+            raise ValueError(f"training config: record_every must be >= 0, got {self.record_every}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"training config: device must be auto, cpu or cuda, got {self.device!r}")
 

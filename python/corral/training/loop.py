@@ -53,7 +53,7 @@ from .log import Progress, RunRecord, ScalarLog, Throughput
 from .replay import ActionLog, LoggedEnv
 from .selfplay import EpisodeHooks, SelfPlay
 from .sources import MixedSource, build_sources, carry_over, trained_teams
-from .summary import final_evaluation, plots, stage_metrics, write_summary
+from .summary import final_evaluation, plots, record_episode, stage_metrics, write_summary
 
 #: Finished training episodes a stage's `final_train_metrics` average over.
 STAGE_WINDOW = 100
@@ -241,6 +241,16 @@ def train(
             rec["pool_elo"] = {s: [x.elo for x in p.snapshots] for s, p in sp.pools.items()}
         return rec
 
+    def eval_sources() -> dict[str, Any]:
+        """Deterministic policies of the learned kinds, and the pool's current opponents."""
+        sources: dict[str, Any] = {kind: learner.snapshot(kind, deterministic=True) for kind in learner.actors}
+        if pooled():
+            for kind, src in sp.sources.items():
+                sources.setdefault(kind, ActorPolicy(src.policies[kind][0].actor, device, True))
+        return sources
+
+    checkpoints = 0
+
     def checkpoint() -> None:
         state = {"update": update, "env_steps": env_steps, "wall_time_s": wall_before + time.monotonic() - t_start,
                  "stage_wall_s": stage_wall + time.monotonic() - stage_t0, "config": cfg.to_dict(),
@@ -320,6 +330,11 @@ def train(
                 if actions.steps * env.num_envs >= cfg.replay_limit:
                     collector.reset(seed=env_seed(cfg.seed, update))
                 checkpoint()
+                checkpoints += 1
+                if cfg.record_every and checkpoints % cfg.record_every == 0:
+                    path = out / "recordings" / f"step-{env_steps:09d}.mcap"
+                    record_episode(replace(cfg, policies=policies()), scenario, eval_sources(), device, path)
+                    bar.note(f"step {env_steps}: recorded an evaluation episode to {path}")
         checkpoint()
     finally:
         bar.close()
@@ -330,10 +345,7 @@ def train(
     stages = stages_done + [stage_record(env_steps)]
 
     # ------------------------------------------------------------------ evaluation, summary
-    sources: dict[str, Any] = {kind: learner.snapshot(kind, deterministic=True) for kind in learner.actors}
-    if pooled():
-        for kind, src in sp.sources.items():
-            sources.setdefault(kind, ActorPolicy(src.policies[kind][0].actor, device, True))
+    sources = eval_sources()
     stage_cfg = replace(cfg, policies=policies())
     result = final_evaluation(stage_cfg, scenario, sources, device, record=0)
     files = plots(out, scenario, env.spec, result, record.curves, stages)

@@ -75,6 +75,23 @@ def final_evaluation(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any]
     return run_episodes(env, {**others, **sources}, episodes, seed=cfg.seed + 7919, record=record)
 
 
+def record_episode(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any], device: Any, path: Path) -> dict[str, Any]:
+    """One deterministic evaluation episode (the first of `final_evaluation`'s seeds) written
+    as MCAP to `path` (robot 0 of each kind's grid); returns the recording's summary."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    env = corral.VecEnv(scenario, 1, seed=cfg.seed + 7919, threads=cfg.env_threads or None)
+    try:
+        policies = {k: p for k, p in cfg.policies.items() if k not in sources}
+        others = build_sources(env.spec, policies, cfg.seed + 1, device)
+        # NOTE: the fresh env is at episode 0 of its seed already (the recording starts with
+        # that reset frame); a seeded reset would record a second reset.
+        with env.record(0, path, grids="first") as rec:
+            run_episodes(env, {**others, **sources}, 1)
+        return rec.summary or {}
+    finally:
+        env.close()
+
+
 #: Learning curves drawn in `learning_curve.png`, with their panel titles.
 CURVE_TITLES = {"catch_steps": "catch steps / episode", "catching_return": "catching team return",
                 "runner_return": "runner team return"}

@@ -1,16 +1,18 @@
-//! MCAP episode recording: the file read back with the `mcap` crate holds what was stepped.
+//! MCAP episode recording: the file read back with the `mcap` crate holds what was stepped,
+//! every message decodes (protobuf, the SDK's message types) and the live view streams.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use base64::Engine as _;
-use corral_sim::record::{
-    self, EpisodeRecorder, GridSelection, RecordError, RecorderOptions, SCHEMA_GRID, SCHEMA_SCENE, SCHEMA_STEP,
-    SCHEMA_TF, TOPIC_GRID_PREFIX, TOPIC_SCENE, TOPIC_STEP, TOPIC_TF,
+use corral_record::{
+    self as record, EpisodeRecorder, GridSelection, LiveOptions, RecordError, RecorderOptions, SCHEMA_GRID,
+    SCHEMA_SCENE, SCHEMA_STEP, SCHEMA_TF, TOPIC_GRID_PREFIX, TOPIC_SCENE, TOPIC_STEP, TOPIC_TF,
 };
-use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
-use serde_json::Value;
 use corral_sim::testing::repo_path;
+use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
+use foxglove::messages::{FrameTransforms, Grid, SceneUpdate, Timestamp};
+use foxglove::prost_types::FileDescriptorSet;
+use prost::Message as _;
 
 
 fn temp_file(name: &str) -> PathBuf {
@@ -80,7 +82,7 @@ fn two_episodes_read_back_with_the_mcap_reader() {
     assert_eq!(summary.frames, frames as u64);
     assert_eq!(summary.episodes, 2);
     let per_step = record::messages_per_step(&cfg, options.grids);
-    assert_eq!(per_step, [1, robots, robots, 1]);
+    assert_eq!(per_step, [1, 1, robots, 1]);
     assert_eq!(summary.messages, (frames * per_step.iter().sum::<usize>()) as u64);
 
     let bytes = std::fs::read(&path).expect("reads");
@@ -90,13 +92,19 @@ fn two_episodes_read_back_with_the_mcap_reader() {
     let stats = s.stats.as_ref().expect("statistics");
     for (id, ch) in &s.channels {
         let schema = ch.schema.as_ref().expect("schema");
-        assert_eq!(schema.encoding, "jsonschema");
-        assert_eq!(ch.message_encoding, "json");
-        serde_json::from_slice::<Value>(&schema.data).expect("schema is JSON");
+        assert_eq!(schema.encoding, "protobuf");
+        assert_eq!(ch.message_encoding, "protobuf");
+        let set = FileDescriptorSet::decode(schema.data.as_ref()).expect("schema is a FileDescriptorSet");
+        let (package, message) = schema.name.rsplit_once('.').expect("qualified");
+        assert!(
+            set.file.iter().any(|f| f.package.as_deref() == Some(package) && f.message_type.iter().any(|m| m.name.as_deref() == Some(message))),
+            "{} is defined in its descriptor set",
+            schema.name
+        );
         topics.insert(ch.topic.clone(), (schema.name.clone(), stats.channel_message_counts[id]));
     }
     assert_eq!(topics[TOPIC_SCENE], (SCHEMA_SCENE.to_string(), frames as u64));
-    assert_eq!(topics[TOPIC_TF], (SCHEMA_TF.to_string(), (frames * robots) as u64));
+    assert_eq!(topics[TOPIC_TF], (SCHEMA_TF.to_string(), frames as u64));
     assert_eq!(topics[TOPIC_STEP], (SCHEMA_STEP.to_string(), frames as u64));
     for kind in RobotKind::ALL {
         for j in 0..cfg.robots.count(kind) {
@@ -117,51 +125,62 @@ fn two_episodes_read_back_with_the_mcap_reader() {
     for m in mcap::MessageStream::new(&bytes).expect("stream") {
         let m = m.expect("message");
         let topic = m.channel.topic.clone();
-        let i = *counts.get(&topic).unwrap_or(&0);
-        let frame = if topic == TOPIC_TF { i / robots } else { i };
+        let frame = *counts.get(&topic).unwrap_or(&0);
         *counts.entry(topic.clone()).or_default() += 1;
         // Every frame was recorded, episodes back to back: frame k is at k × dt.
-        assert_eq!(m.log_time, frame as u64 * dt_ns, "{topic} message {i}");
-        assert_eq!(m.publish_time, m.log_time);
+        assert_eq!(m.log_time, frame as u64 * dt_ns, "{topic} message {frame}");
         if let Some(&t) = last_time.get(&topic) {
             assert!(m.log_time >= t, "{topic}: log times go back");
         }
         last_time.insert(topic.clone(), m.log_time);
-        let json: Value = serde_json::from_slice(&m.data).expect("JSON message");
-        let stamp = |v: &Value| v["sec"].as_u64().unwrap() * 1_000_000_000 + v["nsec"].as_u64().unwrap();
+        let stamp = |t: &Option<Timestamp>| {
+            let t = t.as_ref().expect("stamped");
+            u64::from(t.sec()) * 1_000_000_000 + u64::from(t.nsec())
+        };
         if topic == TOPIC_SCENE {
-            let entities = json["entities"].as_array().expect("entities");
-            let robot_entities = entities.iter().filter(|e| e["id"].as_str().unwrap().starts_with("robot/")).count();
+            let scene = SceneUpdate::decode(m.data.as_ref()).expect("SceneUpdate");
+            let robot_entities = scene.entities.iter().filter(|e| e.id.starts_with("robot/")).count();
             assert_eq!(robot_entities, robots);
-            assert!(entities.iter().all(|e| stamp(&e["timestamp"]) == m.log_time));
-            let arena = entities.iter().find(|e| e["id"] == "arena").expect("arena entity");
-            assert!(arena["cubes"].as_array().unwrap().len() >= 4, "walls");
+            assert!(scene.entities.iter().all(|e| stamp(&e.timestamp) == m.log_time && e.frame_id == "world"));
+            let arena = scene.entities.iter().find(|e| e.id == "arena").expect("arena entity");
+            assert!(arena.cubes.len() >= 4, "walls");
+            for e in &scene.entities {
+                for c in &e.cubes {
+                    assert!(c.pose.is_some() && c.size.is_some() && c.color.is_some(), "{}: cube", e.id);
+                }
+                for c in &e.cylinders {
+                    assert!(c.pose.is_some() && c.size.is_some() && c.color.is_some(), "{}: cylinder", e.id);
+                }
+            }
         } else if topic == TOPIC_STEP {
-            assert_eq!(stamp(&json["timestamp"]), m.log_time);
-            let step = json["step"].as_u64().unwrap() as u32;
-            assert_eq!(step, seen[frame].episode_step);
-            if json["reset"].as_bool().unwrap() {
-                episode_start = m.log_time - u64::from(step) * dt_ns;
+            // Decoded in the Python suite from the embedded schema; here its shape.
+            assert!(!m.data.is_empty());
+            let step = seen[frame].episode_step;
+            if step == 0 {
+                episode_start = m.log_time;
             }
             // Sim time: the episode's offset plus step × dt.
             assert_eq!(m.log_time, episode_start + u64::from(step) * dt_ns);
-            assert_eq!(json["rewards"].as_object().unwrap().len(), robots);
-            assert_eq!(json["metrics"].is_object(), json["episode_done"].as_bool().unwrap());
         } else if topic == TOPIC_TF {
-            assert_eq!(json["parent_frame_id"], "world");
-            assert_eq!(stamp(&json["timestamp"]), m.log_time);
+            let tf = FrameTransforms::decode(m.data.as_ref()).expect("FrameTransforms");
+            assert_eq!(tf.transforms.len(), robots);
+            for t in &tf.transforms {
+                assert_eq!(t.parent_frame_id, "world");
+                assert_eq!(stamp(&t.timestamp), m.log_time);
+                assert!(t.translation.is_some() && t.rotation.is_some());
+            }
         } else if let Some(agent) = topic.strip_prefix(TOPIC_GRID_PREFIX) {
-            assert_eq!(stamp(&json["timestamp"]), m.log_time);
-            assert_eq!(json["frame_id"], agent);
-            let n = json["column_count"].as_u64().unwrap() as usize;
-            assert_eq!(json["row_stride"].as_u64().unwrap() as usize, n);
-            assert_eq!(json["cell_stride"], 1);
-            assert_eq!(json["fields"][0]["type"], 1, "UINT8");
-            let data = base64::engine::general_purpose::STANDARD.decode(json["data"].as_str().unwrap()).expect("base64");
+            let grid = Grid::decode(m.data.as_ref()).expect("Grid");
+            assert_eq!(stamp(&grid.timestamp), m.log_time);
+            assert_eq!(grid.frame_id, agent);
+            let n = grid.column_count as usize;
+            assert_eq!(grid.row_stride as usize, n);
+            assert_eq!(grid.cell_stride, 1);
+            assert_eq!(grid.fields[0].r#type, 1, "UINT8");
             // The message holds the rows last first (see `record`): reverse them back.
-            let unflipped: Vec<u8> = data.chunks_exact(n).rev().flatten().copied().collect();
+            let unflipped: Vec<u8> = grid.data.chunks_exact(n).rev().flatten().copied().collect();
             assert_eq!(unflipped, seen[frame].grids[agent], "{agent} grid at frame {frame}");
-            nonzero_grids += usize::from(data.iter().any(|&c| c != 0));
+            nonzero_grids += usize::from(grid.data.iter().any(|&c| c != 0));
         }
     }
     assert_eq!(counts[TOPIC_SCENE], frames);
@@ -177,7 +196,7 @@ fn one_grid_per_kind_and_no_grids() {
         let options = RecorderOptions { grids: sel, ..Default::default() };
         let (seen, summary) = record_episodes(&cfg, &path, 1, options);
         assert_eq!(record::messages_per_step(&cfg, sel)[2], grids);
-        assert_eq!(summary.messages, (seen.len() * (2 + cfg.robots.total() + grids)) as u64);
+        assert_eq!(summary.messages, (seen.len() * (3 + grids)) as u64);
         let bytes = std::fs::read(&path).expect("reads");
         let s = mcap::Summary::read(&bytes).expect("parses").expect("summary");
         assert_eq!(s.channels.len(), 3 + grids);
@@ -202,9 +221,10 @@ fn a_dropped_recorder_still_leaves_a_readable_file() {
     }
     let bytes = std::fs::read(&path).expect("reads");
     let s = mcap::Summary::read(&bytes).expect("parses").expect("summary written on drop");
-    assert_eq!(s.stats.expect("stats").message_count, 8 * (2 + 2 * cfg.robots.total() as u64));
+    let per_step = 3 + cfg.robots.total() as u64;
+    assert_eq!(s.stats.expect("stats").message_count, 8 * per_step);
     let n = mcap::MessageStream::new(&bytes).expect("stream").inspect(|m| assert!(m.is_ok(), "message")).count();
-    assert_eq!(n as u64, 8 * (2 + 2 * cfg.robots.total() as u64));
+    assert_eq!(n as u64, 8 * per_step);
     std::fs::remove_file(&path).ok();
 }
 
@@ -216,6 +236,10 @@ fn bad_paths_and_envs_are_errors() {
         .expect("fails");
     assert!(matches!(e, RecordError::Io { .. }), "{e}");
     assert!(e.to_string().contains("/nonexistent-dir/x/y.mcap"), "{e}");
+    let e = EpisodeRecorder::live(&cfg, RecorderOptions::default(), LiveOptions { speed: f64::NAN, ..Default::default() })
+        .err()
+        .expect("fails");
+    assert!(e.to_string().contains("live speed"), "{e}");
 
     let path = temp_file("bad-env.mcap");
     let v = VecArena::new(cfg.clone(), 1, 3, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("builds");
@@ -227,4 +251,67 @@ fn bad_paths_and_envs_are_errors() {
     let summary = rec.finish().expect("finishes");
     assert_eq!(summary.messages, 0);
     std::fs::remove_file(&path).ok();
+}
+
+#[test]
+fn the_step_schema_is_versioned_and_self_contained() {
+    let schema = &*record::STEP_SCHEMA;
+    assert_eq!(schema.name, SCHEMA_STEP);
+    assert_eq!(schema.encoding, "protobuf");
+    let set = FileDescriptorSet::decode(schema.data.as_ref()).expect("decodes");
+    let mine: Vec<_> = set.file.iter().filter(|f| f.package.as_deref() == Some("corral.v1")).collect();
+    assert_eq!(mine.len(), 1, "one corral.v1 file: {:?}", set.file.iter().map(|f| &f.name).collect::<Vec<_>>());
+    let step = mine[0].message_type.iter().find(|m| m.name.as_deref() == Some("StepInfo")).expect("StepInfo");
+    let fields: Vec<_> = step.field.iter().filter_map(|f| f.name.clone()).collect();
+    for name in ["timestamp", "episode", "step", "reset", "episode_done", "rewards", "alive", "metrics"] {
+        assert!(fields.iter().any(|f| f == name), "field {name} in {fields:?}");
+    }
+    // Every message type a field names is defined in the set (nested types included).
+    let mut defined = Vec::new();
+    fn collect(prefix: &str, m: &foxglove::prost_types::DescriptorProto, out: &mut Vec<String>) {
+        let name = format!("{prefix}.{}", m.name.as_deref().unwrap_or_default());
+        for n in &m.nested_type {
+            collect(&name, n, out);
+        }
+        out.push(name);
+    }
+    for f in &set.file {
+        for m in &f.message_type {
+            collect(&format!(".{}", f.package.as_deref().unwrap_or_default()), m, &mut defined);
+        }
+    }
+    for f in &set.file {
+        for m in &f.message_type {
+            let scope = format!(".{}.{}", f.package.as_deref().unwrap_or_default(), m.name.as_deref().unwrap_or_default());
+            for field in &m.field {
+                if let Some(t) = &field.type_name {
+                    // A full name, or one relative to the message (protobuf's scoping rules).
+                    let found = defined.contains(t) || defined.contains(&format!("{scope}.{t}"));
+                    assert!(found, "{t} is not defined in {defined:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_live_view_listens_on_loopback_and_reports_its_port() {
+    let cfg = smoke(5);
+    let live = LiveOptions { addr: "127.0.0.1:0".parse().unwrap(), speed: 0.0 };
+    let mut rec = EpisodeRecorder::live(&cfg, RecorderOptions::default(), live).expect("starts");
+    let port = rec.port().expect("a port");
+    assert!(port > 0);
+    assert_eq!(rec.target(), format!("ws://127.0.0.1:{port}"));
+    std::net::TcpStream::connect(("127.0.0.1", port)).expect("the server accepts connections");
+    let mut v = VecArena::new(cfg.clone(), 1, 3, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("builds");
+    let actions = RobotKind::ALL.map(|k| vec![0.5f32; cfg.robots.count(k) * k.act_dim()]);
+    rec.record_env(&v, 0).expect("records");
+    for _ in 0..4 {
+        v.step(actions.each_ref().map(|a| a.as_slice())).expect("steps");
+        rec.record_env(&v, 0).expect("records");
+    }
+    let summary = rec.finish().expect("stops");
+    assert_eq!(summary.frames, 5);
+    assert_eq!(summary.path, None);
+    assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_err(), "the server stopped");
 }
