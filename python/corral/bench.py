@@ -177,26 +177,33 @@ def remote_run(
 
 
 def record_overhead(checkpoint: str, episodes: int = 8, steps: int = 1000, envs: int = 8, repeats: int = 3,
-                    seed: int = 12345, grids: str = "all") -> dict[str, Any]:
+                    seed: int = 12345, grids: str = "all", runner: str | None = "flee",
+                    threads: int = 1) -> dict[str, Any]:
     """``corral bench-record``: wall time of ``corral eval CHECKPOINT`` (the same seeded
     episodes) without and with ``--record`` (every episode to MCAP), interleaved
-    ``repeats`` times; medians, their ratio and the bytes written per episode."""
+    ``repeats`` times after an untimed warm-up, with ``threads`` torch threads (``corral
+    eval``'s default 1); medians, their ratio and the bytes written per episode."""
     import shutil
     import tempfile
 
+    import torch
+
     from corral.evaluate import evaluate
 
+    torch.set_num_threads(threads)
     plain: list[float] = []
     recorded: list[float] = []
     sizes: list[int] = []
+    evaluate(checkpoint, 1, 10, runner=runner, seed=seed, num_envs=1)  # untimed: imports, first-call costs
     for _ in range(repeats):
         t0 = time.perf_counter()
-        a = evaluate(checkpoint, episodes, steps, seed=seed, num_envs=envs)
+        a = evaluate(checkpoint, episodes, steps, runner=runner, seed=seed, num_envs=envs)
         plain.append(time.perf_counter() - t0)
         folder = tempfile.mkdtemp(prefix="corral-bench-record-")
         try:
             t0 = time.perf_counter()
-            b = evaluate(checkpoint, episodes, steps, seed=seed, num_envs=envs, record=folder, record_grids=grids)
+            b = evaluate(checkpoint, episodes, steps, runner=runner, seed=seed, num_envs=envs, record=folder,
+                         record_grids=grids)
             recorded.append(time.perf_counter() - t0)
             sizes.append(sum(os.path.getsize(p) for p in b["recordings"]))
         finally:
@@ -205,7 +212,7 @@ def record_overhead(checkpoint: str, episodes: int = 8, steps: int = 1000, envs:
             raise RuntimeError("recording changed the evaluation's metrics")
     p, r = float(np.median(plain)), float(np.median(recorded))
     return {
-        "checkpoint": checkpoint, "scenario": a["scenario"], "episodes": episodes, "steps": steps, "envs": envs,
-        "repeats": repeats, "grids": grids, "plain_s": plain, "record_s": recorded, "plain_median_s": p,
+        "checkpoint": checkpoint, "runner": a["runner"], "scenario": a["scenario"], "episodes": episodes, "steps": steps, "envs": envs,
+        "repeats": repeats, "grids": grids, "torch_threads": threads, "plain_s": plain, "record_s": recorded, "plain_median_s": p,
         "record_median_s": r, "slowdown": r / p - 1.0, "mcap_bytes_per_episode": float(np.median(sizes)) / episodes,
     }

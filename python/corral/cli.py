@@ -122,11 +122,13 @@ def _bench_record(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"timing corral eval {args.checkpoint} ({args.episodes} episodes x {args.steps} steps, {args.envs} envs) "
               f"without and with --record, {args.repeats} times...", file=sys.stderr)
-    r = record_overhead(args.checkpoint, args.episodes, args.steps, args.envs, args.repeats, args.seed, args.grids)
+    r = record_overhead(args.checkpoint, args.episodes, args.steps, args.envs, args.repeats, args.seed, args.grids,
+                        args.runner, args.threads)
     if args.json:
         print(json.dumps(r))
     else:
-        print(f"{r['scenario']}: eval {r['plain_median_s']:.2f} s, eval --record {r['record_median_s']:.2f} s "
+        print(f"{r['scenario']}, {r['torch_threads']} torch thread(s): eval {r['plain_median_s']:.2f} s, "
+              f"eval --record {r['record_median_s']:.2f} s "
               f"(medians of {r['repeats']}): {100 * r['slowdown']:+.1f} %, "
               f"{r['mcap_bytes_per_episode'] / 1e6:.2f} MB per {r['steps']}-step episode")
     return 0
@@ -174,6 +176,10 @@ def parser() -> argparse.ArgumentParser:
     rb.add_argument("--seed", type=int, default=12345, help="seed of the episodes (default: %(default)s)")
     rb.add_argument("--grids", choices=["all", "first", "none"], default="all",
                     help="grids recorded (default: %(default)s)")
+    rb.add_argument("--runner", default="flee",
+                    help="runners: walk | random | flee | PATH of a checkpoint with a runner policy (default: %(default)s)")
+    rb.add_argument("--threads", type=_positive, default=1,
+                    help="torch intra-op threads, as corral eval --threads (default: %(default)s)")
     rb.add_argument("--json", action="store_true", help="print one JSON object")
     rb.set_defaults(func=_bench_record)
     return p

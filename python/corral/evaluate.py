@@ -100,6 +100,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation episodes (default: %(default)s)")
     p.add_argument("--envs", type=int, default=16, help="envs stepped together (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    # PERF: evaluation batches are small; a second intra-op thread gains ~6% on 2 cores and
+    # OpenMP's spin-waits then lose ~40% as soon as anything else (a recording's writer
+    # threads) wants a core (`corral bench-record`).
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default: %(default)s)")
     p.add_argument("--record", metavar="DIR",
                    help="write every episode as MCAP into DIR (episode-<k>.mcap, k the episode's row; Foxglove, "
                         "corral replay)")
@@ -115,6 +119,11 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    import torch
+
+    torch.set_num_threads(args.threads)
     report = evaluate(args.checkpoint, args.episodes, args.steps, args.runner, args.scenario, args.seed, args.envs,
                       args.device, record=args.record, live=args.live, live_speed=args.live_speed)
     print(json.dumps(json_safe(report), indent=2, allow_nan=False))

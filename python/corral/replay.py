@@ -86,7 +86,8 @@ def read_episode(path: Path, episode: int = 0) -> Episode:
         frames: dict[int, dict[str, Any]] = {}
         wanted: set[int] = set()
         for _, channel, message, decoded in reader.iter_decoded_messages(
-                topics=["/corral/v1/step", "/corral/v1/tf", "/corral/v1/scene"], log_time_order=True):
+                topics=["/corral/v1/step", "/corral/v1/tf", "/corral/v1/scene", "/corral/v1/arena"],
+                log_time_order=True):
             t = message.log_time
             if channel.topic == "/corral/v1/step":
                 if decoded.episode == episode:
@@ -96,8 +97,10 @@ def read_episode(path: Path, episode: int = 0) -> Episode:
                     break
             elif channel.topic == "/corral/v1/tf":
                 frames.setdefault(t, {})["tf"] = decoded
-            elif channel.topic == "/corral/v1/scene" and not ep.obstacles:
+            elif channel.topic == "/corral/v1/scene":
                 frames.setdefault(t, {})["scene"] = decoded
+            elif channel.topic == "/corral/v1/arena":
+                frames.setdefault(t, {})["arena"] = decoded
     stamps = sorted(wanted)
     if not stamps:
         raise ValueError(f"{path}: the recording has no episode {episode}")
@@ -115,7 +118,10 @@ def read_episode(path: Path, episode: int = 0) -> Episode:
             ep.alive.setdefault(flag.name, []).append(bool(flag.value))
         if step.episode_done and step.metrics:
             ep.metrics = {m.name: float(m.value) for m in step.metrics}
-        if not ep.obstacles and "scene" in fr:
+        if "arena" in fr:
+            ep.obstacles.clear()
+            _read_scene(ep, fr["arena"])
+        if not ep.radius and "scene" in fr:
             _read_scene(ep, fr["scene"])
     ep.positions = {a: np.asarray(p, dtype=float) for a, p in track.items()}
     return ep

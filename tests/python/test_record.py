@@ -109,17 +109,18 @@ def test_record_two_episodes_reads_back(server_bin, tmp_path):
     assert str(out) in stdout and "2 episodes" in stdout
     summary = summary_of(out)
     names = {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
-    assert names["/corral/v1/scene"] == "foxglove.SceneUpdate"
+    assert names["/corral/v1/scene"] == names["/corral/v1/arena"] == "foxglove.SceneUpdate"
     assert names["/corral/v1/tf"] == "foxglove.FrameTransforms"
     assert names["/corral/v1/step"] == "corral.v1.StepInfo"
     for agent in AGENTS:
         assert names[f"/corral/v1/grid/{agent}"] == "foxglove.Grid"
-    assert len(names) == 3 + len(AGENTS)
+    assert len(names) == 4 + len(AGENTS)
     counts = check_foxglove_fields(out)
     frames = counts["/corral/v1/scene"]
     # Two episodes of 12 steps at most, each with its reset frame; 0.1 s steps.
     assert 4 <= frames <= 2 * 13
     assert counts["/corral/v1/tf"] == counts["/corral/v1/step"] == frames
+    assert counts["/corral/v1/arena"] == 2  # one per episode
     assert all(counts[f"/corral/v1/grid/{a}"] == frames for a in AGENTS)
     steps = [(m.log_time, msg.episode) for _, _, m, msg in decoded(out, ["/corral/v1/step"])]
     assert [t for t, _ in steps] == [k * 100_000_000 for k in range(frames)]
@@ -257,31 +258,38 @@ def test_eval_record_writes_one_file_per_episode_and_replay_draws_it(tmp_path):
     assert bad.returncode == 2 and "no such recording" in bad.stderr
 
 
-def test_the_live_view_streams_decodable_scenes_over_websocket():
-    """A WebSocket client (the Foxglove protocol, `foxglove.sdk.v1`) connects to the live view
-    of a VecEnv, subscribes to the scene topic and decodes what it receives with the
-    advertised schema."""
-    websockets = pytest.importorskip("websockets", reason="websockets is not installed (pip install 'corral[test]')")
-    from mcap_protobuf.decoder import DecoderFactory
+def watch_scenes(url: str, step, wanted: int = 3, connect_s: float = 20.0):
+    """A WebSocket client of the Foxglove protocol (`foxglove.sdk.v1`): connects to ``url``
+    (retrying while the server starts), subscribes to the scene topic, calls ``step()`` until
+    ``wanted`` scene messages arrived; returns them decoded with the advertised schema, with
+    their subscription ids and log times."""
+    import base64
+    import time
 
-    env = corral.VecEnv(SCENARIOS / "smoke-all.toml", 1, seed=2)
-    view = env.live(0, "127.0.0.1:0", speed=0.0)
-    assert view.port and view.target == f"ws://127.0.0.1:{view.port}"
+    websockets = pytest.importorskip("websockets", reason="websockets is not installed (pip install 'corral[test]')")
+    from mcap.records import Schema
 
     async def client():
-        async with websockets.connect(view.target, subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
+        deadline = time.monotonic() + connect_s
+        while True:
+            try:
+                ws = await websockets.connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                await asyncio.sleep(0.2)
+        async with ws:
             channels = {}
             while "/corral/v1/scene" not in channels:
                 msg = json.loads(await asyncio.wait_for(ws.recv(), 10))
                 if msg["op"] == "advertise":
                     channels.update({c["topic"]: c for c in msg["channels"]})
             scene = channels["/corral/v1/scene"]
-            assert scene["encoding"] == "protobuf" and scene["schemaName"] == "foxglove.SceneUpdate"
             await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": scene["id"]}]}))
-            # Step the env while subscribed; frames stream as it steps.
             got = []
-            for _ in range(200):
-                env.step(env.zero_actions())
+            for _ in range(400):
+                step()
                 try:
                     data = await asyncio.wait_for(ws.recv(), 0.05)
                 except asyncio.TimeoutError:
@@ -289,28 +297,57 @@ def test_the_live_view_streams_decodable_scenes_over_websocket():
                 if isinstance(data, bytes) and data[0] == 1:  # MessageData
                     sub, log_time = struct.unpack_from("<IQ", data, 1)
                     got.append((sub, log_time, data[13:]))
-                    if len(got) >= 3:
+                    if len(got) >= wanted:
                         break
             return scene, got
 
+    scene, got = asyncio.run(client())
+    assert scene["encoding"] == "protobuf" and scene["schemaName"] == "foxglove.SceneUpdate"
+    schema = Schema(id=1, name=scene["schemaName"], encoding=scene["schemaEncoding"], data=base64.b64decode(scene["schema"]))
+    decode = mcap_protobuf.DecoderFactory().decoder_for("protobuf", schema)
+    return [(sub, log_time, decode(payload)) for sub, log_time, payload in got]
+
+
+def test_the_live_view_streams_decodable_scenes_over_websocket():
+    """`VecEnv.live`: a WebSocket client subscribes to the scene topic and decodes what it
+    receives with the advertised schema."""
+    env = corral.VecEnv(SCENARIOS / "smoke-all.toml", 1, seed=2)
+    view = env.live(0, "127.0.0.1:0", speed=0.0)
+    assert view.port and view.target == f"ws://127.0.0.1:{view.port}"
     try:
-        scene, got = asyncio.run(client())
+        got = watch_scenes(view.target, lambda: env.step(env.zero_actions()))
     finally:
         summary = view.close()
         env.close()
     assert len(got) >= 3 and {s for s, _, _ in got} == {7}
-    import base64
-
-    from mcap.records import Schema
-
-    schema = Schema(id=1, name=scene["schemaName"], encoding=scene["schemaEncoding"], data=base64.b64decode(scene["schema"]))
-    decode = DecoderFactory().decoder_for("protobuf", schema)
-    for _, log_time, payload in got:
-        msg = decode(payload)
+    for _, log_time, msg in got:
         robots = [e for e in msg.entities if e.id.startswith("robot/")]
         assert len(robots) == len(AGENTS)
         assert stamp(msg.entities[0].timestamp) == log_time
     assert summary["frames"] >= 3 and summary["path"] is None
+
+
+def test_serve_streams_the_env_a_remote_learner_drives_to_foxglove(start_server):
+    """`corral-server serve --foxglove ADDR --foxglove-env 1`: the arenas a RemoteVecEnv
+    steps over zenoh are shown live, frame stamps following the episode steps."""
+    from conftest import free_port
+
+    from corral.remote import RemoteVecEnv
+
+    port = free_port()
+    endpoint = start_server("live", envs=2, extra=["--foxglove", f"127.0.0.1:{port}", "--foxglove-env", "1"])
+    remote = RemoteVecEnv("live", connect=[endpoint], timeout=20)
+    try:
+        remote.reset()
+        got = watch_scenes(f"ws://127.0.0.1:{port}", lambda: remote.step(remote.zero_actions()))
+    finally:
+        remote.close()
+    assert len(got) >= 3
+    stamps = [t for _, t, _ in got]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    assert all(t % 100_000_000 == 0 for t in stamps)  # whole 0.1 s steps of simulated time
+    for _, _, msg in got:
+        assert len([e for e in msg.entities if e.id.startswith("robot/")]) == len(AGENTS)
 
 
 def test_eval_of_a_checkpoint_records_every_finished_episode(tmp_path):

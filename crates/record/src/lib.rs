@@ -4,9 +4,13 @@
 //!
 //! Per recorded step, stamped with simulated time (ns, see [`EpisodeRecorder::record`]):
 //!
-//! * [`TOPIC_SCENE`]: a `foxglove.SceneUpdate` with the walls, static and moving obstacles and
-//!   one entity per robot (`robot/<agent>`), coloured by kind, ground robots with a heading
-//!   arrow, every entity in the [`WORLD_FRAME`];
+//! * [`TOPIC_SCENE`]: a `foxglove.SceneUpdate` with the moving obstacles and one entity per
+//!   robot (`robot/<agent>`), coloured by kind, ground robots with a heading arrow, every
+//!   entity in the [`WORLD_FRAME`];
+//! * [`TOPIC_ARENA`]: a `foxglove.SceneUpdate` with the walls and static obstacles (entity
+//!   `arena`), written on an episode's first recorded step and whenever the obstacles change
+//!   (PERF: not every step; Foxglove keeps an entity until it is replaced, and a seek shows
+//!   the topic's latest message);
 //! * [`TOPIC_TF`]: one `foxglove.FrameTransforms` with a transform per robot, from
 //!   [`WORLD_FRAME`] to the robot's frame (named like the agent: `catcher_0`, `observer_0`,
 //!   `comm_0`, `runner_0`), so every frame id hangs off the one root;
@@ -50,6 +54,8 @@ pub use schema::{NamedFlag, NamedValue, StepInfo};
 
 /// Topic of the `foxglove.SceneUpdate` messages (one per recorded step).
 pub const TOPIC_SCENE: &str = "/corral/v1/scene";
+/// Topic of the static arena (walls, obstacles): a `foxglove.SceneUpdate` per episode.
+pub const TOPIC_ARENA: &str = "/corral/v1/arena";
 /// Topic of the `foxglove.FrameTransforms` messages (one per recorded step, one transform per robot).
 pub const TOPIC_TF: &str = "/corral/v1/tf";
 /// Prefix of the per-robot `foxglove.Grid` topics; the agent name follows (`.../grid/catcher_0`).
@@ -105,7 +111,8 @@ pub struct RecorderOptions {
     pub queue: usize,
     /// Target uncompressed MCAP chunk size in bytes (default 1 MiB).
     pub chunk_size: u64,
-    /// zstd level (0: the library default, 3).
+    /// zstd level (default 1, the fastest; 0: the library's default, 3). PERF: level 1 halves
+    /// the writer's compression time against 3 for files about 10% larger (grids are bit masks).
     pub compression_level: u32,
     /// Drop a frame instead of blocking when the writer is [`RecorderOptions::queue`] frames
     /// behind (default false; a live view of a server that must not slow its learner sets it).
@@ -114,7 +121,7 @@ pub struct RecorderOptions {
 
 impl Default for RecorderOptions {
     fn default() -> Self {
-        Self { grids: GridSelection::All, queue: 64, chunk_size: 1 << 20, compression_level: 0, drop_when_behind: false }
+        Self { grids: GridSelection::All, queue: 64, chunk_size: 1 << 20, compression_level: 1, drop_when_behind: false }
     }
 }
 
@@ -189,7 +196,7 @@ pub struct RecordSummary {
 }
 
 /// Messages written per recorded step by a recorder of `cfg` with `grids`:
-/// `(scene, transforms, grids, step info)`.
+/// `(scene, transforms, grids, step info)`; add one [`TOPIC_ARENA`] message per episode.
 pub fn messages_per_step(cfg: &ScenarioConfig, grids: GridSelection) -> [usize; 4] {
     [1, 1, grid_robots(cfg, grids).len(), 1]
 }
@@ -302,6 +309,9 @@ impl EpisodeRecorder {
         let mcap_options = McapWriteOptions::new()
             .compression(Some(foxglove::McapCompression::Zstd))
             .compression_level(options.compression_level)
+            // PERF: compress on the writer thread itself; zstd's own worker pool (one thread per
+            // core, per recorder) cost more in wake-ups than it saved, measured with 16 recorders.
+            .compression_threads(0)
             .chunk_size(Some(options.chunk_size.max(1024)))
             .library(concat!("corral-record ", env!("CARGO_PKG_VERSION")));
         let fox = |error| RecordError::Foxglove { target: target.clone(), error };
@@ -549,6 +559,9 @@ struct Writer {
     _ctx: Arc<Context>,
     sinks: Sinks,
     scene: Channel<SceneUpdate>,
+    arena: Channel<SceneUpdate>,
+    /// The static obstacles last written on [`TOPIC_ARENA`] and the episode they were for.
+    arena_written: Option<(u64, Vec<Obstacle>)>,
     tf: Channel<FrameTransforms>,
     step: Channel<schema::Versioned<'static>>,
     grids: Vec<GridChannel>,
@@ -582,6 +595,8 @@ impl Writer {
         Self {
             target,
             scene: ctx.channel_builder(TOPIC_SCENE).build(),
+            arena: ctx.channel_builder(TOPIC_ARENA).build(),
+            arena_written: None,
             tf: ctx.channel_builder(TOPIC_TF).build(),
             step: ctx.channel_builder(TOPIC_STEP).build(),
             _ctx: ctx,
@@ -604,6 +619,7 @@ impl Writer {
     }
 
     fn run(mut self, rx: Receiver<Frame>, free: Sender<Frame>) -> Result<RecordSummary, RecordError> {
+        lower_priority();
         let mut last_episode = None;
         for frame in rx {
             if last_episode != Some(frame.episode) {
@@ -659,6 +675,12 @@ impl Writer {
 
     fn write_frame(&mut self, f: &Frame) {
         let stamp = timestamp(f.time_ns);
+        let fresh = self.arena_written.as_ref().is_none_or(|(ep, obs)| *ep != f.episode || *obs != f.obstacles);
+        if fresh {
+            self.arena.log_with_time(&self.info.arena_update(f, stamp), f.time_ns);
+            self.arena_written = Some((f.episode, f.obstacles.clone()));
+            self.messages += 1;
+        }
         let scene = self.info.scene_update(f, stamp);
         self.scene.log_with_time(&scene, f.time_ns);
 
@@ -741,6 +763,19 @@ impl Writer {
     }
 }
 
+/// PERF: the writer thread runs at nice +10, so that it takes the cores when the step loop
+/// and the policies (torch's worker threads) leave them idle rather than preempting them; its
+/// bounded queue still makes the step loop wait when it falls behind. Linux only; elsewhere,
+/// or if refused, the thread keeps its priority.
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain syscalls on the calling thread (its kernel tid), no memory involved.
+    unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        let _ = libc::setpriority(libc::PRIO_PROCESS, tid, 10);
+    }
+}
+
 fn timestamp(ns: u64) -> Timestamp {
     Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
@@ -798,10 +833,10 @@ fn grid_pose(kind: RobotKind, theta: f32, altitude: f32, n: usize, cell: f32) ->
 }
 
 impl SceneInfo {
-    fn scene_update(&self, f: &Frame, stamp: Timestamp) -> SceneUpdate {
+    /// The walls and static obstacles ([`TOPIC_ARENA`]).
+    fn arena_update(&self, f: &Frame, stamp: Timestamp) -> SceneUpdate {
         const WALL_HEIGHT: f32 = 0.5;
         const OBSTACLE_HEIGHT: f32 = 1.0;
-        const ROBOT_HEIGHT: f32 = 0.3;
         let wall_color = rgba(0.45, 0.45, 0.5, 1.0);
         let obstacle_color = rgba(0.55, 0.42, 0.3, 1.0);
         let mut arena = entity(stamp, "arena");
@@ -826,6 +861,13 @@ impl SceneInfo {
                 )),
             }
         }
+        SceneUpdate { deletions: Vec::new(), entities: vec![arena] }
+    }
+
+    /// The moving obstacles and the robots ([`TOPIC_SCENE`]).
+    fn scene_update(&self, f: &Frame, stamp: Timestamp) -> SceneUpdate {
+        const OBSTACLE_HEIGHT: f32 = 1.0;
+        const ROBOT_HEIGHT: f32 = 0.3;
         let mut movers = entity(stamp, "moving_obstacles");
         let mover_color = rgba(1.0, 0.6, 0.1, 1.0);
         for &(p, v, r) in &f.movers {
@@ -844,7 +886,7 @@ impl SceneInfo {
                 ));
             }
         }
-        let mut entities = vec![arena, movers];
+        let mut entities = vec![movers];
         for (r, (kind, name)) in f.robots.iter().zip(&self.robots) {
             let radius = self.radius[*kind as usize];
             let color = kind_color(*kind, r.alive);
@@ -882,9 +924,8 @@ impl SceneInfo {
                 color: Some(rgba(1.0, 1.0, 1.0, 1.0)),
                 text: name.clone(),
             });
-            for (key, value) in [("kind", kind.name().to_string()), ("alive", r.alive.to_string()), ("reward", r.reward.to_string())] {
-                e.metadata.push(KeyValuePair { key: key.to_string(), value });
-            }
+            // PERF: no per-step metadata strings; rewards and alive flags are in the step info.
+            e.metadata.push(KeyValuePair { key: "kind".to_string(), value: kind.name().to_string() });
             entities.push(e);
         }
         SceneUpdate { deletions: Vec::new(), entities }

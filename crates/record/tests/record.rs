@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use corral_record::{
     self as record, EpisodeRecorder, GridSelection, LiveOptions, RecordError, RecorderOptions, SCHEMA_GRID,
-    SCHEMA_SCENE, SCHEMA_STEP, SCHEMA_TF, TOPIC_GRID_PREFIX, TOPIC_SCENE, TOPIC_STEP, TOPIC_TF,
+    SCHEMA_SCENE, SCHEMA_STEP, SCHEMA_TF, TOPIC_ARENA, TOPIC_GRID_PREFIX, TOPIC_SCENE, TOPIC_STEP, TOPIC_TF,
 };
 use corral_sim::testing::repo_path;
 use corral_sim::{RobotKind, ScenarioConfig, VecArena, VecArenaOptions};
@@ -83,7 +83,8 @@ fn two_episodes_read_back_with_the_mcap_reader() {
     assert_eq!(summary.episodes, 2);
     let per_step = record::messages_per_step(&cfg, options.grids);
     assert_eq!(per_step, [1, 1, robots, 1]);
-    assert_eq!(summary.messages, (frames * per_step.iter().sum::<usize>()) as u64);
+    // Plus one arena message per episode.
+    assert_eq!(summary.messages, (frames * per_step.iter().sum::<usize>() + 2) as u64);
 
     let bytes = std::fs::read(&path).expect("reads");
     assert_eq!(summary.bytes, bytes.len() as u64);
@@ -112,7 +113,8 @@ fn two_episodes_read_back_with_the_mcap_reader() {
             assert_eq!(topics[&topic], (SCHEMA_GRID.to_string(), frames as u64), "{topic}");
         }
     }
-    assert_eq!(topics.len(), 3 + robots);
+    assert_eq!(topics[TOPIC_ARENA], (SCHEMA_SCENE.to_string(), 2));
+    assert_eq!(topics.len(), 4 + robots);
     assert!(s.chunk_indexes.len() >= 2, "episode ends flush chunks: {} chunks", s.chunk_indexes.len());
     assert!(s.chunk_indexes.iter().all(|c| c.compression == "zstd"));
 
@@ -127,6 +129,18 @@ fn two_episodes_read_back_with_the_mcap_reader() {
         let topic = m.channel.topic.clone();
         let frame = *counts.get(&topic).unwrap_or(&0);
         *counts.entry(topic.clone()).or_default() += 1;
+        if topic == TOPIC_ARENA {
+            // Written at each episode's first frame: the walls and the static obstacles.
+            let arena = SceneUpdate::decode(m.data.as_ref()).expect("SceneUpdate");
+            assert_eq!(arena.entities.len(), 1);
+            let e = &arena.entities[0];
+            assert_eq!((e.id.as_str(), e.frame_id.as_str()), ("arena", "world"));
+            assert!(e.cubes.len() >= 4, "walls");
+            let starts: Vec<u64> =
+                seen.iter().enumerate().filter(|(_, s)| s.episode_step == 0).map(|(k, _)| k as u64 * dt_ns).collect();
+            assert!(starts.contains(&m.log_time), "arena at {} is not at an episode start {starts:?}", m.log_time);
+            continue;
+        }
         // Every frame was recorded, episodes back to back: frame k is at k × dt.
         assert_eq!(m.log_time, frame as u64 * dt_ns, "{topic} message {frame}");
         if let Some(&t) = last_time.get(&topic) {
@@ -142,8 +156,7 @@ fn two_episodes_read_back_with_the_mcap_reader() {
             let robot_entities = scene.entities.iter().filter(|e| e.id.starts_with("robot/")).count();
             assert_eq!(robot_entities, robots);
             assert!(scene.entities.iter().all(|e| stamp(&e.timestamp) == m.log_time && e.frame_id == "world"));
-            let arena = scene.entities.iter().find(|e| e.id == "arena").expect("arena entity");
-            assert!(arena.cubes.len() >= 4, "walls");
+            assert!(scene.entities.iter().all(|e| e.id != "arena"), "the arena has its own topic");
             for e in &scene.entities {
                 for c in &e.cubes {
                     assert!(c.pose.is_some() && c.size.is_some() && c.color.is_some(), "{}: cube", e.id);
@@ -196,10 +209,10 @@ fn one_grid_per_kind_and_no_grids() {
         let options = RecorderOptions { grids: sel, ..Default::default() };
         let (seen, summary) = record_episodes(&cfg, &path, 1, options);
         assert_eq!(record::messages_per_step(&cfg, sel)[2], grids);
-        assert_eq!(summary.messages, (seen.len() * (3 + grids)) as u64);
+        assert_eq!(summary.messages, (seen.len() * (3 + grids) + 1) as u64);
         let bytes = std::fs::read(&path).expect("reads");
         let s = mcap::Summary::read(&bytes).expect("parses").expect("summary");
-        assert_eq!(s.channels.len(), 3 + grids);
+        assert_eq!(s.channels.len(), 4 + grids);
         std::fs::remove_file(&path).ok();
     }
 }
@@ -222,9 +235,10 @@ fn a_dropped_recorder_still_leaves_a_readable_file() {
     let bytes = std::fs::read(&path).expect("reads");
     let s = mcap::Summary::read(&bytes).expect("parses").expect("summary written on drop");
     let per_step = 3 + cfg.robots.total() as u64;
-    assert_eq!(s.stats.expect("stats").message_count, 8 * per_step);
+    // Eight frames of one episode, and its arena.
+    assert_eq!(s.stats.expect("stats").message_count, 8 * per_step + 1);
     let n = mcap::MessageStream::new(&bytes).expect("stream").inspect(|m| assert!(m.is_ok(), "message")).count();
-    assert_eq!(n as u64, 8 * per_step);
+    assert_eq!(n as u64, 8 * per_step + 1);
     std::fs::remove_file(&path).ok();
 }
 
