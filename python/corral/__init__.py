@@ -4,7 +4,8 @@ The simulator runs in Rust (``corral._core``); this package wraps it:
 
 - :class:`Scenario` -- the one scenario config type (defined in Rust), loaded from
   ``scenarios/*.toml`` with dotted-key overrides.
-- :class:`VecEnv` -- many arenas stepped in parallel, zero-copy numpy outputs.
+- :class:`VecEnv` -- many arenas stepped in parallel, zero-copy numpy outputs;
+  ``VecEnv.record`` / ``VecEnv.live`` give a :class:`Recording` (MCAP or live Foxglove view).
 - :class:`ParallelEnv` -- a PettingZoo ``ParallelEnv`` view of one arena
   (needs the ``pettingzoo`` extra).
 - :class:`RemoteVecEnv` -- the ``VecEnv`` interface over ``corral-server`` instances on
@@ -14,12 +15,13 @@ Importing the package does no work: the PettingZoo view and the learner load on 
 """
 
 from corral._core import LAYOUT_VERSION, Scenario, ScenarioError, categories
-from corral.env import KINDS, VecEnv, load_scenario, metrics_dict
+from corral.env import KINDS, Recording, VecEnv, load_scenario, metrics_dict
 
 __all__ = [
     "KINDS",
     "LAYOUT_VERSION",
     "ParallelEnv",
+    "Recording",
     "RemoteVecEnv",
     "Scenario",
     "ScenarioError",

@@ -305,7 +305,7 @@ def write_gif(ep: Episode, path: Path, stride: int = 5, fps: int = 10, trail: in
     agents = ep.agents
     dots = {a: ax.plot([], [], "o", color=KIND_COLORS.get(kind_of(a), "k"), ms=6, mec="k", mew=0.4)[0] for a in agents}
     tails = {a: ax.plot([], [], "-", color=KIND_COLORS.get(kind_of(a), "k"), lw=1.0, alpha=0.6)[0] for a in agents}
-    title = ax.set_title("", fontsize=8)
+    title = ax.set_title(f"{ep.scenario.get('id', '?')}  t = {0.0:5.1f} s", fontsize=8)
     frames = list(range(0, len(ep.times), max(1, stride)))
     if frames[-1] != len(ep.times) - 1:
         frames.append(len(ep.times) - 1)
@@ -351,8 +351,19 @@ def replay(path: Path, out: Path, episode: int = 0, stride: int = 5, gif: bool =
         "gif_frames": gif_frames,
         "files": written,
     }
-    (out / "replay.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (out / "replay.json").write_text(json.dumps(_finite(summary), indent=2, allow_nan=False) + "\n")
     return summary
+
+
+def _finite(obj: Any) -> Any:
+    """``obj`` with NaN/inf floats as None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def parser() -> argparse.ArgumentParser:
