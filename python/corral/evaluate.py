@@ -100,7 +100,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="seed of the evaluation episodes (default: %(default)s)")
     p.add_argument("--envs", type=int, default=16, help="envs stepped together (default: %(default)s)")
     p.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
-    # PERF: evaluation batches are small; a second intra-op thread gains ~6% on 2 cores and
+    # PERF: evaluation batches are small; a second intra-op thread gains 0-6% on 2 cores and
     # OpenMP's spin-waits then lose ~40% as soon as anything else (a recording's writer
     # threads) wants a core (`corral bench-record`).
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (default: %(default)s)")

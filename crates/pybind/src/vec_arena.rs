@@ -55,13 +55,10 @@ impl PyVecArena {
             return Ok(());
         }
         let (inner, recorders) = (&self.inner, &mut self.recorders);
-        let mut failed = None;
-        for (i, (_, env, rec)) in recorders.iter_mut().enumerate() {
-            if let Err(e) = py.detach(|| rec.record_env(inner, *env)) {
-                failed = Some((i, e));
-                break;
-            }
-        }
+        // One GIL release for all of them (each only copies its env's state).
+        let failed = py.detach(|| {
+            recorders.iter_mut().enumerate().find_map(|(i, (_, env, rec))| rec.record_env(inner, *env).err().map(|e| (i, e)))
+        });
         match failed {
             Some((i, e)) => {
                 self.recorders.remove(i);

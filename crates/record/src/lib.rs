@@ -569,7 +569,6 @@ struct Writer {
     messages: u64,
     frames: u64,
     episodes: u64,
-    grid_buf: Vec<u8>,
 }
 
 impl Writer {
@@ -610,7 +609,6 @@ impl Writer {
             messages: 0,
             frames: 0,
             episodes: 0,
-            grid_buf: Vec::new(),
         }
     }
 
@@ -708,9 +706,9 @@ impl Writer {
             // Grid rows are written last row first: the sensor's rows run forward → back and
             // its columns left → right, a mirror image of Foxglove's (+x columns, +y rows) that
             // no pose can express; reversing the rows makes it a rotation by −90°.
-            self.grid_buf.clear();
+            let mut data = Vec::with_capacity(n * n);
             for row in cells.chunks_exact(n).rev() {
-                self.grid_buf.extend_from_slice(row);
+                data.extend_from_slice(row);
             }
             let ([x, y, z], rot) = grid_pose(ch.kind, r.theta, r.z, n, ch.cell);
             let grid = Grid {
@@ -722,7 +720,7 @@ impl Writer {
                 row_stride: n as u32,
                 cell_stride: 1,
                 fields: vec![PackedElementField { name: "mask".into(), offset: 0, r#type: NumericType::Uint8 as i32 }],
-                data: self.grid_buf.clone().into(),
+                data: data.into(),
             };
             ch.channel.log_with_time(&grid, f.time_ns);
             self.messages += 1;

@@ -69,24 +69,29 @@ def final_evaluation(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any]
     `sources` for the kinds they cover and the config's policies for the others; see
     `corral.learner.evaluation.run_episodes` for the result."""
     episodes = max(cfg.eval_episodes, 1)
-    env = corral.VecEnv(scenario, min(episodes, 16), seed=cfg.seed + 7919, threads=cfg.env_threads or None)
+    env, team = _evaluation_env(cfg, scenario, sources, device, min(episodes, 16))
+    return run_episodes(env, team, episodes, seed=cfg.seed + 7919, record=record)
+
+
+def _evaluation_env(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any], device: Any,
+                    num_envs: int) -> tuple[Any, dict[str, Any]]:
+    """The evaluation envs (seeded from `cfg.seed`) and every kind's policy: `sources` for the
+    kinds they cover, the config's policies for the others."""
+    env = corral.VecEnv(scenario, num_envs, seed=cfg.seed + 7919, threads=cfg.env_threads or None)
     policies = {k: p for k, p in cfg.policies.items() if k not in sources}
-    others = build_sources(env.spec, policies, cfg.seed + 1, device)
-    return run_episodes(env, {**others, **sources}, episodes, seed=cfg.seed + 7919, record=record)
+    return env, {**build_sources(env.spec, policies, cfg.seed + 1, device), **sources}
 
 
 def record_episode(cfg: TrainConfig, scenario: Any, sources: Mapping[str, Any], device: Any, path: Path) -> dict[str, Any]:
     """One deterministic evaluation episode (the first of `final_evaluation`'s seeds) written
     as MCAP to `path` (robot 0 of each kind's grid); returns the recording's summary."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    env = corral.VecEnv(scenario, 1, seed=cfg.seed + 7919, threads=cfg.env_threads or None)
+    env, team = _evaluation_env(cfg, scenario, sources, device, 1)
     try:
-        policies = {k: p for k, p in cfg.policies.items() if k not in sources}
-        others = build_sources(env.spec, policies, cfg.seed + 1, device)
         # NOTE: the fresh env is at episode 0 of its seed already (the recording starts with
         # that reset frame); a seeded reset would record a second reset.
         with env.record(0, path, grids="first") as rec:
-            run_episodes(env, {**others, **sources}, 1)
+            run_episodes(env, team, 1)
         return rec.summary or {}
     finally:
         env.close()
