@@ -327,5 +327,11 @@ fn the_live_view_listens_on_loopback_and_reports_its_port() {
     let summary = rec.finish().expect("stops");
     assert_eq!(summary.frames, 5);
     assert_eq!(summary.path, None);
-    assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_err(), "the server stopped");
+    // The SDK cancels its accept loop asynchronously: `finish` waits for the client tasks, the
+    // listening socket closes a moment later. A server that never stops fails here.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+        assert!(std::time::Instant::now() < deadline, "the server still accepts connections 10 s after finish");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
 }
