@@ -491,7 +491,9 @@ impl EpisodeRecorder {
     }
 
     /// Stops the writer, finishes the file (summary, footer) or stops the server, and reports
-    /// what was written.
+    /// what was written. A live server's clients are gone when this returns; its listening
+    /// socket closes a moment later (the SDK cancels its accept loop asynchronously), so a
+    /// new view on the same port may need a retry.
     pub fn finish(mut self) -> Result<RecordSummary, RecordError> {
         self.tx = None;
         let dropped = self.dropped;

@@ -1,7 +1,7 @@
 //! Helpers of the server's integration tests: a server process on a free loopback port, a
 //! client session, queries, and the in-process reference.
 
-#![allow(dead_code)] // NOTE: each test binary uses its own subset.
+#![allow(dead_code)] // NOTE: not every helper is used by every module.
 
 use std::net::TcpListener;
 use std::process::{Child, Command, Stdio};

@@ -7,8 +7,7 @@ use corral_server::wire;
 use corral_sim::{VecArena, VecArenaOptions};
 use zenoh::Wait;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 fn local() -> VecArena {
     VecArena::new(cfg(), ENVS, SEED, VecArenaOptions { threads: Some(1), ..Default::default() }).expect("local")

@@ -8,8 +8,7 @@ use corral_sim::{RobotKind, VecArena, VecArenaOptions};
 use safetensors::SafeTensors;
 use zenoh::Wait;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 #[test]
 fn spec_reset_step_round_trip_and_parity_with_in_process() {
