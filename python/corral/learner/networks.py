@@ -284,11 +284,12 @@ class Actor(nn.Module):
             u = mean + log_std.exp() * noise
         return u, gaussian_log_prob(u, mean, log_std), torch.tanh(u)
 
-    def evaluate(self, obs: Obs, u: Tensor) -> tuple[Tensor, Tensor]:
-        """Log-density `(B,)` of stored pre-squash actions `u (B, A)` and entropy `(B,)`."""
+    def evaluate(self, obs: Obs, u: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Log-density `(B,)` of stored pre-squash actions `u (B, A)`, entropy `(B,)` and
+        the mean `(B, A)` (what an imitation term compares with a teacher's action)."""
         mean, log_std = self(obs)
         entropy = (log_std + _HALF_LOG_2PI_E).sum().expand(mean.shape[0])
-        return gaussian_log_prob(u, mean, log_std), entropy
+        return gaussian_log_prob(u, mean, log_std), entropy, mean
 
 
 def gaussian_log_prob(u: Tensor, mean: Tensor, log_std: Tensor) -> Tensor:

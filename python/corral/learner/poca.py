@@ -18,7 +18,11 @@ Per minibatch of env-steps (`loss`):
     L_π = −E[min(ρ A, clip(ρ, 1 − ε, 1 + ε) A)]          ρ = π(u|o) / π_old(u|o), per kind
     L_V = E[max((V − Ĝ)², (V_old + clip(V − V_old, ±ε) − Ĝ)²)]
     L_b = E[max((b − Ĝ)², (b_old + clip(b − b_old, ±ε) − Ĝ)²)]
-    L   = Σ_kinds L_π + 0.5 (L_V + 0.5 L_b) − β Σ_kinds H
+    L   = Σ_kinds L_π + 0.5 (L_V + 0.5 L_b) − β Σ_kinds H  (+ w L_im)
+
+With a teacher (a curriculum stage's `teacher`: a scripted team labelling the learner's own
+states, DAgger-style, `rollout.Teacher`) the kinds it labels add `w · L_im`, `L_im =
+E[‖tanh(μ(o)) − a*(o)‖²]` over the robots it labelled, `w = imitation_weight`.
 
 With `normalize_values` the critic predicts returns standardised by a running mean/std per
 team (updated with each rollout's returns before the epochs), and the value clip acts in
@@ -264,6 +268,19 @@ def policy_loss(
     return loss, {"approx_kl": kl, "clipfrac": clipfrac}
 
 
+def imitation_loss(mean: Tensor, buffer: RolloutBuffer, kind: str, idx: Tensor, acted: Tensor) -> tuple[Tensor, Tensor]:
+    """DAgger term of one kind over env-steps `idx (M,)`: `E[‖tanh(μ(o)) − a*(o)‖²]` over the
+    robots that acted and that the teacher labelled (`buffer.teacher[kind]`, actions `a*`
+    the teacher took in the learner's own states; see `rollout.Teacher`). `mean (M, n, A)`
+    is the actor's pre-squash mean. Returns the loss and the share of `acted` robots labelled
+    (detached)."""
+    target = buffer.teacher[kind].flatten(0, 1)[idx]  # (M, n, A)
+    labelled = buffer.teacher_mask[kind].flatten(0, 1)[idx] & acted  # (M, n)
+    err = ((torch.tanh(mean) - target) ** 2).sum(-1)
+    share = labelled.float().sum() / acted.float().sum().clamp(min=1.0)
+    return masked_mean(err, labelled), share.detach()
+
+
 def clipped_value_loss(pred: Tensor, old: Tensor, target: Tensor, mask: Tensor, epsilon: float) -> Tensor:
     """`E[max((p − G)², (old + clip(p − old, ±ε) − G)²)]` over `mask` (≥ 0)."""
     clipped = old + (pred - old).clamp(-epsilon, epsilon)
@@ -333,6 +350,10 @@ class PocaLearner:
         self.sample_generator = torch.Generator(device=self.device).manual_seed(seed + 1)
         self.update_generator = torch.Generator().manual_seed(seed + 2)
         self.updates = 0
+        #: Weight of the imitation term (`imitation_loss`) for the kinds a rollout carries
+        #: teacher actions for; set by the training loop per update (a curriculum stage's
+        #: `teacher` schedule), 0 otherwise.
+        self.imitation_weight = 0.0
 
     @property
     def kind_groups(self) -> bool:
@@ -475,12 +496,17 @@ class PocaLearner:
                 m, n = idx.shape[0], stop - s
                 flat = {key: x.flatten(0, 1) for key, x in obs[kind].items()}
                 u = buffer.u[kind].flatten(0, 1)[idx].flatten(0, 1)  # (M·n, A)
-                logp, entropy = self.actors[kind].evaluate(flat, u)
+                logp, entropy, mean = self.actors[kind].evaluate(flat, u)
                 old = buffer.logp[kind].flatten(0, 1)[idx]  # (M, n)
                 mask = tb.agent_valid[idx][:, s:stop]
                 l_pi, info = policy_loss(logp.view(m, n), old, tb.advantages[idx][:, s:stop], mask, cfg.epsilon)
                 h = masked_mean(entropy.view(m, n), mask)
                 total = total + l_pi - cfg.beta * h
+                if kind in buffer.teacher and self.imitation_weight > 0.0:
+                    l_im, labelled = imitation_loss(mean.view(m, n, -1), buffer, kind, idx, mask)
+                    total = total + self.imitation_weight * l_im
+                    terms[f"{kind}/imitation_loss"] = l_im.detach()
+                    terms[f"{kind}/imitation_share"] = labelled
                 terms[f"{kind}/policy_loss"] = l_pi.detach()
                 terms[f"{kind}/entropy"] = h.detach()
                 terms[f"{kind}/approx_kl"] = info["approx_kl"]

@@ -15,7 +15,7 @@ the finished episodes' metrics and the reward terms for logging.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 import torch
@@ -125,6 +125,18 @@ class RolloutBuffer:
         self.terminated = torch.zeros((t, e), dtype=torch.bool, device=device)
         self.truncated = torch.zeros((t, e), dtype=torch.bool, device=device)
         self.reset = torch.zeros((t, e), dtype=torch.bool, device=device)
+        #: Teacher actions `(T, E, n, A)` in [-1, 1] and which robots they label `(T, E, n)`
+        #: for the kinds a `Teacher` labels (`add_teacher`); empty without one.
+        self.teacher: dict[str, Tensor] = {}
+        self.teacher_mask: dict[str, Tensor] = {}
+
+    def add_teacher(self, kinds: Sequence[str]) -> None:
+        """Allocates the teacher rows of `kinds` (trained kinds only)."""
+        for name in kinds:
+            lay = self.kinds[name]
+            shape = (self.num_steps, self.num_envs, lay.count)
+            self.teacher[name] = torch.zeros((*shape, lay.act_dim), device=self.device)
+            self.teacher_mask[name] = torch.zeros(shape, dtype=torch.bool, device=self.device)
 
     def store_obs(self, t: int, obs: Mapping[str, ObsDict], alive: Mapping[str, np.ndarray] | None) -> None:
         """Copies obs row t (and who is in play; everyone when `alive` is None)."""
@@ -165,6 +177,20 @@ class RolloutStats:
     env_steps: int = 0
 
 
+class Teacher(Protocol):
+    """Labels the learner's own states with a scripted team's actions (DAgger): the actions
+    its `kinds` would take in the first `envs` envs, and which robots it labels (e.g. not
+    those whose team sees no runner, where a scripted pursuit has nothing to say)."""
+
+    kinds: Sequence[str]
+    envs: int
+
+    def label(self, kind: str, obs: ObsDict, state: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """`(actions f32 (envs, n, A), labelled bool (envs, n))` for obs/state rows of the
+        first `envs` envs."""
+        ...
+
+
 class Collector:
     """Steps `env` for the learner: trained kinds act through `learner`, every other kind
     through `sources[kind]`.
@@ -173,7 +199,8 @@ class Collector:
     `act(kind, obs, deterministic) -> (u, logp, action)`; see `corral.learner.PocaLearner`.
     """
 
-    def __init__(self, env: Any, learner: Any, num_steps: int, sources: Mapping[str, PolicySource] | None = None) -> None:
+    def __init__(self, env: Any, learner: Any, num_steps: int, sources: Mapping[str, PolicySource] | None = None,
+                 teacher: Teacher | None = None) -> None:
         self.env = env
         self.learner = learner
         self.sources = dict(sources or {})
@@ -187,6 +214,14 @@ class Collector:
         self.buffer = RolloutBuffer(
             {k: self.all_kinds[k] for k in self.trained}, num_steps, self.num_envs, learner.device, pools
         )
+        self.teacher = teacher
+        if teacher is not None:
+            untrained = sorted(set(teacher.kinds) - set(self.trained))
+            if untrained:
+                raise ValueError(f"teacher labels kinds {untrained} the learner does not train (trained: {self.trained})")
+            if not 0 < teacher.envs <= self.num_envs:
+                raise ValueError(f"teacher envs must be in [1, {self.num_envs}] (the env count), got {teacher.envs}")
+            self.buffer.add_teacher(teacher.kinds)
         # NOTE: the latest env outputs stay views: they are read before the next env step.
         self._obs: dict[str, ObsDict] | None = None  # latest obs of every kind
         self._alive: dict[str, np.ndarray] = {}
@@ -244,6 +279,8 @@ class Collector:
             for kind, source in self.sources.items():
                 if kind in self.all_kinds:
                     actions[kind] = np.asarray(source.act(kind, self._obs[kind], self._state), dtype=np.float32)
+            if self.teacher is not None:
+                self._label(t)
             obs, rewards, terminated, truncated, info = self.env.step(actions)
             buf.store_obs(t + 1, obs, info["alive"])
             for kind in self.trained:
@@ -256,6 +293,18 @@ class Collector:
             self._record(info)
         self.stats.env_steps += buf.num_steps * self.num_envs
         return buf
+
+    def _label(self, t: int) -> None:
+        """Teacher actions for obs row t (the first `teacher.envs` envs; the rest unlabelled)."""
+        k = self.teacher.envs
+        state = None if self._state is None else np.asarray(self._state)[:k]
+        for kind in self.teacher.kinds:
+            obs = {key: np.asarray(v)[:k] for key, v in self._obs[kind].items()}
+            act, labelled = self.teacher.label(kind, obs, state)
+            self.buffer.teacher[kind][t, :k] = torch.from_numpy(np.asarray(act, np.float32)).to(self.buffer.device)
+            mask = torch.from_numpy(np.asarray(labelled, bool)).to(self.buffer.device)
+            self.buffer.teacher_mask[kind][t, :k] = mask & self.buffer.alive[kind][t, :k]
+            self.buffer.teacher_mask[kind][t, k:] = False
 
     def _record(self, info: Mapping[str, Any]) -> None:
         done = np.asarray(info["episode_done"])

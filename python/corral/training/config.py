@@ -29,6 +29,7 @@ scenario's fields. Example::
     learner = { epochs = 3 }     # this stage only (not the network shapes)
     mix = { runner = { policy = "flee" } }   # instead of what would play, in ...
     mix_share = 0.5              # ... this share of the episodes (drawn per env at reset)
+    teacher = { team = "greedy", kinds = ["catcher"], envs = 32, weight = 1.0 }   # DAgger
 
     [selfplay]                   # SelfPlayConfig fields; absent: no self-play pool
     freeze_step = 900_000
@@ -43,7 +44,7 @@ anywhere is an error that names the key, its table and the file.
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping, Union
 
@@ -139,6 +140,52 @@ def _stage_policy(kind: str, value: Any) -> PolicyConfig:
     raise ValueError(f"policies.{kind} must be a table like {{ policy = \"flee\" }}, got {value!r}")
 
 
+# ----------------------------------------------------------------------------- teacher
+
+#: Scripted teams a stage's `teacher` may name.
+TEACHERS = ("greedy",)
+
+
+@dataclass
+class TeacherConfig:
+    """A stage's `teacher` table: a scripted team whose actions in the learner's own states
+    the learned `kinds` imitate (DAgger), next to their MA-POCA loss (`poca.imitation_loss`).
+    The teacher labels a robot only while its team sees a runner (`training.teacher`)."""
+
+    #: The scripted team (`corral.baselines.make_team`): `greedy`.
+    team: str = "greedy"
+    #: Learned kinds it labels.
+    kinds: list[str] = field(default_factory=lambda: ["catcher"])
+    #: Envs labelled per step (the first `envs`; each costs a scripted-team call per step).
+    envs: int = 32
+    #: Weight of the imitation term at the stage's start ...
+    weight: float = 1.0
+    #: ... and at its end, linear in between (over the stage's `steps`, or what is left of
+    #: `total_steps` for a last stage without `steps`); equal to `weight`: constant.
+    final_weight: float = 0.0
+    #: Where the teacher reads the runners: `obs` (the runner entries the kind observes,
+    #: the scenario's sensing and relay, what the learner sees) or `state` (the true state).
+    sensing: str = "obs"
+
+    def __post_init__(self) -> None:
+        if self.team not in TEACHERS:
+            raise ValueError(f"teacher team must be one of {TEACHERS}, got {self.team!r}")
+        self.kinds = [str(k) for k in self.kinds]
+        if not self.kinds:
+            raise ValueError("teacher kinds must name at least one learned kind")
+        if self.envs < 1:
+            raise ValueError(f"teacher envs must be >= 1, got {self.envs}")
+        if self.weight < 0.0 or self.final_weight < 0.0:
+            raise ValueError(f"teacher weights must be >= 0, got weight {self.weight}, final_weight {self.final_weight}")
+        if self.sensing not in ("obs", "state"):
+            raise ValueError(f"teacher sensing must be 'obs' or 'state', got {self.sensing!r}")
+
+    def weight_at(self, progress: float) -> float:
+        """The imitation weight at `progress` in [0, 1] of the stage."""
+        p = min(max(progress, 0.0), 1.0)
+        return self.weight + (self.final_weight - self.weight) * p
+
+
 # ----------------------------------------------------------------------------- curriculum
 
 
@@ -175,6 +222,8 @@ class Stage:
     mix: dict[str, Any] = field(default_factory=dict)
     #: Share of the episodes the `mix` policies play, in (0, 1) when `mix` is given.
     mix_share: float = 0.0
+    #: A scripted team the learned kinds imitate in this stage (`TeacherConfig`); None: none.
+    teacher: TeacherConfig | None = None
 
     def __post_init__(self) -> None:
         arch = sorted(set(self.learner) & set(PocaConfig.ARCH_FIELDS))
@@ -212,6 +261,11 @@ class Stage:
         try:
             v["policies"] = {str(k): _stage_policy(str(k), p) for k, p in pols.items()}
             v["mix"] = {str(k): _stage_policy(str(k), p) for k, p in mix.items()}
+            teacher = v.get("teacher")
+            if teacher is not None and not isinstance(teacher, TeacherConfig):
+                if not isinstance(teacher, Mapping):
+                    raise ValueError(f"teacher must be a table like {{ team = \"greedy\" }}, got {teacher!r}")
+                v["teacher"] = from_mapping(TeacherConfig, teacher, f"{where} teacher")
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
         return from_mapping(cls, v, where)
@@ -355,9 +409,12 @@ class TrainConfig:
         policies = v.get("policies", {})
         if not isinstance(policies, Mapping):
             raise ValueError("training config: policies must be a table of [policies.<kind>] tables")
-        v["policies"] = {str(k): policy_config(str(k), p) for k, p in policies.items()}
+        v["policies"] = {str(k): _resolved(policy_config(str(k), p), base) for k, p in policies.items()}
         v["overrides"] = dict(v.get("overrides", {}))
         v["curriculum"] = [Stage.from_dict(s) for s in v.get("curriculum", [])]
+        for st in v["curriculum"]:
+            st.policies = {k: _resolved(p, base) for k, p in st.policies.items()}
+            st.mix = {k: _resolved(p, base) for k, p in st.mix.items()}
         if v.get("selfplay") is not None:
             v["selfplay"] = SelfPlayConfig.from_dict(v["selfplay"])
         v["scenario"] = resolve_path(str(v["scenario"]), base)
@@ -374,6 +431,13 @@ class TrainConfig:
         out["selfplay"] = None if self.selfplay is None else asdict(self.selfplay)
         out["overrides"] = dict(self.overrides)
         return out
+
+
+def _resolved(pol: PolicyConfig, base: str | os.PathLike[str] | None) -> PolicyConfig:
+    """A checkpoint policy's `path` resolved like the config's other paths (`resolve_path`)."""
+    if isinstance(pol, CheckpointPolicyConfig):
+        return replace(pol, path=resolve_path(pol.path, base))
+    return pol
 
 
 def resolve_path(path: str, base: str | os.PathLike[str] | None) -> str:

@@ -52,6 +52,7 @@ from .curriculum import Curriculum
 from .log import Progress, RunRecord, ScalarLog, Throughput
 from .replay import ActionLog, LoggedEnv
 from .selfplay import EpisodeHooks, SelfPlay
+from .teacher import ScriptedTeacher
 from .sources import MixedSource, build_sources, carry_over, trained_teams
 from .summary import final_evaluation, plots, record_episode, stage_metrics, write_summary
 
@@ -187,7 +188,18 @@ def train(
             mixed = MixedSource({k: sources[k] for k in mix}, alts, cur.stage.mix_share, env.num_envs, seed + 7778)
             sources.update({k: mixed for k in mix})
             hooks = [lambda info, f=h: f(mixed.without_alt(info)) for h in hooks] + [lambda info: mixed.on_reset(np.asarray(info["reset"]))]
-        return Collector(EpisodeHooks(LoggedEnv(env, actions), hooks), learner, cfg.num_steps, sources)
+        teacher = None
+        if cur.stage.teacher is not None:
+            teacher = ScriptedTeacher(cur.stage.teacher, env, list(learner.kinds), seed + 9001)
+        return Collector(EpisodeHooks(LoggedEnv(env, actions), hooks), learner, cfg.num_steps, sources, teacher)
+
+    def imitation_weight() -> float:
+        """The current stage's teacher weight at this point of the stage (0 without one)."""
+        tc = cur.stage.teacher
+        if tc is None:
+            return 0.0
+        length = cur.stage.steps if cur.stage.steps is not None else cfg.total_steps - cur.stage_start
+        return tc.weight_at((env_steps - cur.stage_start) / max(length, 1))
 
     def opponents() -> tuple[Any, ...]:
         if not pooled():
@@ -305,7 +317,10 @@ def train(
             t0 = time.monotonic()
             buf = collector.collect()
             t1 = time.monotonic()
+            learner.imitation_weight = imitation_weight()
             stats = learner.update(buf)
+            if cur.stage.teacher is not None:
+                stats["imitation_weight"] = learner.imitation_weight
             t2 = time.monotonic()
             roll = collector.pop_stats()
             batch = env.num_envs * cfg.num_steps

@@ -1,0 +1,54 @@
+"""A curriculum stage's `teacher`: a scripted team that labels the learner's own states.
+
+DAgger-style imitation next to MA-POCA: while the learned team plays, the scripted team
+(`corral.baselines`, greedy) is asked what its robots of the taught kinds would do in the
+same observations and global state, and the learner adds `w ‖tanh(μ(o)) − a*(o)‖²` to its
+loss for those robots (`corral.learner.poca.imitation_loss`). The labels come from the
+learner's own state distribution, so the policy learns what to do where it actually goes,
+not only along the teacher's trajectories; the teacher never acts.
+
+A robot is labelled only while its kind's observations hold a runner (under `sensing =
+"obs"`, the default: the runner entries of any of the kind's robots in that env, what the
+greedy team reads in evaluation). Where they hold none the greedy team stands still, and the
+learner is left to its own search, which is where it beats the greedy team (episodes in
+which no runner report reaches the catchers).
+
+Only the first `envs` envs are labelled each step: a greedy call costs about 1 ms per env
+and kind in Python, against ~0.1 ms for the whole batched policy step.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .config import TeacherConfig
+
+
+class ScriptedTeacher:
+    """A `corral.learner.rollout.Teacher` from a scripted catching team of `env`."""
+
+    def __init__(self, cfg: TeacherConfig, env: Any, trained: Sequence[str], seed: int = 0) -> None:
+        from corral.baselines import make_team
+
+        missing = sorted(set(cfg.kinds) - set(trained))
+        if missing:
+            raise ValueError(f"teacher kinds {missing} are not learned in this stage (learned: {sorted(trained)})")
+        self.cfg = cfg
+        self.kinds = list(cfg.kinds)
+        self.envs = min(int(cfg.envs), int(env.num_envs))
+        self.sources = make_team(cfg.team, env, seed, sensing=cfg.sensing)
+        absent = sorted(set(self.kinds) - set(self.sources))
+        if absent:
+            raise ValueError(f"teacher team {cfg.team!r} has no controller for kinds {absent}")
+
+    def label(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        act = np.asarray(self.sources[kind].act(kind, obs, state), np.float32)
+        n = act.shape[1]
+        if self.cfg.sensing == "state" or "runners_mask" not in obs:
+            sees = np.ones(act.shape[0], bool)
+        else:
+            mask = np.asarray(obs["runners_mask"])
+            sees = mask.reshape(mask.shape[0], -1).any(axis=1)
+        return act, np.repeat(sees[:, None], n, axis=1)
