@@ -64,6 +64,32 @@ def test_assignment_is_one_to_one_then_nearest():
     assert list(assign(np.array([[1.0, np.inf], [3.0, np.inf]]))) == [0, 0]
 
 
+def test_greedy_pursuit_options_nearest_runner_and_no_avoidance():
+    """`assignment="nearest"`: every catcher after its own nearest runner (two may share
+    one, which the Hungarian assignment would not allow); `avoidance=False`: the command
+    tracks the straight line to that runner (its lead point), whatever is in the way."""
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml")
+    env = corral.VecEnv(sc, 1, seed=3, threads=1)
+    obs, info = env.reset(seed=3)
+    state = np.array(info["global_state"])
+    geom = ArenaGeometry.from_env(env)
+    xy, theta, _, _ = geom.positions(state, "catcher")
+    rxy, _, _, _ = geom.positions(state, "runner")
+    near = np.argmin(np.hypot(*(xy[0][:, None, :] - rxy[0][None, :, :]).transpose(2, 0, 1)), axis=1)
+    straight = make_team("greedy", env, 0, assignment="nearest", avoidance=False)["catcher"]
+    got = straight.act("catcher", obs["catcher"], state)[0]
+    from corral.baselines.world import diff_drive_action
+
+    kg = geom.kinds["catcher"]
+    aim = rxy[0][near] + 0.5 * geom.positions(state, "runner")[2][0][near]  # the greedy lead (true velocity)
+    to = aim - xy[0]
+    want = diff_drive_action(to / np.hypot(to[:, 0], to[:, 1])[:, None] * kg.max_speed, theta[0], kg.max_speed,
+                             kg.max_turn, geom.dt)
+    assert np.allclose(got, want, atol=1e-6)
+    with pytest.raises(ValueError, match="assignment must be 'hungarian' or 'nearest'"):
+        make_team("greedy", env, 0, assignment="closest")
+
+
 @pytest.mark.parametrize("team", ["greedy", "s2m2"])
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
 def test_team_runs_on_every_shipped_scenario_without_penetration(team, path):

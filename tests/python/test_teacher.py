@@ -30,6 +30,7 @@ from test_training import TINY, Killed, assert_same_run, kill_at_update
     ({"weight": -1.0}, "teacher weights must be >= 0"),
     ({"kinds": []}, "at least one learned kind"),
     ({"sensing": "radio"}, "sensing must be 'obs' or 'state'"),
+    ({"assignment": "closest"}, "assignment must be 'nearest' or 'hungarian'"),
     ({"wieght": 1.0}, "wieght"),
     ("greedy", "teacher must be a table"),
 ])
@@ -97,6 +98,17 @@ def test_the_collector_labels_the_first_envs_with_the_greedy_actions_where_a_run
     b = c.collect()
     sees_b = b.obs["catcher"]["runners_mask"][:-1, :3].flatten(2).any(-1)
     assert torch.equal(b.teacher_mask["catcher"][:, :3], sees_b[..., None].expand(-1, -1, 2))
+
+
+def test_the_pursuit_teacher_is_the_greedy_catchers_after_their_nearest_runner_without_avoidance(scenarios):
+    env = _env(scenarios)
+    obs, info = env.reset(seed=2)
+    state = np.asarray(info["global_state"])
+    teacher = ScriptedTeacher(TeacherConfig(team="pursuit", envs=4), env, ["catcher", "observer", "communication"])
+    act, labelled = teacher.label("catcher", obs["catcher"], state)
+    ref = make_team("greedy", env, 0, sensing="obs", assignment="nearest", avoidance=False)["catcher"]
+    assert np.array_equal(act, ref.act("catcher", obs["catcher"], state))
+    assert labelled.shape == act.shape[:2]
 
 
 def test_a_teacher_for_a_kind_that_is_not_learned_is_an_error(scenarios):

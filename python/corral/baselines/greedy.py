@@ -110,12 +110,19 @@ class GreedyTeam:
 
     ``obstacles`` is ``VecEnv.obstacles`` (``env -> list of shape dicts``); ``lead`` is the
     time in s by which catchers aim ahead of a runner along its velocity; ``sensing`` picks
-    where runner positions come from (`world.runner_view`: ``state`` or ``obs``)."""
+    where runner positions come from (`world.runner_view`: ``state`` or ``obs``);
+    ``assignment``: ``hungarian`` (the module docs) or ``nearest`` (every catcher pursues its
+    nearest runner: what one catcher's own observations determine, for a `teacher`);
+    ``avoidance=False`` drops the potential field (straight at the goal: pure pursuit)."""
 
     def __init__(self, geom: ArenaGeometry, obstacles: Any = None, lead: float = 0.5, influence: float = 2.0,
-                 sensing: str = "state") -> None:
+                 sensing: str = "state", assignment: str = "hungarian", avoidance: bool = True) -> None:
         if sensing not in ("state", "obs"):
             raise ValueError(f"sensing must be 'state' or 'obs', got {sensing!r}")
+        if assignment not in ("hungarian", "nearest"):
+            raise ValueError(f"assignment must be 'hungarian' or 'nearest', got {assignment!r}")
+        self.assignment = assignment
+        self.avoidance = avoidance
         self.geom = geom
         self.sensing = sensing
         self._obs: Mapping[str, np.ndarray] | None = None
@@ -163,8 +170,13 @@ class GreedyTeam:
         kg = self.geom.kinds[kind]
         xy, theta, _, alive = self.geom.positions(state, kind)
         others, orad = self._ground_others(state)
-        shapes = self.cache.get(env, time)
-        vel = self.field.velocity(xy[0], goal, kg.radius, kg.max_speed, shapes, others, orad)
+        if self.avoidance:
+            shapes = self.cache.get(env, time)
+            vel = self.field.velocity(xy[0], goal, kg.radius, kg.max_speed, shapes, others, orad)
+        else:
+            to_goal = goal - xy[0]
+            dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
+            vel = to_goal / np.maximum(dist, 1e-9)[:, None] * (np.minimum(1.0, dist / 0.5) * kg.max_speed)[:, None]
         act = diff_drive_action(vel, theta[0], kg.max_speed, kg.max_turn, self.geom.dt)
         return np.where(alive[0][:, None], act, 0.0)
 
@@ -176,7 +188,7 @@ class GreedyTeam:
         aim = rxy + self.lead * rvel
         cost = np.hypot(*(xy[0][:, None, :] - rxy[None, :, :]).transpose(2, 0, 1))
         cost = np.where(ralive[None, :], cost, np.inf)
-        target = assign(cost)
+        target = assign(cost) if self.assignment == "hungarian" else np.argmin(cost, axis=1)
         return self._drive("catcher", state, env, time, aim[target])
 
     def _observer(self, state: np.ndarray, env: int, time: float) -> np.ndarray:

@@ -142,8 +142,11 @@ def _stage_policy(kind: str, value: Any) -> PolicyConfig:
 
 # ----------------------------------------------------------------------------- teacher
 
-#: Scripted teams a stage's `teacher` may name.
-TEACHERS = ("greedy",)
+#: Scripted teams a stage's `teacher` may name: `greedy` (the baseline, `assignment` as
+#: set) and `pursuit` (the greedy catchers without the potential field, each after its
+#: nearest runner: pure pursuit with the greedy team's high-gain steering and reversing,
+#: whose actions are a function of one catcher's own observations).
+TEACHERS = ("greedy", "pursuit")
 
 
 @dataclass
@@ -152,7 +155,7 @@ class TeacherConfig:
     the learned `kinds` imitate (DAgger), next to their MA-POCA loss (`poca.imitation_loss`).
     The teacher labels a robot only while its team sees a runner (`training.teacher`)."""
 
-    #: The scripted team (`corral.baselines.make_team`): `greedy`.
+    #: The scripted team (`TEACHERS`): `greedy` or `pursuit`.
     team: str = "greedy"
     #: Learned kinds it labels.
     kinds: list[str] = field(default_factory=lambda: ["catcher"])
@@ -166,8 +169,15 @@ class TeacherConfig:
     #: Where the teacher reads the runners: `obs` (the runner entries the kind observes,
     #: the scenario's sensing and relay, what the learner sees) or `state` (the true state).
     sensing: str = "obs"
+    #: How the greedy catchers pick their runner: `nearest` (each its own nearest: what one
+    #: catcher's observations determine, since they do not hold its teammates) or
+    #: `hungarian` (the greedy baseline's one-to-one assignment over the whole team, which
+    #: an actor of one catcher cannot infer from its own observations).
+    assignment: str = "nearest"
 
     def __post_init__(self) -> None:
+        if self.assignment not in ("nearest", "hungarian"):
+            raise ValueError(f"teacher assignment must be 'nearest' or 'hungarian', got {self.assignment!r}")
         if self.team not in TEACHERS:
             raise ValueError(f"teacher team must be one of {TEACHERS}, got {self.team!r}")
         self.kinds = [str(k) for k in self.kinds]

@@ -38,7 +38,10 @@ class ScriptedTeacher:
         self.cfg = cfg
         self.kinds = list(cfg.kinds)
         self.envs = min(int(cfg.envs), int(env.num_envs))
-        self.sources = make_team(cfg.team, env, seed, sensing=cfg.sensing)
+        if cfg.team == "pursuit":
+            self.sources = make_team("greedy", env, seed, sensing=cfg.sensing, assignment="nearest", avoidance=False)
+        else:
+            self.sources = make_team(cfg.team, env, seed, sensing=cfg.sensing, assignment=cfg.assignment)
         absent = sorted(set(self.kinds) - set(self.sources))
         if absent:
             raise ValueError(f"teacher team {cfg.team!r} has no controller for kinds {absent}")
