@@ -125,9 +125,18 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
 
 def test_ablation_overrides_extend_the_paper_config():
     paper = load_train_config(CONFIGS / "paper.toml")
-    assert [s.name[0] for s in paper.curriculum] == list("0001234")
-    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 4  # scripted, then self-play
-    assert [bool(s.mix) for s in paper.curriculum] == [False] * 6 + [True]  # flee runners mixed in after the freeze
+    assert [s.name[0] for s in paper.curriculum] == list("00012345")
+    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 5  # scripted, then self-play
+    assert [bool(s.mix) for s in paper.curriculum] == [False] * 6 + [True] * 2  # flee runners mixed in after the freeze
+    assert [s.teacher is not None for s in paper.curriculum] == [False] * 7 + [True]  # a pursuit teaches in stage 5
+    # configs/paper-dagger.toml is the pipeline's stage 5 on its own, from the stage-4 team
+    dagger = load_train_config(CONFIGS / "paper-dagger.toml")
+    assert dagger.init.endswith("models/paper-sim/stage4/checkpoint.pt") and Path(dagger.init).exists()
+    (five,) = dagger.curriculum
+    last = paper.curriculum[-1]
+    assert (five.teacher, five.mix, five.mix_share) == (last.teacher, last.mix, last.mix_share)
+    assert {**dagger.overrides, **five.overrides} == {**paper.overrides, **last.overrides}  # the same arena
+    assert dagger.learner == paper.learner
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
     base = paper.overrides  # the ablations add their key to the paper's overrides
