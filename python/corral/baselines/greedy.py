@@ -49,6 +49,15 @@ def assign(cost: np.ndarray) -> np.ndarray:
     return target
 
 
+def seek(pos: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The attraction of the field: unit vectors ``(n, 2)`` from ``pos`` to ``goal`` and the
+    pull ``(n, 2)`` in units of the max speed (1 beyond 0.5 m, ramping down to 0 at the goal)."""
+    to_goal = goal - pos
+    dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
+    unit = to_goal / np.maximum(dist, 1e-9)[:, None]
+    return unit, unit * np.minimum(1.0, dist / 0.5)[:, None]
+
+
 class PotentialField:
     """The avoidance rule of the module docs for one env (see there for the formula)."""
 
@@ -75,10 +84,7 @@ class PotentialField:
         """World-frame velocity ``(n, 2)`` in m/s for robots at ``pos (n, 2)`` heading to
         ``goal (n, 2)``, avoiding ``shapes``, the walls and ``others (m, 2)`` (bodies of
         ``other_radius (m,)``; a robot's own entry, at zero distance, is skipped)."""
-        to_goal = goal - pos
-        dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
-        unit = to_goal / np.maximum(dist, 1e-9)[:, None]
-        force = unit * np.minimum(1.0, dist / 0.5)[:, None]
+        unit, force = seek(pos, goal)
         normals, mags = [], []
         if shapes:
             d, n = obstacle_distance(pos, shapes)  # (n, O), (n, O, 2)
@@ -169,14 +175,12 @@ class GreedyTeam:
     def _drive(self, kind: str, state: np.ndarray, env: int, time: float, goal: np.ndarray) -> np.ndarray:
         kg = self.geom.kinds[kind]
         xy, theta, _, alive = self.geom.positions(state, kind)
-        others, orad = self._ground_others(state)
         if self.avoidance:
+            others, orad = self._ground_others(state)
             shapes = self.cache.get(env, time)
             vel = self.field.velocity(xy[0], goal, kg.radius, kg.max_speed, shapes, others, orad)
         else:
-            to_goal = goal - xy[0]
-            dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
-            vel = to_goal / np.maximum(dist, 1e-9)[:, None] * (np.minimum(1.0, dist / 0.5) * kg.max_speed)[:, None]
+            vel = seek(xy[0], goal)[1] * kg.max_speed  # the field without its repulsion terms
         act = diff_drive_action(vel, theta[0], kg.max_speed, kg.max_turn, self.geom.dt)
         return np.where(alive[0][:, None], act, 0.0)
 

@@ -301,10 +301,11 @@ class Collector:
         for kind in self.teacher.kinds:
             obs = {key: np.asarray(v)[:k] for key, v in self._obs[kind].items()}
             act, labelled = self.teacher.label(kind, obs, state)
-            self.buffer.teacher[kind][t, :k] = torch.from_numpy(np.asarray(act, np.float32)).to(self.buffer.device)
-            mask = torch.from_numpy(np.asarray(labelled, bool)).to(self.buffer.device)
-            self.buffer.teacher_mask[kind][t, :k] = mask & self.buffer.alive[kind][t, :k]
-            self.buffer.teacher_mask[kind][t, k:] = False
+            # NOTE: rows k: stay as allocated (zeros, unlabelled) for the collector's life.
+            self.buffer.rows.put(self.buffer.teacher[kind][t, :k], act)
+            mask = self.buffer.teacher_mask[kind][t, :k]
+            self.buffer.rows.put(mask, labelled)
+            mask &= self.buffer.alive[kind][t, :k]
 
     def _record(self, info: Mapping[str, Any]) -> None:
         done = np.asarray(info["episode_done"])
