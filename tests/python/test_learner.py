@@ -27,7 +27,17 @@ from corral.learner import (
     team_layouts,
 )
 from corral.learner.checkpoint import learner_from_checkpoint
-from corral.learner.networks import GridEncoder, ObsEncoder, build, masked_mean, or_pool, with_bearing
+from corral.learner.networks import (
+    EntityPool,
+    GridEncoder,
+    ObsEncoder,
+    build,
+    masked_max,
+    masked_mean,
+    or_pool,
+    with_bearing,
+)
+from corral.learner.rollout import or_pool_np
 from fake_env import FakeVecEnv
 
 ALL_KINDS = {"catcher": 2, "observer": 1, "communication": 1, "runner": 2}
@@ -331,6 +341,53 @@ def test_grid_encoder_or_pool_keeps_a_single_set_bit_and_is_cheap_for_100x100():
         m.register_forward_hook(count)
     enc(torch.zeros(1, 100, 100, dtype=torch.uint8))
     assert sum(macs) < 400_000
+
+
+@pytest.mark.parametrize("n, p", [(40, 5), (40, 3), (41, 5), (100, 4), (7, 3), (16, 1), (2, 4)])
+def test_or_pool_np_equals_the_torch_or_pool(n, p):
+    rng = np.random.default_rng(n * 10 + p)
+    bits = rng.integers(0, 7, size=(3, 4, n, n))
+    grid = np.where(rng.random((3, 4, n, n)) < 0.05, 1 << bits, 0).astype(np.uint8)
+    want = or_pool(torch.from_numpy(grid).flatten(0, 1), p).view(3, 4, -(-n // p), -(-n // p))
+    got = or_pool_np(grid, p)
+    assert got.shape == tuple(want.shape) and np.array_equal(got, want.numpy())
+
+
+def test_entity_pool_equals_the_masked_pools_and_their_gradients():
+    pool = build(lambda: EntityPool(9, 16), torch.Generator().manual_seed(3))
+    x = torch.randn(6, 5, 9, generator=torch.Generator().manual_seed(4))
+    mask = torch.tensor([[1, 1, 1, 1, 1], [1, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 1],
+                         [1, 1, 0, 0, 0], [0, 1, 1, 1, 0]], dtype=torch.bool)
+    got = pool(x, mask)
+    h = torch.relu(pool.fc2(torch.relu(pool.fc1(x))))
+    want = torch.cat([masked_mean(h, mask), masked_max(h, mask)], dim=-1)
+    assert torch.allclose(got, want, atol=1e-6) and torch.equal(got[2], torch.zeros(32))
+    w = torch.randn(got.shape, generator=torch.Generator().manual_seed(5))
+    g_got = torch.autograd.grad((got * w).sum(), list(pool.parameters()))
+    g_want = torch.autograd.grad((want * w).sum(), list(pool.parameters()))
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(g_got, g_want))
+    # A masked entry never moves the output, whatever it holds.
+    x2 = x.clone()
+    x2[1, 1] = 100.0
+    assert torch.equal(pool(x2, mask)[1], got[1])
+
+
+def test_entity_dim_sizes_the_entity_mlps_and_is_an_arch_field(tmp_path):
+    env = FakeVecEnv(ALL_KINDS, grid={"observer": 24})
+    narrow = PocaLearner(env.spec, PocaConfig(entity_dim=8, **SMALL))
+    assert narrow.actors["catcher"].encoder.entities["runners"].fc2.out_features == 8
+    assert narrow.critics["catching"].encoders["catcher"].entities["runners"].fc2.out_features == 8
+    with pytest.raises(ValueError, match="entity_dim"):
+        PocaConfig(entity_dim=0)
+    path = save_checkpoint(tmp_path / "c.pt", narrow)
+    assert learner_from_checkpoint(path, env.spec).config.entity_dim == 8
+    with pytest.raises(ValueError, match="entity_dim=8"):
+        load_checkpoint(path, PocaLearner(env.spec, PocaConfig(**SMALL)))
+    # A checkpoint saved before the field existed reads as the width it had (64).
+    state = PocaLearner(env.spec, PocaConfig(**SMALL)).state_dict()
+    del state["config"]["entity_dim"]
+    torch.save({"format": "corral-poca/v1", "learner": state, "collector": None, "extra": {}}, tmp_path / "old.pt")
+    assert learner_from_checkpoint(tmp_path / "old.pt", env.spec).config.entity_dim == 64
 
 
 def test_networks_are_seeded_without_the_global_rng():

@@ -182,8 +182,15 @@ class EntityPool(nn.Module):
         self.fc2 = nn.Linear(dim, dim)
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
-        h = F.relu(self.fc2(F.relu(self.fc1(x))))  # (B, K, dim)
-        return torch.cat([masked_mean(h, mask), masked_max(h, mask)], dim=-1)
+        m = mask.unsqueeze(-1).to(x.dtype)  # (B, K, 1)
+        # PERF: h >= 0 (a ReLU), so zeroing the masked entries once gives both pools: their
+        # sum for the mean, and their max is the max over the valid entries (0 where none
+        # is valid), the same numbers as `masked_mean ‖ masked_max` without a masked copy
+        # (`test_entity_pool_equals_the_masked_pools`). On `large-50v20` (20-entry lists
+        # for 70 robots) these (B, K, dim) passes are the update's largest tensors.
+        h = F.relu(self.fc2(F.relu(self.fc1(x)))) * m  # (B, K, dim)
+        mean = h.sum(-2) / m.sum(-2).clamp(min=1.0)
+        return torch.cat([mean, h.amax(-2)], dim=-1)
 
 
 #: Entry fields a bearing is derived from (`ObsEncoder(bearing=True)`).

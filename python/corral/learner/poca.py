@@ -90,6 +90,10 @@ class PocaConfig:
     embed: int = 64
     #: Attention heads of the critic.
     heads: int = 4
+    #: Width of the per-entry MLP of the entity lists (actors and critic encoders). PERF:
+    #: the entity pools are the largest tensors of an update where lists are long (20
+    #: runner entries for each of 70 robots in `large-50v20`); 32 halves them.
+    entity_dim: int = 64
     #: Channels of the two grid convolutions (one binary input channel per grid category).
     grid_channels: tuple[int, int] = (8, 16)
     #: Largest grid side after the OR-pool (cells); a smaller value pools large grids more.
@@ -134,14 +138,16 @@ class PocaConfig:
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
     ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards",
-                   "critic_grid", "bearing", "critic_ff")
+                   "critic_grid", "bearing", "critic_ff", "entity_dim")
     #: What a checkpoint saved before an arch field existed had instead.
-    ARCH_LEGACY = {"bearing": False, "critic_ff": "tokens"}
+    ARCH_LEGACY = {"bearing": False, "critic_ff": "tokens", "entity_dim": 64}
 
     def __post_init__(self) -> None:
         self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
         if len(self.grid_channels) != 2:
             raise ValueError(f"grid_channels needs 2 entries, got {list(self.grid_channels)}")
+        if self.entity_dim < 1:
+            raise ValueError(f"entity_dim must be >= 1, got {self.entity_dim}")
         if self.minibatch_robots is not None and self.minibatch_robots < 1:
             raise ValueError(f"minibatch_robots must be >= 1, got {self.minibatch_robots}")
         if self.critic_ff not in ("tokens", "pooled"):
@@ -149,7 +155,8 @@ class PocaConfig:
 
     def encoder_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the observation encoders."""
-        return {"grid_channels": self.grid_channels, "grid_target": self.grid_target, "bearing": self.bearing}
+        return {"grid_channels": self.grid_channels, "grid_target": self.grid_target, "bearing": self.bearing,
+                "entity_dim": self.entity_dim}
 
     @classmethod
     def saved(cls, values: Mapping[str, Any]) -> dict[str, Any]:

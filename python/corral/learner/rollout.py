@@ -50,22 +50,21 @@ class _Rows:
 
 
 def or_pool_np(grid: np.ndarray, p: int) -> np.ndarray:
-    """OR of the u8 bit masks over `p × p` blocks of the last two axes (zero padded):
-    `(..., N, N) -> (..., ⌈N/p⌉, ⌈N/p⌉)`; the numpy twin of `networks.or_pool`."""
+    """OR of the u8 bit masks over `p × p` blocks of the last two axes (a last block short of
+    `p` ORs the cells it has, as if zero padded): `(..., N, N) -> (..., ⌈N/p⌉, ⌈N/p⌉)`; the
+    numpy twin of `networks.or_pool`."""
     if p == 1:
         return grid
-    n = grid.shape[-1]
-    m = -(-n // p)
-    if m * p != n:
-        pad = [(0, 0)] * (grid.ndim - 2) + [(0, m * p - n), (0, m * p - n)]
-        grid = np.pad(grid, pad)
-    blocks = grid.reshape(*grid.shape[:-2], m, p, m, p)
-    # PERF: p² strided ORs are 5-15x faster than np.bitwise_or.reduce over the two axes.
-    out = blocks[..., 0, :, 0].copy()
-    for i in range(p):
-        for j in range(p):
-            if i or j:
-                out |= blocks[..., i, :, j]
+    # PERF: rows, then columns: 2(p - 1) strided ORs and no padded copy, against the p² of
+    # block-by-block (1.5-3x faster on the rollout's (E, n, N, N) grids).
+    rows = grid[..., 0::p, :].copy()  # (..., ⌈N/p⌉, N)
+    for i in range(1, p):
+        part = grid[..., i::p, :]
+        rows[..., : part.shape[-2], :] |= part
+    out = rows[..., 0::p].copy()  # (..., ⌈N/p⌉, ⌈N/p⌉)
+    for j in range(1, p):
+        part = rows[..., j::p]
+        out[..., : part.shape[-1]] |= part
     return out
 
 
