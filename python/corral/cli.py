@@ -64,6 +64,12 @@ def _bench_learner(args: argparse.Namespace) -> int:
         learner = asdict(cfg.learner)
         # NOTE: the flags a user gave win over the config; the defaults do not.
         scenario = args.scenario if args.scenario_given else cfg.scenario
+        if cfg.overrides and not args.scenario_given:
+            # The scenario the run trains on: the config's top-level overrides (a stage's
+            # own overrides, such as its obstacle count, are not applied).
+            import corral
+
+            scenario = corral.load_scenario(scenario, **cfg.overrides)
         envs = args.envs if args.envs_given else cfg.num_envs
         steps = args.steps if args.steps_given else cfg.num_steps
         env_threads = env_threads or cfg.env_threads or None
@@ -163,8 +169,8 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--env-threads", type=_positive, default=None, help="simulation threads (default: one per core)")
     lb.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
     lb.add_argument("--config", default=None,
-                    help="training config whose [learner], num_envs, num_steps, env_threads and scenario to time "
-                         "(flags given explicitly win)")
+                    help="training config whose [learner], num_envs, num_steps, env_threads and scenario (with its "
+                         "top-level [overrides]) to time (flags given explicitly win)")
     lb.set_defaults(func=_bench_learner)
     rb = sub.add_parser("bench-record", help="corral eval of a checkpoint without and with --record (MCAP): "
                                              "the recording overhead")

@@ -15,7 +15,7 @@ from typing import Any
 
 
 def run(
-    scenario: str,
+    scenario: "str | Any",
     num_envs: int = 32,
     num_steps: int = 64,
     iters: int = 3,
