@@ -87,7 +87,7 @@ def _need_onnx() -> Any:
 def scenario_of(checkpoint: Mapping[str, Any], path: Path) -> Any:
     """The scenario of a checkpoint's current stage (its config's scenario file and overrides)."""
     import corral
-    from corral.training.config import TrainConfig
+    from corral.training.config import TrainConfig, checkpoint_scenario
     from corral.training.curriculum import Curriculum
 
     extra = checkpoint.get("extra") or {}
@@ -96,7 +96,7 @@ def scenario_of(checkpoint: Mapping[str, Any], path: Path) -> Any:
     cfg = TrainConfig.from_dict(extra["config"])
     cur = Curriculum(cfg.stages)
     cur.load_state_dict(extra["curriculum"])
-    return corral.load_scenario(cfg.scenario, **cur.overrides(cfg.overrides))
+    return corral.load_scenario(checkpoint_scenario(cfg.scenario, path), **cur.overrides(cfg.overrides))
 
 
 def export_onnx(checkpoint: str | Path, out: str | Path, scenario: Any = None, steps: int = 50,

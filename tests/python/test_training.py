@@ -258,3 +258,42 @@ def test_record_every_writes_an_evaluation_episode_per_checkpoint_and_leaves_tra
         assert steps == 21
     with pytest.raises(ValueError, match="record_every"):
         replace(cfg, record_every=-1).__post_init__()
+
+
+def test_a_checkpoints_scenario_is_found_from_any_folder(tmp_path, monkeypatch):
+    """The stored scenario path is relative to where the run started (the repo root); a
+    checkpoint inside the repo is evaluated from another folder (issue: `corral eval` of a
+    shipped checkpoint failed outside the root)."""
+    from corral.training.config import checkpoint_scenario
+
+    repo = tmp_path / "repo"
+    (repo / "scenarios").mkdir(parents=True)
+    (repo / "scenarios" / "s.toml").write_text("x")
+    (repo / "models" / "m").mkdir(parents=True)
+    ckpt = repo / "models" / "m" / "checkpoint.pt"
+    stored = "configs/../scenarios/s.toml"  # `configs/` need not exist: the path is read lexically
+    monkeypatch.chdir(tmp_path)
+    assert Path(checkpoint_scenario(stored, ckpt)) == repo / "scenarios" / "s.toml"
+    monkeypatch.chdir(repo)  # from where the run started, the path is taken as it is
+    (repo / "configs").mkdir()
+    assert checkpoint_scenario(stored, ckpt) == stored
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match=r"configs/\.\./scenarios/gone\.toml.*--scenario"):
+        checkpoint_scenario("configs/../scenarios/gone.toml", ckpt)
+    # The shipped team evaluates from a folder other than the root.
+    from corral.evaluate import evaluate
+
+    monkeypatch.chdir(tmp_path)
+    root = Path(__file__).resolve().parents[2]
+    report = evaluate(str(root / "models" / "paper-sim" / "checkpoint.pt"), 1, steps=5, runner="flee", num_envs=1)
+    assert report["episodes"] == 1 and report["scenario"] == "paper-sim_v1"
+    # Its config's checkpoint policies (the frozen runners) are found the same way.
+    from corral.learner.checkpoint import read_checkpoint
+    from corral.training.config import CheckpointPolicyConfig, checkpoint_config
+
+    ckpt = root / "models" / "paper-sim" / "checkpoint.pt"
+    cfg = checkpoint_config(read_checkpoint(ckpt)["extra"]["config"], ckpt)
+    paths = [p.path for st in cfg.curriculum for p in [*st.policies.values(), *st.mix.values()]
+             if isinstance(p, CheckpointPolicyConfig)]
+    paths += [p.path for p in cfg.policies.values() if isinstance(p, CheckpointPolicyConfig)]
+    assert paths and all(Path(p).is_file() for p in paths)

@@ -459,6 +459,52 @@ def resolve_path(path: str, base: str | os.PathLike[str] | None) -> str:
     return str(candidate) if candidate.exists() else str(p)
 
 
+def locate_stored(stored: str, checkpoint: str | os.PathLike[str]) -> str | None:
+    """A file path stored in a checkpoint's config, found from here. Stored paths are
+    relative to where the run was started (`configs/../scenarios/paper-sim.toml` for a run
+    started at the repo root), so one is looked up there (the cwd) first, then against the
+    checkpoint's folder and each folder above it (a checkpoint shipped inside the repo,
+    evaluated from anywhere); None when none holds it."""
+    p = Path(stored)
+    if p.is_absolute() or p.exists():
+        return stored
+    folder = Path(checkpoint).resolve().parent
+    for base in (folder, *folder.parents):
+        candidate = os.path.normpath(base / p)  # lexically, as the path was built
+        if os.path.isfile(candidate):
+            return candidate
+    return None
+
+
+def checkpoint_scenario(stored: str, checkpoint: str | os.PathLike[str]) -> str:
+    """The scenario file a checkpoint's config names (`locate_stored`); an error names the
+    path and the folders tried."""
+    found = locate_stored(stored, checkpoint)
+    if found is None:
+        raise ValueError(f"{checkpoint}: its config's scenario {stored!r} is not a file under the current folder "
+                         f"nor under {Path(checkpoint).resolve().parent} or a folder above it; pass --scenario")
+    return found
+
+
+def checkpoint_config(values: Mapping[str, Any], checkpoint: str | os.PathLike[str]) -> "TrainConfig":
+    """The training config stored in a checkpoint, with its checkpoint policies' paths (the
+    frozen runners of `configs/paper.toml`, ...) found like `locate_stored` (left as stored
+    when not found: a policy the caller replaces need not exist). The scenario path stays
+    as stored; `checkpoint_scenario` finds it."""
+    cfg = TrainConfig.from_dict(values)
+
+    def moved(pol: PolicyConfig) -> PolicyConfig:
+        if isinstance(pol, CheckpointPolicyConfig):
+            return replace(pol, path=locate_stored(pol.path, checkpoint) or pol.path)
+        return pol
+
+    cfg.policies = {k: moved(p) for k, p in cfg.policies.items()}
+    for st in cfg.curriculum:
+        st.policies = {k: moved(p) for k, p in st.policies.items()}
+        st.mix = {k: moved(p) for k, p in st.mix.items()}
+    return cfg
+
+
 def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
     """`top` over `base`: tables merge key by key, everything else (lists too) replaces."""
     out = dict(base)
