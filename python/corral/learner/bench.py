@@ -15,7 +15,7 @@ from typing import Any
 
 
 def run(
-    scenario: "str | Any",
+    scenario: Any,
     num_envs: int = 32,
     num_steps: int = 64,
     iters: int = 3,
@@ -26,7 +26,8 @@ def run(
     budget_steps: float = 1.054e7,
     **config: Any,
 ) -> dict[str, Any]:
-    """Times `iters` collect + update rounds after one warm-up round."""
+    """Times `iters` collect + update rounds after one warm-up round on `scenario` (a
+    scenario file or a loaded `corral.Scenario`, e.g. with a training config's overrides)."""
     import torch
 
     import corral
