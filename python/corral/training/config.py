@@ -46,7 +46,7 @@ from __future__ import annotations
 import os
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Mapping, Union
+from typing import Any, Callable, Mapping, Union
 
 from corral._config import check_keys, from_mapping
 from corral.learner.poca import PocaConfig
@@ -443,10 +443,12 @@ class TrainConfig:
         return out
 
 
-def _resolved(pol: PolicyConfig, base: str | os.PathLike[str] | None) -> PolicyConfig:
-    """A checkpoint policy's `path` resolved like the config's other paths (`resolve_path`)."""
+def _resolved(pol: PolicyConfig, base: str | os.PathLike[str] | None,
+              find: Callable[[str], str] | None = None) -> PolicyConfig:
+    """A checkpoint policy's `path` resolved like the config's other paths (`resolve_path`
+    against `base`, or `find`)."""
     if isinstance(pol, CheckpointPolicyConfig):
-        return replace(pol, path=resolve_path(pol.path, base))
+        return replace(pol, path=find(pol.path) if find is not None else resolve_path(pol.path, base))
     return pol
 
 
@@ -493,15 +495,13 @@ def checkpoint_config(values: Mapping[str, Any], checkpoint: str | os.PathLike[s
     as stored; `checkpoint_scenario` finds it."""
     cfg = TrainConfig.from_dict(values)
 
-    def moved(pol: PolicyConfig) -> PolicyConfig:
-        if isinstance(pol, CheckpointPolicyConfig):
-            return replace(pol, path=locate_stored(pol.path, checkpoint) or pol.path)
-        return pol
+    def find(path: str) -> str:
+        return locate_stored(path, checkpoint) or path
 
-    cfg.policies = {k: moved(p) for k, p in cfg.policies.items()}
+    cfg.policies = {k: _resolved(p, None, find) for k, p in cfg.policies.items()}
     for st in cfg.curriculum:
-        st.policies = {k: moved(p) for k, p in st.policies.items()}
-        st.mix = {k: moved(p) for k, p in st.mix.items()}
+        st.policies = {k: _resolved(p, None, find) for k, p in st.policies.items()}
+        st.mix = {k: _resolved(p, None, find) for k, p in st.mix.items()}
     return cfg
 
 
