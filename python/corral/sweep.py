@@ -10,11 +10,15 @@ taken as it is, one with only a `checkpoint.pt` is resumed (`--resume`), so an i
 sweep continues where it stopped. Then the final team (`learned:OUT/<stem>/checkpoint.pt`)
 plays `--episodes` episodes against `--runners` (default: full-speed flee runners, the
 same for every team size) on the run's last-stage scenario with the scenario's sensing
-(`corral.study`, batched), on the study seeds (disjoint from the training seeds).
+(`corral.study`, batched), on the study seeds (disjoint from the training seeds), and so
+do the `--compare` teams of the same size on the same episodes (default: the run's own
+untrained networks, `untrained:OUT/<stem>/checkpoint.pt`, and the greedy team).
 
 Outputs in OUT: `sweep.json` (per config: the x value, the evaluation's catch steps mean,
-SD, n and per-episode values, the training's own final evaluation and wall time) and
-`sweep.png` (catch steps against x, mean ± SD).
+SD, n and per-episode values of the final team and of each compared team, the training's
+own final evaluation and wall time), `sweep.png` (catch steps against x, mean ± SD, one
+line per team) and `sweep_curves.png` (each run's training catch steps against env steps,
+Fig. 14(a)'s training processes).
 """
 
 from __future__ import annotations
@@ -30,6 +34,10 @@ import numpy as np
 
 #: Default x of the plot: the catcher team size (Fig. 14(a)).
 DEFAULT_KEY = "robots.catcher.count"
+#: Teams evaluated next to every final team by default.
+DEFAULT_COMPARE = ("untrained", "greedy")
+#: Scripted teams `--compare` takes (besides `untrained`).
+SCRIPTED = ("greedy", "s2m2", "random")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -43,6 +51,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per team (default: %(default)s)")
     p.add_argument("--runners", default="flee", help="evaluation runners: flee | walk | frozen:PATH (default: %(default)s)")
     p.add_argument("--seed", type=int, default=12345, help="seed of evaluation episode 0 (default: %(default)s)")
+    p.add_argument("--compare", action="append", metavar="TEAM",
+                   help="team evaluated next to each final team on the same episodes (repeatable): untrained "
+                        "(the run's networks before training) | greedy | s2m2 | random; "
+                        f"default: {' and '.join(DEFAULT_COMPARE)}; --compare none for none")
     p.add_argument("--quiet", action="store_true", help="no training progress output")
     return p
 
@@ -78,21 +90,47 @@ def train_or_resume(cfg: Any, out: Path, quiet: bool) -> dict[str, Any]:
     return train(cfg, out, resume=resume, progress=not quiet)
 
 
-def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace) -> dict[str, Any]:
-    """Catch steps of the run's final team on the study episodes."""
+def compare_teams(names: list[str] | None) -> list[str]:
+    """`--compare` values checked: the default pair, none for `none`; a `ValueError` naming a bad one."""
+    if names is None:
+        return list(DEFAULT_COMPARE)
+    if names == ["none"]:
+        return []
+    for n in names:
+        if n not in ("untrained", *SCRIPTED):
+            raise ValueError(f"--compare {n}: choose untrained, {', '.join(SCRIPTED)} or none")
+    if len(set(names)) != len(names):
+        raise ValueError(f"--compare names a team twice ({names})")
+    return list(names)
+
+
+def stats(values: np.ndarray, horizon: int) -> dict[str, Any]:
+    return {"horizon": horizon, "mean": float(values.mean()), "sd": float(values.std(ddof=1)), "n": int(values.size),
+            "values": values.tolist()}
+
+
+def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace,
+             compare: list[str] = ()) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """Catch steps of the run's final team, and of each `compare` team, on the study episodes."""
     import corral
-    from corral.study import StudyConfig, run_study
+    from corral.study import StudyConfig, compare as t_tests, run_study
 
     overrides = last_stage_overrides(cfg)
     sc = corral.load_scenario(cfg.scenario, **overrides)
     horizon = int(sc.to_dict()["episode"]["max_steps"])
     team = f"learned:{checkpoint}"
-    study = StudyConfig(scenario=cfg.scenario, overrides=overrides, teams=[team], runners=args.runners,
+    others = {c: (f"untrained:{checkpoint}" if c == "untrained" else c) for c in compare}
+    study = StudyConfig(scenario=cfg.scenario, overrides=overrides, teams=[team, *others.values()], runners=args.runners,
                         episodes=args.episodes, horizons=[horizon], observability="sensors", batched=True, seed=args.seed)
     report = run_study(study, progress=False)
-    values = np.asarray(report["teams"][team]["horizons"][str(horizon)]["values"], float)
-    return {"horizon": horizon, "mean": float(values.mean()), "sd": float(values.std(ddof=1)), "n": int(values.size),
-            "values": values.tolist()}
+
+    def of(name: str) -> dict[str, Any]:
+        return stats(np.asarray(report["teams"][name]["horizons"][str(horizon)]["values"], float), horizon)
+
+    trained = of(team)
+    # Each compared team with the trained team's t-tests against it (paired: the same episodes).
+    return trained, {c: {**of(name), "trained_vs": t_tests(np.asarray(trained["values"]), np.asarray(of(name)["values"]))}
+                     for c, name in others.items()}
 
 
 def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool:
@@ -105,14 +143,56 @@ def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool
     except ImportError:
         print("[sweep] matplotlib is not installed: no sweep.png", file=sys.stderr)
         return False
-    xs = [r["x"] for r in rows]
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.errorbar(xs, [r["eval"]["mean"] for r in rows], yerr=[r["eval"]["sd"] for r in rows], fmt="o-", capsize=4)
+    xs = np.asarray([r["x"] for r in rows], float)
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    lines = [("trained", [r["eval"] for r in rows])]
+    lines += [(c, [r["compare"][c] for r in rows]) for c in rows[0].get("compare", {})]
+    width = 0.08 * (np.ptp(xs) or 1.0)
+    for i, (label, evs) in enumerate(lines):  # offset a little in x so the SD bars do not overlap
+        ax.errorbar(xs + (i - (len(lines) - 1) / 2) * width, [e["mean"] for e in evs], yerr=[e["sd"] for e in evs],
+                    fmt="o-", capsize=3, label=label)
     horizon = rows[0]["eval"]["horizon"]
     ax.set_xlabel(key)
     ax.set_ylabel(f"catch steps / {horizon}-step episode")
-    ax.set_title(f"final teams vs {runners} runners (mean ± SD, n = {rows[0]['eval']['n']})")
+    ax.set_title(f"final teams vs {runners} runners (mean ± SD, n = {rows[0]['eval']['n']})", fontsize=10)
     ax.grid(alpha=0.3)
+    if len(lines) > 1:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
+    """`sweep_curves.png`: each run's training catch steps per episode against env steps
+    (from its checkpoint's learning curves; a moving mean over 5 points)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    from corral.learner.checkpoint import read_checkpoint
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    drawn = 0
+    for r in rows:
+        curve = read_checkpoint(Path(r["run"]) / "checkpoint.pt")["extra"]["record"]["curves"].get("catch_steps", [])
+        if not curve:
+            continue
+        steps, values = np.asarray(curve, float).T
+        k = min(5, values.size)
+        smooth = np.convolve(values, np.ones(k) / k, mode="valid")
+        ax.plot(steps[k - 1:], smooth, label=f"{r['x']}")
+        drawn += 1
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("training catch steps / episode")
+    ax.set_title("training processes (moving mean of 5)", fontsize=10)
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(title=key, fontsize=8, title_fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -127,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.episodes < 2:
         raise ValueError(f"--episodes must be >= 2 (for an SD), got {args.episodes}")
+    compare = compare_teams(args.compare)
     out = Path(args.out)
     stems = [Path(c).stem for c in args.configs]
     if len(set(stems)) != len(stems):
@@ -144,21 +225,25 @@ def main(argv: list[str] | None = None) -> int:
     for path, cfg, x in configs:
         run = out / Path(path).stem
         summary = train_or_resume(cfg, run, args.quiet)
-        ev = evaluate(cfg, run / "checkpoint.pt", args)
+        ev, others = evaluate(cfg, run / "checkpoint.pt", args, compare)
         final = summary.get("final_metrics", {}).get("catch_steps", {})
-        rows.append({"config": str(path), "x": x, "run": str(run), "eval": ev,
+        rows.append({"config": str(path), "x": x, "run": str(run), "eval": ev, "compare": others,
                      "train_final_eval": final, "env_steps": summary.get("env_steps"),
                      "wall_time_s": summary.get("wall_time_s")})
-        print(f"[sweep] {args.key} = {x}: catch steps {ev['mean']:.1f} (SD {ev['sd']:.1f}, n = {ev['n']})",
-              file=sys.stderr)
+        print(f"[sweep] {args.key} = {x}: catch steps {ev['mean']:.1f} (SD {ev['sd']:.1f}, n = {ev['n']})"
+              + "".join(f"; {c} {o['mean']:.1f} (SD {o['sd']:.1f})" for c, o in others.items()), file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     report = {"key": args.key, "runners": args.runners, "seed": args.seed, "rows": rows}
     (out / "sweep.json").write_text(json.dumps(report, indent=2) + "\n")
     wrote = plot(rows, args.key, args.runners, out / "sweep.png")
-    print("| {} | catch steps mean | SD | n |\n|---:|---:|---:|---:|".format(args.key))
+    wrote_curves = wrote and plot_curves(rows, args.key, out / "sweep_curves.png")
+    print(f"| {args.key} | catch steps mean | SD | n |" + "".join(f" {c} mean (SD) | paired p |" for c in compare))
+    print("|---:|---:|---:|---:|" + "---:|---:|" * len(compare))
     for r in rows:
-        print(f"| {r['x']} | {r['eval']['mean']:.1f} | {r['eval']['sd']:.1f} | {r['eval']['n']} |")
-    print(f"wrote {out / 'sweep.json'}" + (", sweep.png" if wrote else ""))
+        print(f"| {r['x']} | {r['eval']['mean']:.1f} | {r['eval']['sd']:.1f} | {r['eval']['n']} |"
+              + "".join(f" {r['compare'][c]['mean']:.1f} ({r['compare'][c]['sd']:.1f}) |"
+                        f" {r['compare'][c]['trained_vs']['paired']['p']:.2g} |" for c in compare))
+    print(f"wrote {out / 'sweep.json'}" + (", sweep.png" if wrote else "") + (", sweep_curves.png" if wrote_curves else ""))
     return 0
 
 

@@ -49,8 +49,16 @@ def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(sce
         ev = row["eval"]
         assert ev["n"] == 3 and len(ev["values"]) == 3 and ev["horizon"] == 25
         assert all(0 <= v <= 25 for v in ev["values"])
-    assert (out / "sweep.png").stat().st_size > 0
-    assert "| robots.catcher.count | catch steps mean | SD | n |" in capsys.readouterr().out
+        # The default comparison: the run's untrained networks and greedy, on the same episodes.
+        assert list(row["compare"]) == ["untrained", "greedy"]
+        assert all(o["n"] == 3 and o["horizon"] == 25 and all(0 <= v <= 25 for v in o["values"])
+                   for o in row["compare"].values())
+        for o in row["compare"].values():  # the trained team's paired test against each, on the same episodes
+            diff = sum(ev["values"]) / 3 - sum(o["values"]) / 3
+            assert o["trained_vs"]["paired"]["df"] == 2 and abs(o["trained_vs"]["mean_diff"] - diff) < 1e-9
+    assert (out / "sweep.png").stat().st_size > 0 and (out / "sweep_curves.png").stat().st_size > 0
+    table = capsys.readouterr().out
+    assert "| robots.catcher.count | catch steps mean | SD | n | untrained mean (SD) | paired p | greedy mean (SD) | paired p |" in table
     # Again: the finished runs are taken as they are; the evaluation is the same.
     stamp = {c: (out / Path(c).stem / "checkpoint.pt").stat().st_mtime_ns for c in configs}
     assert cli(["sweep", *configs, "--out", str(out), "--episodes", "3", "--total-steps", "32", "--quiet"]) == 0
@@ -63,6 +71,8 @@ def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(sce
 @pytest.mark.parametrize("extra,message", [
     (["--key", "robots.catcher.speed"], "--key robots.catcher.speed: not a scenario key"),
     (["--episodes", "1"], "--episodes must be >= 2"),
+    (["--compare", "pursuit"], "--compare pursuit: choose untrained, greedy, s2m2, random or none"),
+    (["--compare", "greedy", "--compare", "greedy"], "--compare names a team twice"),
 ])
 def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
     config = str(write_config(tmp_path, scenarios, "size-2", 2))
@@ -70,3 +80,13 @@ def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys,
     assert cli(["sweep", config, "--out", str(out), *extra]) == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_compare_none_evaluates_the_final_teams_alone(scenarios, tmp_path):
+    torch.set_num_threads(1)
+    config = str(write_config(tmp_path, scenarios, "size-2", 2))
+    out = tmp_path / "sweep"
+    assert cli(["sweep", config, "--out", str(out), "--episodes", "2", "--total-steps", "16", "--quiet",
+                "--compare", "none"]) == 0
+    row = json.loads((out / "sweep.json").read_text())["rows"][0]
+    assert row["compare"] == {} and row["eval"]["n"] == 2
