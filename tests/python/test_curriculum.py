@@ -142,15 +142,15 @@ def test_ablation_overrides_extend_the_paper_config():
     base = paper.overrides  # the ablations add their key to the paper's overrides
     assert load_train_config(CONFIGS / "no-location.toml").overrides == {**base, "comms.runner_positions": "none"}
     assert load_train_config(CONFIGS / "comm-distance-only.toml").overrides == {**base, "rewards.comm_coverage": 0.0}
-    # The team-size sweep: paper.toml's scripted catching stages (its stage 0) and learner at every size
+    # The team-size sweep: every size from the shipped team's catchers, the same budget, runners and learner
     sweep = load_train_config(CONFIGS / "scale-base.toml")
-    assert [s.policies for s in sweep.curriculum] == [s.policies for s in paper.curriculum[:3]]
-    assert [s.overrides for s in sweep.curriculum] == [s.overrides for s in paper.curriculum[:3]]
-    assert sweep.learner == paper.learner and sum(s.steps or 0 for s in sweep.curriculum) < sweep.total_steps
+    assert sweep.init.endswith("models/paper-sim/checkpoint.pt") and Path(sweep.init).exists()
+    assert sweep.curriculum == [] and sweep.learner == paper.learner and sweep.policies["runner"].policy == "flee"
     for n in range(2, 8):
         scaled = load_train_config(CONFIGS / f"scale-{n}.toml")
-        assert scaled.overrides == {**base, "robots.catcher.count": n} and scaled.curriculum == sweep.curriculum
-        assert scaled.total_steps == sweep.total_steps and scaled.learner == paper.learner
+        assert scaled.overrides == {**sweep.overrides, "robots.catcher.count": n}
+        assert (scaled.total_steps, scaled.init, scaled.learner, scaled.policies) == (
+            sweep.total_steps, sweep.init, sweep.learner, sweep.policies)
     large = load_train_config(CONFIGS / "large-50v20.toml")
     assert large.scenario.endswith("large-50v20.toml") and len(large.curriculum) == 3
 
