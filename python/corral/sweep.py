@@ -53,7 +53,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="seed of evaluation episode 0 (default: %(default)s)")
     p.add_argument("--compare", action="append", metavar="TEAM",
                    help="team evaluated next to each final team on the same episodes (repeatable): untrained "
-                        "(the run's networks before training) | greedy | s2m2 | random; "
+                        "(the run's networks before training) | greedy | s2m2 | random | learned:PATH (one "
+                        "checkpoint's team at every size); "
                         f"default: {' and '.join(DEFAULT_COMPARE)}; --compare none for none")
     p.add_argument("--quiet", action="store_true", help="no training progress output")
     return p
@@ -97,8 +98,11 @@ def compare_teams(names: list[str] | None) -> list[str]:
     if names == ["none"]:
         return []
     for n in names:
-        if n not in ("untrained", *SCRIPTED):
-            raise ValueError(f"--compare {n}: choose untrained, {', '.join(SCRIPTED)} or none")
+        if n.startswith("learned:"):
+            if not Path(n[len("learned:"):]).is_file():
+                raise ValueError(f"--compare {n}: no checkpoint at {n[len('learned:'):]}")
+        elif n not in ("untrained", *SCRIPTED):
+            raise ValueError(f"--compare {n}: choose untrained, {', '.join(SCRIPTED)}, learned:PATH or none")
     if len(set(names)) != len(names):
         raise ValueError(f"--compare names a team twice ({names})")
     return list(names)
@@ -120,7 +124,7 @@ def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace,
     horizon = int(sc.to_dict()["episode"]["max_steps"])
     team = f"learned:{checkpoint}"
     others = {c: (f"untrained:{checkpoint}" if c == "untrained" else c) for c in compare}
-    study = StudyConfig(scenario=cfg.scenario, overrides=overrides, teams=[team, *others.values()], runners=args.runners,
+    study = StudyConfig(scenario=cfg.scenario, overrides=overrides, teams=list(dict.fromkeys([team, *others.values()])), runners=args.runners,
                         episodes=args.episodes, horizons=[horizon], observability="sensors", batched=True, seed=args.seed)
     report = run_study(study, progress=False)
 

@@ -71,7 +71,8 @@ def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(sce
 @pytest.mark.parametrize("extra,message", [
     (["--key", "robots.catcher.speed"], "--key robots.catcher.speed: not a scenario key"),
     (["--episodes", "1"], "--episodes must be >= 2"),
-    (["--compare", "pursuit"], "--compare pursuit: choose untrained, greedy, s2m2, random or none"),
+    (["--compare", "pursuit"], "--compare pursuit: choose untrained, greedy, s2m2, random, learned:PATH or none"),
+    (["--compare", "learned:nowhere.pt"], "--compare learned:nowhere.pt: no checkpoint at nowhere.pt"),
     (["--compare", "greedy", "--compare", "greedy"], "--compare names a team twice"),
 ])
 def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
@@ -82,11 +83,17 @@ def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys,
     assert not out.exists()
 
 
-def test_compare_none_evaluates_the_final_teams_alone(scenarios, tmp_path):
+def test_compare_none_evaluates_the_final_teams_alone_and_a_checkpoint_team_plays_every_size(scenarios, tmp_path):
     torch.set_num_threads(1)
-    config = str(write_config(tmp_path, scenarios, "size-2", 2))
+    configs = [str(write_config(tmp_path, scenarios, f"size-{n}", n)) for n in (2, 3)]
     out = tmp_path / "sweep"
-    assert cli(["sweep", config, "--out", str(out), "--episodes", "2", "--total-steps", "16", "--quiet",
+    assert cli(["sweep", *configs, "--out", str(out), "--episodes", "2", "--total-steps", "16", "--quiet",
                 "--compare", "none"]) == 0
-    row = json.loads((out / "sweep.json").read_text())["rows"][0]
-    assert row["compare"] == {} and row["eval"]["n"] == 2
+    rows = json.loads((out / "sweep.json").read_text())["rows"]
+    assert all(r["compare"] == {} and r["eval"]["n"] == 2 for r in rows)
+    # The size-2 run's final team as a compared team: at size 2 it is the trained team itself.
+    team = f"learned:{out / 'size-2' / 'checkpoint.pt'}"
+    assert cli(["sweep", *configs, "--out", str(out), "--episodes", "2", "--quiet", "--compare", team]) == 0
+    again = json.loads((out / "sweep.json").read_text())["rows"]
+    assert again[0]["compare"][team]["values"] == again[0]["eval"]["values"]
+    assert again[1]["compare"][team]["n"] == 2 and again[1]["x"] == 3
