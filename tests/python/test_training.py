@@ -16,6 +16,7 @@ import corral
 from corral.learner import PocaLearner, read_checkpoint
 from corral.train import main
 from corral.training import TrainConfig, load_train_config, train
+from corral.training.config import FleeConfig
 from corral.training.summary import SCHEMA
 from fake_env import FakeVecEnv
 
@@ -161,6 +162,32 @@ def test_demo_and_paper_short_share_one_loop_and_one_summary_schema(tmp_path, mo
     assert paper["selfplay"]["pools"]["runner"] and seen == [["catching"], ["catching", "runner"]]
     for name, summary in summaries.items():
         assert TrainConfig.from_dict(summary["config"]) == configs[name]
+
+
+def test_run_level_scripted_policies_keep_the_selfplay_pool_out(scenarios, tmp_path, monkeypatch):
+    """A config that extends a self-play config (its `[selfplay]` table inherited) and scripts
+    the runners in `[policies]` trains the catching team against those runners in every
+    stage: the pool does not play (before, it played and both teams learned)."""
+    torch.set_num_threads(1)
+    seen = []
+    original = PocaLearner.update
+
+    def update(self, buffer):
+        seen.append(list(self.teams))
+        return original(self, buffer)
+
+    monkeypatch.setattr(PocaLearner, "update", update)
+    cfg = load_train_config(CONFIGS / "paper-short.toml")
+    assert cfg.selfplay is not None
+    cfg.num_envs, cfg.num_steps, cfg.total_steps, cfg.eval_episodes = 2, 8, 48, 1
+    cfg.learner.hidden, cfg.learner.embed, cfg.learner.heads = 16, 16, 2
+    cfg.overrides = {**cfg.overrides, "episode.max_steps": 10}
+    cfg.curriculum = cfg.curriculum[:1] + [replace(cfg.curriculum[-1], steps=None)]
+    cfg.selfplay = replace(cfg.selfplay, freeze_step=32, save_steps=16)
+    cfg.policies = {"runner": FleeConfig()}
+    summary = train(cfg, tmp_path / "run", progress=False)
+    assert seen == [["catching"]] * 3 and summary["teams_trained"] == ["catching"]
+    assert summary["selfplay"] is None and not (tmp_path / "run" / "selfplay").exists()
 
 
 def _layout(value):

@@ -47,7 +47,7 @@ from corral.learner.rollout import Collector
 from corral.spec import Spec, team_layouts
 from corral.remote import RemoteVecEnv
 
-from .config import TrainConfig
+from .config import LearnPolicy, TrainConfig
 from .curriculum import Curriculum
 from .log import Progress, RunRecord, ScalarLog, Throughput
 from .replay import ActionLog, LoggedEnv
@@ -143,7 +143,12 @@ def train(
     scenario = corral.load_scenario(cfg.scenario, **cur.overrides(cfg.overrides))
     env = envs.build(scenario, cur.index)
     spec = Spec.parse(env.spec)
-    sp = None if cfg.selfplay is None else SelfPlay(cfg.selfplay, spec.kind_team, out / "selfplay", cfg.seed)
+    # A run whose `[policies]` script a kind has no self-play pool, whatever `[selfplay]` it
+    # inherits: the scripted kinds play as configured in every stage.
+    scripted_run = any(not isinstance(p, LearnPolicy) for p in cfg.policies.values())
+    if cfg.selfplay is not None and scripted_run and progress:
+        print(f"[train] [policies] script {sorted(cfg.policies)}: no self-play pool ([selfplay] ignored)", file=sys.stderr)
+    sp = None if cfg.selfplay is None or scripted_run else SelfPlay(cfg.selfplay, spec.kind_team, out / "selfplay", cfg.seed)
     if sp is not None:
         sp.metric_names = list(spec.metrics)
         if payload is not None:
@@ -161,7 +166,8 @@ def train(
 
     def pooled() -> bool:
         """Whether the self-play pool plays this stage (a stage with its own policies, such
-        as scripted runners before self-play, runs without it)."""
+        as scripted runners before self-play, runs without it; a run with scripted
+        `[policies]` has no pool)."""
         return sp is not None and not cur.stage.policies
 
     def teams_for(spec: Spec, step: int) -> list[str]:
