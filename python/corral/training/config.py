@@ -35,7 +35,9 @@ scenario's fields. Example::
     freeze_step = 900_000
 
 Every kind without a `[policies.<kind>]` table (or with `policy = "learn"`) is trained; a
-team is trained when all its kinds are. A file may start with `extends = "<base config>"`:
+team is trained when all its kinds are. A run whose `[policies]` script a kind has no
+self-play pool (a `[selfplay]` table, inherited or not, is ignored with a note), and a stage
+with its own `policies` runs without the pool. A file may start with `extends = "<base config>"`:
 its tables override the base's key by key (lists, such as the curriculum stages, are
 replaced whole), which is how the ablations in `configs/` are written. An unknown key
 anywhere is an error that names the key, its table and the file.
