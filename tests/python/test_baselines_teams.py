@@ -237,3 +237,28 @@ def test_vectorised_obstacle_distance_matches_the_per_obstacle_geometry():
     assert (d[-len(shapes):].diagonal() < 0).all(), "a shape's centre is inside it"
     empty_d, empty_n = obstacle_distance(points[:3], [])
     assert empty_d.shape == (3, 0) and empty_n.shape == (3, 0, 2)
+
+
+def test_a_checkpoint_team_plays_a_scenario_with_fewer_of_its_kinds():
+    """`learned:PATH` on the catchers alone: the shipped paper-sim team (trained with
+    observers and comm robots) loads its catcher actor whole, and only it, and acts."""
+    import torch
+
+    from corral.baselines.checkpoints import checkpoint_sources
+    from corral.learner.checkpoint import read_checkpoint
+
+    path = str(SCENARIOS.parent / "models" / "paper-sim" / "checkpoint.pt")
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"robots.observer.count": 0,
+                                                                 "robots.communication.count": 0})
+    env = corral.VecEnv(sc, 2, seed=3)
+    sources = checkpoint_sources(path, env, ("catcher", "observer", "communication"), seed=0)
+    assert list(sources) == ["catcher"]
+    saved = {k[len("catcher."):]: v for k, v in read_checkpoint(path)["learner"]["actors"].items()
+             if k.startswith("catcher.")}
+    mine = sources["catcher"].actor.state_dict()
+    assert saved.keys() == mine.keys() and all(torch.equal(saved[k], mine[k]) for k in saved)
+    obs, _ = env.reset(seed=3)
+    act = sources["catcher"].act("catcher", obs["catcher"], None)
+    assert act.shape == (2, sc.to_dict()["robots"]["catcher"]["count"], env.act_dims["catcher"])
+    assert np.isfinite(act).all() and np.abs(act).max() <= 1.0
+    env.close()

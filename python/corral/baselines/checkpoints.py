@@ -29,7 +29,8 @@ def checkpoint_sources(
         raise ValueError(f"{path}: cannot be read as a checkpoint ({type(e).__name__})") from None
     trained_on = (extra.get("config") or {}).get("scenario", "an unknown scenario")
     try:
-        learner = learner_from_checkpoint(path, env.spec, device, load=not untrained)
+        # Policies only: a team plays on scenarios with fewer of its kinds too.
+        learner = learner_from_checkpoint(path, env.spec, device, load=not untrained, actors_only=True)
     except (RuntimeError, KeyError, ValueError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         raise ValueError(

@@ -71,17 +71,26 @@ def load_checkpoint(
 
 
 def learner_from_checkpoint(
-    path: str | os.PathLike[str], spec: Mapping[str, Any], device: Any = "cpu", load: bool = True
+    path: str | os.PathLike[str], spec: Mapping[str, Any], device: Any = "cpu", load: bool = True,
+    actors_only: bool = False,
 ) -> Any:
     """A `PocaLearner` for `spec` with the weights, config and teams of a checkpoint
-    (`load=False`: its config and teams with the initial weights of its run's seed)."""
+    (`load=False`: its config and teams with the initial weights of its run's seed).
+    `actors_only`: only the actors of `spec`'s kinds are loaded (each one whole), so a team
+    plays on a scenario with fewer of its kinds (catchers without the observers and comm
+    robots they trained with); its critics keep their initial weights."""
     payload = read_checkpoint(path)
     state = payload["learner"]
     seed = int(((payload.get("extra") or {}).get("config") or {}).get("seed", 0))
     learner = PocaLearner(spec, PocaConfig.from_dict(PocaConfig.saved(state["config"])), seed=seed, device=device, teams=state["teams"])
     if load:
         try:
-            learner.load_state_dict(state)
+            if actors_only:
+                for kind, module in learner.actors.items():
+                    module.load_state_dict({k[len(kind) + 1:]: v for k, v in state["actors"].items()
+                                            if k.startswith(f"{kind}.")})
+            else:
+                learner.load_state_dict(state)
         except RuntimeError as e:
             first = next((line.strip() for line in str(e).splitlines() if "size mismatch" in line), str(e).splitlines()[0])
             raise ValueError(f"{path}: its networks do not fit the observations of this scenario ({first}); it was "
