@@ -137,6 +137,14 @@ def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace,
                      for c, name in others.items()}
 
 
+def team_label(team: str) -> str:
+    """A plot label: `learned:PATH` by the checkpoint's folder name."""
+    if team.startswith("learned:"):
+        path = Path(team[len("learned:"):])
+        return f"learned:{path.parent.name or path.stem}"
+    return team
+
+
 def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool:
     """`sweep.png`: evaluation catch steps (mean ± SD) against x; False without matplotlib."""
     try:
@@ -150,8 +158,9 @@ def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool
     xs = np.asarray([r["x"] for r in rows], float)
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     lines = [("trained", [r["eval"] for r in rows])]
-    lines += [(c, [r["compare"][c] for r in rows]) for c in rows[0].get("compare", {})]
-    width = 0.08 * (np.ptp(xs) or 1.0)
+    lines += [(team_label(c), [r["compare"][c] for r in rows]) for c in rows[0].get("compare", {})]
+    spacing = float(np.ptp(xs)) / (len(xs) - 1) if len(xs) > 1 and np.ptp(xs) > 0 else 1.0
+    width = 0.3 * spacing / max(len(lines) - 1, 1)  # the lines of one x spread over 0.3 of the spacing
     for i, (label, evs) in enumerate(lines):  # offset a little in x so the SD bars do not overlap
         ax.errorbar(xs + (i - (len(lines) - 1) / 2) * width, [e["mean"] for e in evs], yerr=[e["sd"] for e in evs],
                     fmt="o-", capsize=3, label=label)
@@ -189,7 +198,7 @@ def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
         steps, values = np.asarray(curve, float).T
         k = min(5, values.size)
         smooth = np.convolve(values, np.ones(k) / k, mode="valid")
-        ax.plot(steps[k - 1:], smooth, label=f"{r['x']}")
+        ax.plot(steps[k - 1:], smooth, "o-", markersize=3, label=f"{r['x']}")  # markers: a short run may log one episode
         drawn += 1
     ax.set_xlabel("env steps")
     ax.set_ylabel("training catch steps / episode")
