@@ -267,3 +267,21 @@ def test_a_mix_for_a_kind_that_still_learns_is_an_error(scenarios, tmp_path):
               "curriculum": [{"name": "s", "mix": {"runner": {"policy": "flee"}}, "mix_share": 0.5}]}
     with pytest.raises(ValueError, match=r"stage 's': mix \['runner'\] while they learn"):
         train(TrainConfig.from_dict(values), tmp_path, progress=False)
+
+
+def test_a_config_extending_a_shipped_one_from_another_folder_finds_its_files(tmp_path):
+    """The base's relative paths (scenario, `init`, a checkpoint runner) are its own, not
+    the extending file's: before, `init` and policy paths were looked up from the extending
+    file's folder, and a sweep config written elsewhere could not find its checkpoint."""
+    for name in ("scale-3", "paper-dagger"):
+        mine = tmp_path / "mine" / f"{name}.toml"
+        mine.parent.mkdir(exist_ok=True)
+        mine.write_text(f'extends = "{(CONFIGS / name).with_suffix(".toml")}"\n[learner]\nlr = 3e-4\n')
+        shipped, cfg = load_train_config(CONFIGS / f"{name}.toml"), load_train_config(mine)
+        assert cfg.learner.lr == 3e-4
+        assert Path(cfg.scenario).resolve() == Path(shipped.scenario).resolve()
+        assert cfg.init and Path(cfg.init).resolve() == Path(shipped.init).resolve() and Path(cfg.init).is_file()
+        for kind, pol in shipped.policies.items():
+            if getattr(pol, "path", None):
+                assert Path(cfg.policies[kind].path).resolve() == Path(pol.path).resolve()
+                assert Path(cfg.policies[kind].path).is_file()

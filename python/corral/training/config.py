@@ -517,7 +517,8 @@ def _merge(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
 
 def _read_table(path: Path, depth: int = 0) -> dict[str, Any]:
     """A config file's table with its `extends = "<file>"` chain merged in (the extending
-    file wins) and `scenario` resolved against the file that names it."""
+    file wins) and its paths (`scenario`, `init`, policy `path`s) resolved against the file
+    that names them."""
     try:
         import tomllib
     except ModuleNotFoundError:  # Python 3.10
@@ -531,6 +532,15 @@ def _read_table(path: Path, depth: int = 0) -> dict[str, Any]:
         raise ValueError(f"{path}: {e}") from None
     if "scenario" in table:
         table["scenario"] = resolve_path(str(table["scenario"]), path.parent)
+    # The other file paths too (`init`, checkpoint policies of the run, its stages and
+    # mixes): against this file, so a config extending it from another folder finds them.
+    if "init" in table:
+        table["init"] = resolve_path(str(table["init"]), path.parent)
+    stages = [st for st in table.get("curriculum", []) if isinstance(st, dict)]
+    for pols in (table.get("policies"), *(st.get(k) for st in stages for k in ("policies", "mix"))):
+        for pol in (pols or {}).values() if isinstance(pols, dict) else ():
+            if isinstance(pol, dict) and "path" in pol:
+                pol["path"] = resolve_path(str(pol["path"]), path.parent)
     parent = table.pop("extends", None)
     if parent is None:
         return table
