@@ -108,11 +108,6 @@ def compare_teams(names: list[str] | None) -> list[str]:
     return list(names)
 
 
-def stats(values: np.ndarray, horizon: int) -> dict[str, Any]:
-    return {"horizon": horizon, "mean": float(values.mean()), "sd": float(values.std(ddof=1)), "n": int(values.size),
-            "values": values.tolist()}
-
-
 def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace,
              compare: list[str] = ()) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """Catch steps of the run's final team, and of each `compare` team, on the study episodes."""
@@ -129,12 +124,17 @@ def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace,
     report = run_study(study, progress=False)
 
     def of(name: str) -> dict[str, Any]:
-        return stats(np.asarray(report["teams"][name]["horizons"][str(horizon)]["values"], float), horizon)
+        return {"horizon": horizon, **report["teams"][name]["horizons"][str(horizon)]}
 
     trained = of(team)
-    # Each compared team with the trained team's t-tests against it (paired: the same episodes).
-    return trained, {c: {**of(name), "trained_vs": t_tests(np.asarray(trained["values"]), np.asarray(of(name)["values"]))}
-                     for c, name in others.items()}
+
+    def tests(name: str) -> dict[str, Any]:
+        """The study's tests of the trained team against `name` (paired: the same episodes)."""
+        if name == team:  # the trained checkpoint named again: the study played it once
+            return t_tests(np.asarray(trained["values"], float), np.asarray(trained["values"], float))
+        return report["tests"][f"{team} vs {name}"][str(horizon)]
+
+    return trained, {c: {**of(name), "trained_vs": tests(name)} for c, name in others.items()}
 
 
 def team_label(team: str) -> str:
@@ -145,14 +145,20 @@ def team_label(team: str) -> str:
     return team
 
 
+def _pyplot() -> Any:
+    """`matplotlib.pyplot` (Agg backend), or None without matplotlib."""
+    try:
+        from corral.learner.plots import _pyplot as pyplot
+
+        return pyplot()
+    except ImportError:
+        return None
+
+
 def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool:
     """`sweep.png`: evaluation catch steps (mean ± SD) against x; False without matplotlib."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = _pyplot()
+    if plt is None:
         print("[sweep] matplotlib is not installed: no sweep.png", file=sys.stderr)
         return False
     xs = np.asarray([r["x"] for r in rows], float)
@@ -180,12 +186,8 @@ def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool
 def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
     """`sweep_curves.png`: each run's training catch steps per episode against env steps
     (from its checkpoint's learning curves; a moving mean over 5 points)."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
+    plt = _pyplot()
+    if plt is None:
         return False
     from corral.learner.checkpoint import read_checkpoint
 

@@ -135,9 +135,9 @@ def test_curriculum_selfplay_run_killed_mid_stage_resumes_bit_for_bit(scenarios,
     assert files["full"] == files["cut"]
 
 
-def test_demo_and_paper_short_share_one_loop_and_one_summary_schema(tmp_path, monkeypatch):
-    torch.set_num_threads(1)
-    seen = []
+def record_update_teams(monkeypatch) -> list[list[str]]:
+    """The teams of every learner update from here on, in order."""
+    seen: list[list[str]] = []
     original = PocaLearner.update
 
     def update(self, buffer):
@@ -145,6 +145,12 @@ def test_demo_and_paper_short_share_one_loop_and_one_summary_schema(tmp_path, mo
         return original(self, buffer)
 
     monkeypatch.setattr(PocaLearner, "update", update)
+    return seen
+
+
+def test_demo_and_paper_short_share_one_loop_and_one_summary_schema(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    seen = record_update_teams(monkeypatch)
     summaries, configs = {}, {}
     for name in ("demo", "paper-short"):
         cfg = configs[name] = load_train_config(CONFIGS / f"{name}.toml")
@@ -169,14 +175,7 @@ def test_run_level_scripted_policies_keep_the_selfplay_pool_out(scenarios, tmp_p
     the runners in `[policies]` trains the catching team against those runners in every
     stage: the pool does not play (before, it played and both teams learned)."""
     torch.set_num_threads(1)
-    seen = []
-    original = PocaLearner.update
-
-    def update(self, buffer):
-        seen.append(list(self.teams))
-        return original(self, buffer)
-
-    monkeypatch.setattr(PocaLearner, "update", update)
+    seen = record_update_teams(monkeypatch)
     cfg = load_train_config(CONFIGS / "paper-short.toml")
     assert cfg.selfplay is not None
     cfg.num_envs, cfg.num_steps, cfg.total_steps, cfg.eval_episodes = 2, 8, 48, 1
