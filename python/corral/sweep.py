@@ -148,9 +148,9 @@ def team_label(team: str) -> str:
 def _pyplot() -> Any:
     """`matplotlib.pyplot` (Agg backend), or None without matplotlib."""
     try:
-        from corral.learner.plots import _pyplot as pyplot
+        from corral.learner.plots import pyplot as agg_pyplot
 
-        return pyplot()
+        return agg_pyplot()
     except ImportError:
         return None
 

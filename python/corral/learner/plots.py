@@ -21,7 +21,8 @@ KIND_COLORS = {"catcher": "tab:blue", "observer": "tab:green", "communication": 
 _STATIC_BIT = 1
 
 
-def _pyplot():
+def pyplot():
+    """`matplotlib.pyplot` with the non-interactive Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -71,7 +72,7 @@ def plot_trajectories(
 ) -> Path:
     """Writes the trajectories of one episode (`trajectory[kind]`: `(steps, n, 7)` true
     states in m, `alive[kind]`: `bool (steps, n)`) to `path`."""
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.patches import Circle, Polygon, Rectangle
 
     w, h = arena
@@ -122,7 +123,7 @@ def plot_learning_curves(
     """Writes one panel per curve (`name -> [(step, value), ...]`) to `path`; `boundaries`
     `[(env_step, label), ...]` marks where curriculum stages begin (dashed lines, labelled
     on top), as in the paper's Fig. 10."""
-    plt = _pyplot()
+    plt = pyplot()
     names = [n for n, pts in curves.items() if len(pts)]
     cols = max(1, min(3, len(names)))
     rows = max(1, math.ceil(len(names) / cols))
