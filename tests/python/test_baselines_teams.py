@@ -11,12 +11,12 @@ import pytest
 import corral
 from conftest import SCENARIOS
 from corral.baselines import make_team
-from corral.baselines.greedy import assign
+from corral.baselines.greedy import assign, seek
 from corral.baselines.runners import make_runners
 from corral.baselines.s2m2.catching import S2m2Options, S2m2Team
 from corral.baselines.s2m2.checker import min_distance, plan_clearance
 from corral.baselines.s2m2.geometry import polygon_from_shape
-from corral.baselines.world import ArenaGeometry, obstacle_distance
+from corral.baselines.world import ArenaGeometry, diff_drive_action, obstacle_distance, runner_view
 
 #: Penetration in m the rigid-body contacts may leave between bodies.
 PHYSICS_SLOP = 0.05
@@ -78,7 +78,6 @@ def test_greedy_pursuit_options_nearest_runner_and_no_avoidance():
     near = np.argmin(np.hypot(*(xy[0][:, None, :] - rxy[0][None, :, :]).transpose(2, 0, 1)), axis=1)
     straight = make_team("greedy", env, 0, assignment="nearest", avoidance=False)["catcher"]
     got = straight.act("catcher", obs["catcher"], state)[0]
-    from corral.baselines.world import diff_drive_action
 
     kg = geom.kinds["catcher"]
     aim = rxy[0][near] + 0.5 * geom.positions(state, "runner")[2][0][near]  # the greedy lead (true velocity)
@@ -88,6 +87,48 @@ def test_greedy_pursuit_options_nearest_runner_and_no_avoidance():
     assert np.allclose(got, want, atol=1e-6)
     with pytest.raises(ValueError, match="assignment must be 'hungarian' or 'nearest'"):
         make_team("greedy", env, 0, assignment="closest")
+
+
+def _pursuit_one_env(geom, state, obs, env, sensing):
+    """The pursuit catchers of one env, one catcher at a time: its nearest runner of
+    `runner_view`, straight at it (led by the true velocity), standing still without one."""
+    kg = geom.kinds["catcher"]
+    xy, theta, _, alive = geom.positions(state[env : env + 1], "catcher")
+    rxy, rvel, ralive = runner_view(geom, state, obs, env, sensing)
+    out = np.zeros((kg.count, kg.act_dim), np.float32)
+    for i in range(kg.count):
+        if not alive[0, i] or not ralive.any():
+            continue
+        d = np.where(ralive, np.hypot(*(rxy - xy[0, i]).T), np.inf)
+        j = int(np.argmin(d))
+        pull = seek(xy[0, i : i + 1], (rxy[j] + 0.5 * rvel[j])[None])[1] * kg.max_speed
+        out[i] = diff_drive_action(pull, theta[0, i : i + 1], kg.max_speed, kg.max_turn, geom.dt)[0]
+    return out
+
+
+@pytest.mark.parametrize("sensing", ["obs", "state"])
+def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing):
+    """`assignment="nearest"`, `avoidance=False` (the `pursuit` teacher) acts for all envs in
+    one vectorised pass; on relay observations (some envs see a runner, some do not) it is
+    the per-env, per-catcher rule exactly, steps into the episode."""
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"comms.runner_positions": "relay", "robots.observer.count": 1})
+    env = corral.VecEnv(sc, 16, seed=3, threads=1)
+    geom = ArenaGeometry.from_env(env)
+    pursuit = make_team("greedy", env, 0, sensing=sensing, assignment="nearest", avoidance=False)["catcher"]
+    mover = make_team("random", env, 0)  # observers that lose the runners: envs that see none
+    obs, info = env.reset(seed=3)
+    blind = seeing = 0
+    for _ in range(40):
+        state = np.asarray(info["global_state"])
+        got = pursuit.act("catcher", obs["catcher"], state)
+        want = np.stack([_pursuit_one_env(geom, state, obs["catcher"], e, sensing) for e in range(16)])
+        assert np.array_equal(got, want)
+        sees = np.asarray(obs["catcher"]["runners_mask"]).reshape(16, -1).any(1)
+        seeing, blind = seeing + int(sees.sum()), blind + int((~sees).sum())
+        actions = {k: np.asarray(mover[k].act(k, obs[k], state), np.float32) for k in mover}
+        actions["runner"] = np.zeros((16, *np.asarray(obs["runner"]["vec"]).shape[1:2], 2), np.float32)
+        obs, _, _, _, info = env.step(actions)
+    assert seeing > 0 and blind > 0
 
 
 @pytest.mark.parametrize("team", ["greedy", "s2m2"])

@@ -152,6 +152,8 @@ class GreedyTeam:
         dim = kg.act_dim
         if state is None or "runner" not in self.geom.kinds:
             return np.zeros((num_envs, kg.count, dim), np.float32)
+        if kind == "catcher" and self.assignment == "nearest" and not self.avoidance:
+            return self._pursuit(state, num_envs)
         out = np.zeros((num_envs, kg.count, dim), np.float32)
         time = self.geom.time(state)
         for e in range(num_envs):
@@ -194,6 +196,31 @@ class GreedyTeam:
         cost = np.where(ralive[None, :], cost, np.inf)
         target = assign(cost) if self.assignment == "hungarian" else np.argmin(cost, axis=1)
         return self._drive("catcher", state, env, time, aim[target])
+
+    def _pursuit(self, state: np.ndarray, num_envs: int) -> np.ndarray:
+        """`_catcher` under ``assignment="nearest"`` without avoidance for every env at once
+        (what the `pursuit` teacher labels each step): each catcher drives straight at its
+        nearest runner (the runners `runner_view` gives: true and led under ``state``
+        sensing, the kind's observed entries rounded to 0.1 m under ``obs``); an env whose
+        team sees no runner stands still."""
+        kg = self.geom.kinds["catcher"]
+        xy, theta, _, alive = self.geom.positions(state[:num_envs], "catcher")  # (E, n, 2), (E, n), (E, n)
+        if self.sensing == "state":
+            rxy, _, rvel, seen = self.geom.positions(state[:num_envs], "runner")
+            aim = rxy + self.lead * rvel  # nearest by position, aimed ahead (as `_catcher`)
+        elif self._obs is None:
+            return np.zeros((num_envs, kg.count, kg.act_dim), np.float32)
+        else:
+            entries = np.asarray(self._obs["runners"])[:num_envs]  # (E, n, M, F)
+            rxy = aim = np.round(entries[..., 0:2].astype(np.float64) * self.geom.size, 1).reshape(num_envs, -1, 2)
+            seen = np.asarray(self._obs["runners_mask"])[:num_envs].reshape(num_envs, -1)
+        dist = np.hypot(*(xy[:, :, None, :] - rxy[:, None, :, :]).transpose(3, 0, 1, 2))  # (E, n, m)
+        target = np.argmin(np.where(seen[:, None, :], dist, np.inf), axis=2)
+        goal = np.take_along_axis(aim, target[..., None], axis=1)  # (E, n, 2)
+        goal = np.where(seen.any(1)[:, None, None], goal, xy)
+        vel = seek(xy.reshape(-1, 2), goal.reshape(-1, 2))[1].reshape(xy.shape) * kg.max_speed
+        act = diff_drive_action(vel, theta, kg.max_speed, kg.max_turn, self.geom.dt)
+        return np.where(alive[..., None], act, 0.0).astype(np.float32)
 
     def _observer(self, state: np.ndarray, env: int, time: float) -> np.ndarray:
         kg = self.geom.kinds["observer"]

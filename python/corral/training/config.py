@@ -161,7 +161,8 @@ class TeacherConfig:
     team: str = "greedy"
     #: Learned kinds it labels.
     kinds: list[str] = field(default_factory=lambda: ["catcher"])
-    #: Envs labelled per step (the first `envs`; each costs a scripted-team call per step).
+    #: Envs labelled per step (the first `envs`; a `greedy` teacher costs ~1 ms per env per
+    #: step, a `pursuit` one is vectorised and can label every env).
     envs: int = 32
     #: Weight of the imitation term at the stage's start ...
     weight: float = 1.0

@@ -13,8 +13,10 @@ greedy team reads in evaluation). Where they hold none the greedy team stands st
 learner is left to its own search, which is where it beats the greedy team (episodes in
 which no runner report reaches the catchers).
 
-Only the first `envs` envs are labelled each step: a greedy call costs about 1 ms per env
-and kind in Python, against ~0.1 ms for the whole batched policy step.
+Only the first `envs` envs are labelled each step: a `greedy` call costs about 1 ms per env
+and kind in Python (its assignment and potential field go env by env). The `pursuit`
+catchers are one vectorised pass over every env (`GreedyTeam._pursuit`: 1.5 ms for 128
+paper-sim envs against 100 ms env by env), so a pursuit teacher can label them all.
 """
 
 from __future__ import annotations
