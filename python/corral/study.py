@@ -61,7 +61,7 @@ class StudyConfig:
     scenario: str = "scenarios/paper-sim.toml"
     #: Dotted-key scenario overrides.
     overrides: dict[str, Any] = field(default_factory=dict)
-    #: Catching teams: greedy | s2m2 | random | learned:PATH.
+    #: Catching teams: greedy | pursuit | s2m2 | random | learned:PATH | untrained:PATH.
     teams: list[str] = field(default_factory=lambda: ["greedy", "s2m2", "random"])
     #: Runner team: flee | walk | frozen:PATH.
     runners: str = "flee"
@@ -157,7 +157,7 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
         sources = checkpoint_sources(path, env, CATCHING_KINDS, seed, untrained=team.startswith("untrained:"))
     else:
         opts: dict[str, Any] = dict(cfg.s2m2) if team == "s2m2" else {}
-        if team in ("greedy", "s2m2") and cfg.observability == "sensors":
+        if team in ("greedy", "pursuit", "s2m2") and cfg.observability == "sensors":
             opts["sensing"] = "obs"
         sources = make_team(team, env, seed, **opts)
         handle = next(iter(sources.values()), None)
@@ -573,7 +573,7 @@ def parser() -> argparse.ArgumentParser:
         description="Evaluation study: catching teams on the same seeds, catch steps at horizons, t-tests, "
                     "eval.json / table.md / bridging.png (or `corral eval CHECKPOINT` for one checkpoint's metrics).")
     p.add_argument("--config", help="study TOML (keys as StudyConfig fields; flags override)")
-    p.add_argument("--team", action="append", help="greedy | s2m2 | random | learned:PATH | untrained:PATH (repeat for several)")
+    p.add_argument("--team", action="append", help="greedy | pursuit (greedy catchers straight at their nearest runner) | s2m2 | random | learned:PATH | untrained:PATH (repeat for several)")
     p.add_argument("--runners", help="flee | walk | frozen:PATH (default flee)")
     p.add_argument("--scenario", help="scenario file (default scenarios/paper-sim.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")

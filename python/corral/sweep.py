@@ -32,12 +32,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from corral.baselines import TEAMS
+
 #: Default x of the plot: the catcher team size (Fig. 14(a)).
 DEFAULT_KEY = "robots.catcher.count"
 #: Teams evaluated next to every final team by default.
 DEFAULT_COMPARE = ("untrained", "greedy")
 #: Scripted teams `--compare` takes (besides `untrained`).
-SCRIPTED = ("greedy", "s2m2", "random")
+SCRIPTED = TEAMS
 
 
 def parser() -> argparse.ArgumentParser:
@@ -53,7 +55,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=12345, help="seed of evaluation episode 0 (default: %(default)s)")
     p.add_argument("--compare", action="append", metavar="TEAM",
                    help="team evaluated next to each final team on the same episodes (repeatable): untrained "
-                        "(the run's networks before training) | greedy | s2m2 | random | learned:PATH (one "
+                        "(the run's networks before training) | greedy | pursuit | s2m2 | random | learned:PATH (one "
                         "checkpoint's team at every size); "
                         f"default: {' and '.join(DEFAULT_COMPARE)}; --compare none for none")
     p.add_argument("--quiet", action="store_true", help="no training progress output")

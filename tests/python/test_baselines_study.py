@@ -114,7 +114,7 @@ def test_bridging_config_loads_and_names_the_bridging_arena(tmp_path):
         config_from_args(parser().parse_args(["--config", str(bad)]))
 
 
-@pytest.mark.parametrize("team", ["greedy", "s2m2"])
+@pytest.mark.parametrize("team", ["greedy", "pursuit", "s2m2"])
 def test_scripted_teams_run_on_their_sensors(team):
     cfg = StudyConfig(scenario=str(SCENARIOS / "smoke-all.toml"), teams=[team], episodes=2, horizons=[40],
                       observability="sensors")

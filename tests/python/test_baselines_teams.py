@@ -108,13 +108,14 @@ def _pursuit_one_env(geom, state, obs, env, sensing):
 
 @pytest.mark.parametrize("sensing", ["obs", "state"])
 def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing):
-    """`assignment="nearest"`, `avoidance=False` (the `pursuit` teacher) acts for all envs in
-    one vectorised pass; on relay observations (some envs see a runner, some do not) it is
-    the per-env, per-catcher rule exactly, steps into the episode."""
+    """The `pursuit` team (greedy with `assignment="nearest"`, `avoidance=False`: the
+    `pursuit` teacher's labels) acts for all envs in one vectorised pass; on relay
+    observations (some envs see a runner, some do not) it is the per-env, per-catcher rule
+    exactly, steps into the episode."""
     sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"comms.runner_positions": "relay", "robots.observer.count": 1})
     env = corral.VecEnv(sc, 16, seed=3, threads=1)
     geom = ArenaGeometry.from_env(env)
-    pursuit = make_team("greedy", env, 0, sensing=sensing, assignment="nearest", avoidance=False)["catcher"]
+    pursuit = make_team("pursuit", env, 0, sensing=sensing)["catcher"]
     mover = make_team("random", env, 0)  # observers that lose the runners: envs that see none
     obs, info = env.reset(seed=3)
     blind = seeing = 0

@@ -71,7 +71,7 @@ def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(sce
 @pytest.mark.parametrize("extra,message", [
     (["--key", "robots.catcher.speed"], "--key robots.catcher.speed: not a scenario key"),
     (["--episodes", "1"], "--episodes must be >= 2"),
-    (["--compare", "pursuit"], "--compare pursuit: choose untrained, greedy, s2m2, random, learned:PATH or none"),
+    (["--compare", "hunter"], "--compare hunter: choose untrained, greedy, pursuit, s2m2, random, learned:PATH or none"),
     (["--compare", "learned:nowhere.pt"], "--compare learned:nowhere.pt: no checkpoint at nowhere.pt"),
     (["--compare", "greedy", "--compare", "greedy"], "--compare names a team twice"),
 ])

@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 #: Scripted catching teams `make_team` knows.
-TEAMS = ("greedy", "s2m2", "random")
+TEAMS = ("greedy", "pursuit", "s2m2", "random")
 
 #: Kinds of the catching team.
 CATCHING_KINDS = ("catcher", "observer", "communication")
@@ -21,17 +21,22 @@ CATCHING_KINDS = ("catcher", "observer", "communication")
 
 def make_team(name: str, env: Any, seed: int = 0, **options: Any) -> dict[str, Any]:
     """Policy sources of the catching team's kinds present in ``env`` for a scripted team
-    (``greedy``, ``s2m2``, ``random``); ``options`` go to the team's constructor
-    (`S2m2Options` fields for ``s2m2``). Raises ``ValueError`` for an unknown name."""
+    (``greedy``, ``pursuit``, ``s2m2``, ``random``); ``options`` go to the team's
+    constructor (`S2m2Options` fields for ``s2m2``). ``pursuit`` is the greedy team whose
+    catchers drive straight at their own nearest runner (``assignment="nearest"``,
+    ``avoidance=False``: the `pursuit` teacher's labels). Raises ``ValueError`` for an
+    unknown name."""
     from .world import ArenaGeometry
 
     if name == "random":
         from corral.learner.policies import RandomPolicy
 
         return {k: RandomPolicy(env.act_dims[k], seed=seed + 31 * i) for i, k in enumerate(CATCHING_KINDS) if k in env.kinds}
-    if name == "greedy":
+    if name in ("greedy", "pursuit"):
         from .greedy import GreedyTeam
 
+        if name == "pursuit":
+            options = {"assignment": "nearest", "avoidance": False, **options}
         return GreedyTeam(ArenaGeometry.from_env(env), getattr(env, "obstacles", None), **options).sources()
     if name == "s2m2":
         from .s2m2.catching import S2m2Options, S2m2Team

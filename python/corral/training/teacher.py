@@ -41,7 +41,7 @@ class ScriptedTeacher:
         self.kinds = list(cfg.kinds)
         self.envs = min(int(cfg.envs), int(env.num_envs))
         if cfg.team == "pursuit":
-            self.sources = make_team("greedy", env, seed, sensing=cfg.sensing, assignment="nearest", avoidance=False)
+            self.sources = make_team("pursuit", env, seed, sensing=cfg.sensing)
         else:
             self.sources = make_team(cfg.team, env, seed, sensing=cfg.sensing, assignment=cfg.assignment)
         absent = sorted(set(self.kinds) - set(self.sources))
