@@ -125,18 +125,21 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
 
 def test_ablation_overrides_extend_the_paper_config():
     paper = load_train_config(CONFIGS / "paper.toml")
-    assert [s.name[0] for s in paper.curriculum] == list("00012345")
-    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 5  # scripted, then self-play
-    assert [bool(s.mix) for s in paper.curriculum] == [False] * 6 + [True] * 2  # flee runners mixed in after the freeze
-    assert [s.teacher is not None for s in paper.curriculum] == [False] * 7 + [True]  # a pursuit teaches in stage 5
-    # configs/paper-dagger.toml is the pipeline's stage 5 on its own, from the stage-4 team
-    dagger = load_train_config(CONFIGS / "paper-dagger.toml")
-    assert dagger.init.endswith("models/paper-sim/stage4/checkpoint.pt") and Path(dagger.init).exists()
-    (five,) = dagger.curriculum
-    last = paper.curriculum[-1]
-    assert (five.teacher, five.mix, five.mix_share) == (last.teacher, last.mix, last.mix_share)
-    assert {**dagger.overrides, **five.overrides} == {**paper.overrides, **last.overrides}  # the same arena
-    assert dagger.learner == paper.learner
+    assert [s.name[0] for s in paper.curriculum] == list("000123456")
+    assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 6  # scripted, then self-play
+    assert [bool(s.mix) for s in paper.curriculum] == [False] * 6 + [True] * 3  # flee runners mixed in after the freeze
+    assert [s.teacher is not None for s in paper.curriculum] == [False] * 7 + [True] * 2  # a pursuit teaches in 5, 6
+    # configs/paper-dagger.toml is the pipeline's stage 5 on its own, from the stage-4 team, and
+    # configs/paper-stage6.toml its stage 6, from the stage-5 team: the same stages, arena, learner
+    # and (for 5, whose successor has a budget of its own) steps
+    for name, init, stage in (("paper-dagger", "stage4", paper.curriculum[-2]), ("paper-stage6", "stage5", paper.curriculum[-1])):
+        alone = load_train_config(CONFIGS / f"{name}.toml")
+        assert alone.init.endswith(f"models/paper-sim/{init}/checkpoint.pt") and Path(alone.init).exists(), name
+        (only,) = alone.curriculum
+        assert (only.teacher, only.mix, only.mix_share) == (stage.teacher, stage.mix, stage.mix_share), name
+        assert {**alone.overrides, **only.overrides} == {**paper.overrides, **stage.overrides}, name  # the same arena
+        assert alone.learner == paper.learner, name
+        assert alone.total_steps == (stage.steps or paper.total_steps - sum(s.steps for s in paper.curriculum[:-1])), name
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
     base = paper.overrides  # the ablations add their key to the paper's overrides
@@ -144,7 +147,7 @@ def test_ablation_overrides_extend_the_paper_config():
     assert load_train_config(CONFIGS / "comm-distance-only.toml").overrides == {**base, "rewards.comm_coverage": 0.0}
     # The team-size sweep: every size from the shipped team's catchers, the same budget, runners and learner
     sweep = load_train_config(CONFIGS / "scale-base.toml")
-    assert sweep.init.endswith("models/paper-sim/checkpoint.pt") and Path(sweep.init).exists()
+    assert sweep.init.endswith("models/paper-sim/stage5/checkpoint.pt") and Path(sweep.init).exists()
     assert sweep.curriculum == [] and sweep.learner == paper.learner and sweep.policies["runner"].policy == "flee"
     for n in range(2, 8):
         scaled = load_train_config(CONFIGS / f"scale-{n}.toml")
