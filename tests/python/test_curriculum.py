@@ -132,20 +132,22 @@ def test_ablation_overrides_extend_the_paper_config():
     # configs/paper-dagger.toml is the pipeline's stage 5 on its own, from the stage-4 team, and
     # configs/paper-stage6.toml its stage 6, from the stage-5 team: the same stages, arena, learner
     # and (for 5, whose successor has a budget of its own) steps
-    for name, init, stage in (("paper-dagger", "stage4", paper.curriculum[-2]), ("paper-stage6", "stage5", paper.curriculum[-1])):
+    alone_stages = (("paper-dagger", "stage4", paper.curriculum[-2]), ("paper-stage6", "stage5", paper.curriculum[-1]))
+    for name, init, stage in alone_stages:
         alone = load_train_config(CONFIGS / f"{name}.toml")
         assert alone.init.endswith(f"models/paper-sim/{init}/checkpoint.pt") and Path(alone.init).exists(), name
         (only,) = alone.curriculum
         assert (only.teacher, only.mix, only.mix_share) == (stage.teacher, stage.mix, stage.mix_share), name
         assert {**alone.overrides, **only.overrides} == {**paper.overrides, **stage.overrides}, name  # the same arena
         assert alone.learner == paper.learner, name
-        assert alone.total_steps == (stage.steps or paper.total_steps - sum(s.steps for s in paper.curriculum[:-1])), name
+        budget = stage.steps or paper.total_steps - sum(s.steps for s in paper.curriculum[:-1])
+        assert alone.total_steps == budget, name
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha
     base = paper.overrides  # the ablations add their key to the paper's overrides
     assert load_train_config(CONFIGS / "no-location.toml").overrides == {**base, "comms.runner_positions": "none"}
     assert load_train_config(CONFIGS / "comm-distance-only.toml").overrides == {**base, "rewards.comm_coverage": 0.0}
-    # The team-size sweep: every size from the shipped team's catchers, the same budget, runners and learner
+    # The team-size sweep: every size from the stage-5 team's catchers, the same budget, runners and learner
     sweep = load_train_config(CONFIGS / "scale-base.toml")
     assert sweep.init.endswith("models/paper-sim/stage5/checkpoint.pt") and Path(sweep.init).exists()
     assert sweep.curriculum == [] and sweep.learner == paper.learner and sweep.policies["runner"].policy == "flee"
