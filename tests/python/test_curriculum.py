@@ -131,7 +131,10 @@ def test_ablation_overrides_extend_the_paper_config():
     assert [s.teacher is not None for s in paper.curriculum] == [False] * 7 + [True] * 2  # a pursuit teaches in 5, 6
     # configs/paper-dagger.toml is the pipeline's stage 5 on its own, from the stage-4 team, and
     # configs/paper-stage6.toml its stage 6, from the stage-5 team: the same stages, arena, learner
-    # and (for 5, whose successor has a budget of its own) steps
+    # and steps (a stage ends at the first whole batch past its `steps`; the last one runs
+    # from there to total_steps)
+    batch = paper.num_envs * paper.num_steps
+    ran = sum(-(-s.steps // batch) * batch for s in paper.curriculum[:-1])
     alone_stages = (("paper-dagger", "stage4", paper.curriculum[-2]), ("paper-stage6", "stage5", paper.curriculum[-1]))
     for name, init, stage in alone_stages:
         alone = load_train_config(CONFIGS / f"{name}.toml")
@@ -140,7 +143,7 @@ def test_ablation_overrides_extend_the_paper_config():
         assert (only.teacher, only.mix, only.mix_share) == (stage.teacher, stage.mix, stage.mix_share), name
         assert {**alone.overrides, **only.overrides} == {**paper.overrides, **stage.overrides}, name  # the same arena
         assert alone.learner == paper.learner, name
-        budget = stage.steps or paper.total_steps - sum(s.steps for s in paper.curriculum[:-1])
+        budget = stage.steps or paper.total_steps - ran
         assert alone.total_steps == budget, name
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
     assert load_train_config(CONFIGS / "diff-beha.toml").learner.diff_beha

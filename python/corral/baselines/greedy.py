@@ -118,7 +118,10 @@ class GreedyTeam:
     time in s by which catchers aim ahead of a runner along its velocity; ``sensing`` picks
     where runner positions come from (`world.runner_view`: ``state`` or ``obs``);
     ``assignment``: ``hungarian`` (the module docs) or ``nearest`` (every catcher pursues its
-    nearest runner: what one catcher's own observations determine, for a `teacher`);
+    nearest runner, for a `teacher`; under ``sensing="obs"`` among the runner entries of all
+    the env's catchers, pooled by `world.runner_view`, so the label is a function of the
+    catcher's own observations only where they hold the runner it picks: on ``paper-sim``
+    (`configs/paper.toml` stage 6) 1.7 % of the labelled catcher-steps are not);
     ``avoidance=False`` drops the potential field (straight at the goal: pure pursuit)."""
 
     def __init__(self, geom: ArenaGeometry, obstacles: Any = None, lead: float = 0.5, influence: float = 2.0,
