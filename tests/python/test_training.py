@@ -317,7 +317,7 @@ def test_a_checkpoints_scenario_is_found_from_any_folder(tmp_path, monkeypatch):
     from corral.learner.checkpoint import read_checkpoint
     from corral.training.config import CheckpointPolicyConfig, checkpoint_config
 
-    ckpt = root / "models" / "paper-sim" / "checkpoint.pt"
+    ckpt = root / "models" / "paper-sim" / "stage6" / "checkpoint.pt"  # warm-started: π_r^T is a checkpoint policy
     cfg = checkpoint_config(read_checkpoint(ckpt)["extra"]["config"], ckpt)
     paths = [p.path for st in cfg.curriculum for p in [*st.policies.values(), *st.mix.values()]
              if isinstance(p, CheckpointPolicyConfig)]
