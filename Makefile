@@ -1,6 +1,7 @@
 # Corral: build, test and benchmark entry points.
-# Builds share one optimised profile and a target dir outside the clone, so repeated runs
-# (and CI on the same machine) reuse the compiled dependency tree.
+# Builds go to a target dir outside the clone, so repeated runs (and CI on the same machine)
+# reuse the compiled dependency tree; tests and the wheel share the fast profile, what users
+# run from cargo and the benchmarks the release profile (Cargo.toml).
 
 export CARGO_TARGET_DIR ?= $(HOME)/.cache/corral/target
 CARGO ?= cargo
@@ -17,14 +18,31 @@ PIN := PIP_CONSTRAINT=$(CONSTRAINTS)
 EXTRAS := test,learn,remote,pettingzoo,baselines,export,replay
 LATEST_VENV ?= .venv-latest
 
-.PHONY: all build test-build install demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help
+# Cargo profile of the Rust tests, of the corral-server the Python tests start and of the
+# wheel (Cargo.toml's [profile.fast]: built for compile time); `make build` and the
+# benchmarks use `release`.
+FAST := fast
+SERVER := $(CARGO_TARGET_DIR)/$(FAST)/corral-server
+# The wheel `make install` builds (maturin, [tool.maturin] profile) before installing it.
+WHEELS := dist
+# What the demo needs; `make install` / `make test` install every extra of EXTRAS.
+DEMO_EXTRAS := learn
+WITH ?= $(EXTRAS)
+# One line per phase with its elapsed time (scripts/phase).
+PHASE := scripts/phase
+# The Python suite on every core (pytest-xdist), each worker's torch on one thread (two
+# workers' OpenMP pools spinning on two cores slow both); it starts the test build's server.
+PYTEST_WORKERS ?= auto
+PYTEST := env CORRAL_SERVER=$(SERVER) OMP_NUM_THREADS=1 $(PY) -m pytest tests/python -n $(PYTEST_WORKERS)
+
+.PHONY: all build test-build wheel py-deps install install-demo demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help _install _rust-for-test
 
 all: build
 
 help:
-	@echo "make demo             install, then train 2 catchers for a few minutes on CPU -> runs/demo/"
+	@echo "make demo             install (learner extras), then train 2 catchers for about a minute on CPU -> runs/demo/"
 	@echo "make build            build the simulator and corral-server (release profile)"
-	@echo "make install          build the wheel and install it (+ test extras) into $(VENV)"
+	@echo "make install          build the wheel and install it (+ every extra, pinned) into $(VENV)"
 	@echo "make test             run the whole test suite (Rust, then Python in $(VENV))"
 	@echo "make test-latest      the Python suite on the newest allowed releases (unpinned, in $(LATEST_VENV))"
 	@echo "make lock             test-latest, then pin what it installed into constraints.txt"
@@ -35,36 +53,69 @@ help:
 build:
 	$(CARGO) build --release --locked
 
-# NOTE: the corral-server binary the Python tests start, built the way `cargo test` builds it:
-# a plain `cargo build` resolves the dependencies' features without the dev-dependencies and
-# so compiles much of the tree (zenoh included) a second time.
+# The Rust test binaries and the corral-server the Python tests start, in the fast profile.
+# NOTE: built the way `cargo test` builds it: a plain `cargo build` resolves the dependencies'
+# features without the dev-dependencies and so compiles much of the tree (zenoh included) a
+# second time.
 test-build:
-	$(CARGO) test --release --locked --no-run
+	@$(PHASE) "building the Rust tests and corral-server (cargo, profile $(FAST))" \
+		$(CARGO) test --profile $(FAST) --locked --no-run
 
 $(PY):
-	$(PYTHON) -m venv $(VENV)
-	$(PIN) $(PY) -m pip install --quiet --upgrade pip
+	@$(PHASE) "creating $(VENV) (pinned pip and maturin)" sh -c \
+		'$(PYTHON) -m venv $(VENV) && $(PIN) $(PY) -m pip install --quiet --upgrade pip maturin'
 
-# `pip install .` builds the wheel with maturin (same profile and target dir as the tests);
-# the extras bring the test tools, the PyTorch learner stack and the zenoh client, all at
-# the versions of constraints.txt.
+# The pinned packages of the extras in WITH, without building the wheel (network-bound, so
+# the targets below run it beside the CPU-bound Rust build).
+py-deps: $(PY)
+	@scripts/requirements $(WITH) > $(VENV)/requirements.txt
+	@$(PHASE) "installing the pinned Python packages ($(WITH); the first time brings PyTorch, large)" \
+		sh -c '$(PIN) $(PY) -m pip install --quiet -r $(VENV)/requirements.txt'
+
+# The extension (crates/pybind: the simulator and the recorder; no zenoh, no tract) as a
+# wheel in $(WHEELS)/, built with maturin as `pip install .` builds it.
+wheel: $(PY)
+	@rm -rf $(WHEELS)
+	@$(PHASE) "building the extension wheel (maturin, profile $(FAST))" \
+		$(VENV)/bin/maturin build --locked --out $(WHEELS)
+
+# `pip install .` in two halves that overlap: the pinned packages download while the wheel
+# compiles; then the wheel alone (--no-deps: its requirements are in already).
 install: $(PY)
-	$(PIN) $(PY) -m pip install --quiet ".[$(EXTRAS)]"
+	@$(MAKE) --no-print-directory -j2 py-deps wheel WITH=$(WITH)
+	@$(MAKE) --no-print-directory _install
 
-demo: install
-	$(VENV)/bin/corral train configs/demo.toml --output runs/demo
+_install:
+	@$(PHASE) "installing the wheel into $(VENV)" \
+		$(PY) -m pip install --quiet --no-deps --force-reinstall $(WHEELS)/corral-*.whl
+
+install-demo: $(PY)
+	@$(MAKE) --no-print-directory install WITH=$(DEMO_EXTRAS)
+
+demo: install-demo
+	@$(PHASE) "training the demo (corral train configs/demo.toml)" \
+		$(VENV)/bin/corral train configs/demo.toml --output runs/demo
 	@echo "wrote runs/demo/summary.json, runs/demo/learning_curve.png, runs/demo/trajectories.png"
 
-# NOTE: `cargo test` also builds target/release/corral-server, which the Python tests of the
-# zenoh server start; `test` reuses it rather than building it again with other features.
-test: test-rust install
-	$(PY) -m pytest tests/python
+# The wheel, then the Rust tests (they share the fast profile's dependency tree), one after
+# the other: both are CPU-bound.
+_rust-for-test:
+	@$(MAKE) --no-print-directory wheel
+	@$(MAKE) --no-print-directory test-build
+
+# The whole suite. The pinned packages install while the Rust side compiles; the Python tests
+# start the corral-server of the test build ($(SERVER)).
+test: $(PY)
+	@$(MAKE) --no-print-directory -j2 py-deps _rust-for-test WITH=$(EXTRAS)
+	@$(MAKE) --no-print-directory _install
+	@$(PHASE) "running the Rust suite" $(CARGO) test --profile $(FAST) --locked
+	@$(PHASE) "running the Python suite ($(PYTEST_WORKERS) workers)" $(PYTEST)
 
 test-rust:
-	$(CARGO) test --release --locked
+	@$(PHASE) "running the Rust suite" $(CARGO) test --profile $(FAST) --locked
 
 test-python: install test-build
-	$(PY) -m pytest tests/python
+	@$(PHASE) "running the Python suite ($(PYTEST_WORKERS) workers)" $(PYTEST)
 
 # NOTE: no constraints here on purpose: the newest releases the package's ranges allow, so an
 # upstream release that breaks Corral fails here first, not in CI.
@@ -73,7 +124,7 @@ test-latest: test-build
 	$(PYTHON) -m venv $(LATEST_VENV)
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager maturin ".[$(EXTRAS)]"
-	$(LATEST_VENV)/bin/python -m pytest tests/python
+	env CORRAL_SERVER=$(SERVER) OMP_NUM_THREADS=1 $(LATEST_VENV)/bin/python -m pytest tests/python -n $(PYTEST_WORKERS)
 
 lock: test-latest
 	{ echo "# Pins for make install / make test: every package of .[$(EXTRAS)], pip and maturin."; \

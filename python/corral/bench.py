@@ -86,15 +86,17 @@ def _timed_steps(env: Any, batches: list[dict[str, np.ndarray]], steps: int, war
 
 def find_server(server: str | None = None) -> str:
     """The ``corral-server`` binary: ``server``, else ``$CORRAL_SERVER``, else the one in the
-    cargo target dir (``$CARGO_TARGET_DIR``, default ``~/.cache/corral/target``), else on PATH."""
+    cargo target dir (``$CARGO_TARGET_DIR``, default ``~/.cache/corral/target``; the release
+    build of ``make build``, else the fast-profile build of ``make test``), else on PATH."""
     import shutil
     from pathlib import Path
 
     if server or os.environ.get("CORRAL_SERVER"):
         return str(server or os.environ["CORRAL_SERVER"])
-    built = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target")) / "release/corral-server"
-    if built.exists():
-        return str(built)
+    target = Path(os.environ.get("CARGO_TARGET_DIR", Path.home() / ".cache/corral/target"))
+    for profile in ("release", "fast"):
+        if (target / profile / "corral-server").exists():
+            return str(target / profile / "corral-server")
     found = shutil.which("corral-server")
     if found is None:
         raise RuntimeError("corral-server not found: build it (make build), set CORRAL_SERVER or pass --server PATH")

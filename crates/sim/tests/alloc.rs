@@ -43,14 +43,24 @@ fn record() {
 }
 
 /// Whether the innermost frame outside the standard library and this file lies in
-/// rapier/parry (physics internals) or rayon-core and crossbeam (the job queue).
+/// rapier/parry (physics internals) or rayon-core and crossbeam (the job queue). Frames are
+/// told apart by their symbols' crates (`<rapier2d::…>::index_mut` is rapier's), which every
+/// profile keeps, not by source paths, which need debuginfo (the `fast` test profile has none).
 fn third_party(trace: &str) -> bool {
     for line in trace.lines() {
-        let Some(path) = line.trim_start().strip_prefix("at ") else { continue };
-        if path.contains("/rustc/") || path.contains("/library/") || path.contains("tests/alloc.rs") {
+        let Some((index, symbol)) = line.trim_start().split_once(": ") else { continue };
+        if index.is_empty() || !index.bytes().all(|b| b.is_ascii_digit()) {
             continue;
         }
-        return ["/rapier2d-", "/parry2d-", "/rayon-core-", "/crossbeam-"].iter().any(|c| path.contains(c));
+        // This file's frames (the crate is also called `alloc`): `alloc::record`, `<alloc::Counting as …>`.
+        if symbol.starts_with("alloc::record") || symbol.starts_with("<alloc::Counting") {
+            continue;
+        }
+        let krate = symbol.trim_start_matches('<').split("::").next().unwrap_or_default();
+        if ["std", "core", "alloc", "__rustc", "<unknown>", "unknown>"].contains(&krate) {
+            continue;
+        }
+        return ["rapier2d", "parry2d", "rayon_core"].contains(&krate) || krate.starts_with("crossbeam");
     }
     false
 }

@@ -1,8 +1,14 @@
-//! Integration tests of the simulation core: kinematics, contacts, rewards, metrics, batching.
+//! Integration tests of the simulation core: kinematics, contacts, rewards, metrics, batching,
+//! the controllers, the output field table and the module tree, in one test binary (PERF: one
+//! link instead of four). `alloc.rs` and `memory.rs` stay binaries of their own: each installs
+//! a counting global allocator.
 
 mod collisions;
+mod control;
+mod fields;
 mod kinematics;
 mod metrics;
+mod module_tree;
 mod observations;
 mod rewards;
 mod vec_arena;
