@@ -33,9 +33,10 @@ PHASE := scripts/phase
 # The Python suite on every core (pytest-xdist), each worker's torch on one thread (two
 # workers' OpenMP pools spinning on two cores slow both); it starts the test build's server.
 PYTEST_WORKERS ?= auto
-PYTEST := env CORRAL_SERVER=$(SERVER) OMP_NUM_THREADS=1 $(PY) -m pytest tests/python -n $(PYTEST_WORKERS)
+PYTEST_ENV := env CORRAL_SERVER=$(SERVER) OMP_NUM_THREADS=1
+PYTEST_ARGS := tests/python -n $(PYTEST_WORKERS)
 
-.PHONY: all build test-build wheel py-deps install install-demo demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help _install _rust-for-test
+.PHONY: all build test-build wheel py-deps install install-demo demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help _install _rust-for-test _python-suite
 
 all: build
 
@@ -108,14 +109,17 @@ _rust-for-test:
 test: $(PY)
 	@$(MAKE) --no-print-directory -j2 py-deps _rust-for-test WITH=$(EXTRAS)
 	@$(MAKE) --no-print-directory _install
-	@$(PHASE) "running the Rust suite" $(CARGO) test --profile $(FAST) --locked
-	@$(PHASE) "running the Python suite ($(PYTEST_WORKERS) workers)" $(PYTEST)
+	@$(MAKE) --no-print-directory test-rust
+	@$(MAKE) --no-print-directory _python-suite
 
 test-rust:
 	@$(PHASE) "running the Rust suite" $(CARGO) test --profile $(FAST) --locked
 
 test-python: install test-build
-	@$(PHASE) "running the Python suite ($(PYTEST_WORKERS) workers)" $(PYTEST)
+	@$(MAKE) --no-print-directory _python-suite
+
+_python-suite:
+	@$(PHASE) "running the Python suite ($(PYTEST_WORKERS) workers)" $(PYTEST_ENV) $(PY) -m pytest $(PYTEST_ARGS)
 
 # NOTE: no constraints here on purpose: the newest releases the package's ranges allow, so an
 # upstream release that breaks Corral fails here first, not in CI.
@@ -124,7 +128,7 @@ test-latest: test-build
 	$(PYTHON) -m venv $(LATEST_VENV)
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade pip
 	$(LATEST_VENV)/bin/python -m pip install --quiet --upgrade --upgrade-strategy eager maturin ".[$(EXTRAS)]"
-	env CORRAL_SERVER=$(SERVER) OMP_NUM_THREADS=1 $(LATEST_VENV)/bin/python -m pytest tests/python -n $(PYTEST_WORKERS)
+	$(PYTEST_ENV) $(LATEST_VENV)/bin/python -m pytest $(PYTEST_ARGS)
 
 lock: test-latest
 	{ echo "# Pins for make install / make test: every package of .[$(EXTRAS)], pip and maturin."; \
