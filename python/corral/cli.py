@@ -79,7 +79,7 @@ def _bench_learner(args: argparse.Namespace) -> int:
               file=sys.stderr)
     r = learner_bench.run(scenario, num_envs=envs, num_steps=steps, iters=args.iters,
                           seed=args.seed, device=args.device, threads=args.threads, env_threads=env_threads,
-                          **learner)
+                          network_grids=not args.bit_grids, profile=args.profile, **learner)
     if args.config:
         r["config"] = str(args.config)
     print(json.dumps(r) if args.json else json.dumps(r, indent=2))
@@ -168,6 +168,11 @@ def parser() -> argparse.ArgumentParser:
     lb.add_argument("--threads", type=_positive, default=None, help="torch threads (default: torch's)")
     lb.add_argument("--env-threads", type=_positive, default=None, help="simulation threads (default: one per core)")
     lb.add_argument("--device", default="cpu", help="torch device (default: %(default)s)")
+    lb.add_argument("--profile", type=int, default=0, metavar="K",
+                    help="one more rollout and update under the torch profiler; their top K ops in the JSON")
+    lb.add_argument("--bit-grids", action="store_true",
+                    help="the env writes bit grids only, pooled and unpacked in Python (the path before "
+                         "network-form grids), to A/B them")
     lb.add_argument("--config", default=None,
                     help="training config whose [learner], num_envs, num_steps, env_threads and scenario (with its "
                          "top-level [overrides]) to time (flags given explicitly win)")

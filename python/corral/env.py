@@ -130,6 +130,11 @@ def nest_outputs(flat: Mapping[str, np.ndarray], kinds: tuple[str, ...]) -> tupl
     """``obs, rewards, terminated, truncated, info`` (the layout of the module docs) from flat
     arrays named ``<kind>/<field>`` and the batch-level names (``team_reward``, ...)."""
     obs = {k: {key: flat[f"{k}/{key}"] for key in _OBS_KEYS + (_TEAM_KEYS if k == "communication" else ())} for k in kinds}
+    for k in kinds:
+        # The network-form grid of the kinds whose scenario sets `robots.<kind>.grid.pool`.
+        channels = flat.get(f"{k}/grid_channels")
+        if channels is not None and channels.size:
+            obs[k]["grid_channels"] = channels
     rewards = {k: flat[f"{k}/reward"] for k in kinds}
     info = {
         "team_reward": flat["team_reward"],

@@ -52,6 +52,15 @@ class KindLayout:
     team: str
     #: Grid categories (channels of the expanded grid), one per bit.
     num_categories: int
+    #: Block side p of the network-form grid `grid_channels`, `u8 (E, n, C, ⌈N/p⌉, ⌈N/p⌉)`
+    #: (channel c of a block is 1 where category c touches one of its cells), written by
+    #: the env when the scenario sets `robots.<kind>.grid.pool`; 0 when it is not written.
+    grid_pool: int = 0
+
+    @property
+    def pooled_side(self) -> int:
+        """Side of the network-form grid (0 when it is not written)."""
+        return -(-self.grid_size // self.grid_pool) if self.grid_pool else 0
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
@@ -79,6 +88,7 @@ class KindLayout:
                 ),
                 team=str(kind_spec["team"]),
                 num_categories=int(num_categories),
+                grid_pool=int(kind_spec.get("grid_pool", 0)),
             )
         except KeyError as err:
             raise ValueError(f"kind spec {kind_spec.get('kind', '?')!r} lacks key {err}") from None

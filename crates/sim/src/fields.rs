@@ -185,6 +185,10 @@ pub struct KindDims {
     pub robots: usize,
     /// Grid side N of the kind.
     pub grid: usize,
+    /// Side of the kind's network-form grid (`GridConfig::pooled_side`; 0: not written).
+    pub pooled: usize,
+    /// Channels of the network-form grid (the categories; 0 when it is not written).
+    pub channels: usize,
     /// Capacity of the runner list.
     pub runner_cap: usize,
     /// Capacity of the team list (0 but for communication robots).
@@ -197,6 +201,8 @@ impl KindDims {
         Self {
             robots: cfg.robots.count(kind),
             grid: cfg.robots.grid(kind).size as usize,
+            pooled: cfg.robots.grid(kind).pooled_side() as usize,
+            channels: if cfg.robots.grid(kind).pool > 0 { corral_sensors::Category::COUNT } else { 0 },
             runner_cap: runner_capacity(cfg),
             team_cap: team_capacity(cfg, kind),
         }
@@ -478,6 +484,10 @@ field_table! {
         alive: bool = [], false;
         /// Grid sensor bit masks, `u8 (envs, robots, N, N)`.
         grid: u8 = [d.grid, d.grid], 0;
+        /// Network-form grid, `u8 (envs, robots, C, n, n)`: channel c of a block is 1 where
+        /// category c touches any of its `pool × pool` cells (`robots.<kind>.grid.pool`; an
+        /// empty `(envs, robots, 0, 0, 0)` buffer when the pool is 0).
+        grid_channels: u8 = [d.channels, d.pooled, d.pooled], 0;
         /// Vector observation, `f32 (envs, robots, VEC_DIM)`.
         vec: f32 = [VEC_DIM], 0.0;
         /// Known runners, `f32 (envs, robots, K, RUNNER_DIM)`.

@@ -24,21 +24,31 @@ def run(
     threads: int | None = None,
     env_threads: int | None = None,
     budget_steps: float = 1.054e7,
+    network_grids: bool = True,
+    profile: int = 0,
     **config: Any,
 ) -> dict[str, Any]:
     """Times `iters` collect + update rounds after one warm-up round on `scenario` (a
-    scenario file or a loaded `corral.Scenario`, e.g. with a training config's overrides)."""
+    scenario file or a loaded `corral.Scenario`, e.g. with a training config's overrides).
+    `network_grids`: the env writes the grids in the encoders' form, as `corral train`
+    has it (`networks.with_network_grids`); False times the bit grids pooled in Python.
+    `profile = k > 0`: one more rollout and update under the torch profiler, their top k
+    ops by self CPU time in `profile`."""
     import torch
 
     import corral
 
+    from .networks import with_network_grids
     from .poca import PocaConfig, PocaLearner
     from .rollout import Collector
 
     if threads:
         torch.set_num_threads(threads)
+    cfg = PocaConfig(**config)
+    if network_grids:
+        scenario = with_network_grids(corral.load_scenario(scenario), cfg.grid_target)
     env = corral.VecEnv(scenario, num_envs, seed=seed, threads=env_threads)
-    learner = PocaLearner(env.spec, PocaConfig(**config), seed=seed, device=device)
+    learner = PocaLearner(env.spec, cfg, seed=seed, device=device)
     collector = Collector(env, learner, num_steps)
     collector.reset(seed=seed)
     learner.update(collector.collect())
@@ -59,6 +69,13 @@ def run(
     robots = sum(lay.count for lay in learner.kinds.values())
     epochs = learner.config.epochs
     loop_sps = steps / (t_roll + t_upd)
+    extra: dict[str, Any] = {}
+    if profile:
+        # One more round under the torch profiler (after the timed ones: its overhead does
+        # not touch the figures above).
+        extra["profile"] = {"rollout": _profiled(collector.collect, profile), "update": None}
+        buf = collector.collect()
+        extra["profile"]["update"] = _profiled(lambda: learner.update(buf), profile)
     return {
         "scenario": env.spec["scenario"],
         "device": str(learner.device),
@@ -73,4 +90,23 @@ def run(
         "loop_env_steps_per_s": loop_sps,
         "budget_env_steps": budget_steps,
         "budget_hours": budget_steps / loop_sps / 3600.0,
+        "network_grids": bool(network_grids),
+        "critic_ff": learner.config.critic_ff,
+        **extra,
+    }
+
+
+def _profiled(fn: Any, top: int) -> dict[str, Any]:
+    """Runs `fn()` under `torch.profiler` (CPU activity); the `top` ops by self CPU time
+    with their share of the total, and that total."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        fn()
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events) or 1.0
+    return {
+        "self_cpu_ms": total / 1e3,
+        "top": [{"op": e.key, "self_cpu_ms": round(e.self_cpu_time_total / 1e3, 3), "calls": int(e.count),
+                 "share": round(e.self_cpu_time_total / total, 4)} for e in events[:top]],
     }

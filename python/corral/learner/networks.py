@@ -63,8 +63,15 @@ GRID_TARGET = 32
 #: Logit given to masked keys: exp(-1e9 - max) is exactly 0 in f32, and a row with no
 #: valid key stays finite (uniform attention over junk that the caller masks out).
 MASKED_LOGIT = -1e9
-#: Team size from which the critic uses the N² baseline attention (see `TeamCritic`).
-SHARED_BASELINES_FROM = 16
+#: Team size from which the critic uses the N² baseline attention (see `TeamCritic`), per
+#: place of the block's feed-forward: measured crossovers on CPU (forward + backward of
+#: 1,024 env-steps, `docs/performance.md`): with the feed-forward on every token the N + 1
+#: separate sets win up to 15 agents; with it after the pool the shared pass wins from 4
+#: (2.7x at 7 agents, the catching team of `paper-sim`).
+SHARED_BASELINES_FROM = {"tokens": 16, "pooled": 4}
+#: Longest token set `ResidualSelfAttention.attend` runs with explicit matmuls (longer
+#: sets use `F.scaled_dot_product_attention`).
+EXPLICIT_ATTENTION_UPTO = 16
 #: Where the critic block's feed-forward runs (`TeamCritic(ff=...)`).
 CRITIC_FF = ("tokens", "pooled")
 #: Bounds of the actors' log σ.
@@ -138,6 +145,23 @@ def masked_max(x: Tensor, mask: Tensor) -> Tensor:
     return torch.where(mask.any(-1, keepdim=True), filled.amax(-2), torch.zeros((), dtype=x.dtype, device=x.device))
 
 
+def grid_pool(grid_size: int, target: int = GRID_TARGET) -> int:
+    """OR-pool block side of a `grid_size` grid for a pooled side ≤ `target`: `⌈N / target⌉`."""
+    return max(1, -(-int(grid_size) // int(target)))
+
+
+def with_network_grids(scenario: Any, target: int = GRID_TARGET) -> Any:
+    """`scenario` (a `corral.Scenario`) with `robots.<kind>.grid.pool` set to the pool the
+    grid encoders of `grid_target = target` use, for every kind present whose pool is unset:
+    the env then writes the network-form grids (`grid_channels`) the rollout buffer stores
+    and the encoders take as they are (`GridEncoder.forward`). A pool the scenario sets is
+    kept (a rollout buffer uses the form only where the pools agree)."""
+    robots = scenario.to_dict()["robots"]
+    sets = {f"robots.{kind}.grid.pool": grid_pool(r["grid"]["size"], target)
+            for kind, r in robots.items() if int(r.get("count", 0)) > 0 and not int(r["grid"].get("pool", 0))}
+    return scenario.replace(**sets) if sets else scenario
+
+
 class GridEncoder(nn.Module):
     """`u8 (B, N, N)` bit masks → `f32 (B, out_dim)` (OR-pool, two stride-2 convs); one
     input channel per grid category (`categories`, from the spec)."""
@@ -148,7 +172,7 @@ class GridEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.categories = categories
-        self.pool = max(1, -(-grid_size // target))
+        self.pool = grid_pool(grid_size, target)
         n = self.side = -(-grid_size // self.pool)
         self.conv1 = nn.Conv2d(categories, channels[0], 3, stride=2, padding=1)
         self.conv2 = nn.Conv2d(channels[0], channels[1], 3, stride=2, padding=1)
@@ -162,11 +186,18 @@ class GridEncoder(nn.Module):
         return self.side
 
     def forward(self, grid: Tensor) -> Tensor:
-        """`grid (B, N, N)`, or already OR-pooled `(B, n, n)` (a rollout buffer stores the
-        pooled grids once per step, see `corral.learner.rollout`)."""
-        if self.pool > 1 and grid.shape[-1] != self.side:
-            grid = or_pool(grid, self.pool)
-        x = expand_bits(grid, self.categories)  # (B, C, n, n)
+        """`grid`: bit masks `u8 (B, N, N)`, or already OR-pooled `(B, n, n)`, or the
+        network form `(B, C, n, n)` (0/1 per category, any dtype: the env's `grid_channels`
+        of `robots.<kind>.grid.pool = pool`, or a rollout buffer's float copy of them)."""
+        if grid.dim() == 4:
+            if grid.shape[1:] != (self.categories, self.side, self.side):
+                raise ValueError(f"network-form grid of shape {tuple(grid.shape[1:])}, this encoder takes "
+                                 f"{(self.categories, self.side, self.side)} (grid pool {self.pool})")
+            x = grid if grid.dtype == torch.float32 else grid.to(torch.float32)
+        else:
+            if self.pool > 1 and grid.shape[-1] != self.side:
+                grid = or_pool(grid, self.pool)
+            x = expand_bits(grid, self.categories)  # (B, C, n, n)
         x = F.relu(self.conv1(x))  # (B, c1, ⌈n/2⌉, ⌈n/2⌉)
         x = F.relu(self.conv2(x))  # (B, c2, ⌈n/4⌉, ⌈n/4⌉)
         return F.relu(self.fc(x.flatten(1)))
@@ -246,7 +277,8 @@ class ObsEncoder(nn.Module):
     def forward(self, obs: Obs) -> Tensor:
         parts = [F.relu(self.vec(obs["vec"]))]
         if self.grid is not None:
-            parts.insert(0, self.grid(obs["grid"]))
+            # The network-form grid where the env or the rollout buffer has it.
+            parts.insert(0, self.grid(obs["grid_channels"] if "grid_channels" in obs else obs["grid"]))
         for name in self.entity_names:
             x = obs[name]
             if name in self.bearing:
@@ -330,12 +362,20 @@ class ResidualSelfAttention(nn.Module):
         r, m, d = x.shape
         h, dh = self.heads, d // self.heads
         q, k, v = self.qkv(self.norm1(x)).view(r, m, 3, h, dh).permute(2, 0, 3, 1, 4)  # (R, h, M, dh)
-        bias = torch.zeros((r, 1, 1, m), dtype=x.dtype, device=x.device).masked_fill(
-            ~mask[:, None, None, :], MASKED_LOGIT
-        )  # (R, 1, 1, M) additive key mask
-        # PERF: SDPA is 2-3x faster than explicit matmuls on CPU for 7..64 agents.
-        y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias).transpose(1, 2).reshape(r, m, d)  # (R, M, D)
-        return x + self.proj(y)
+        if m <= EXPLICIT_ATTENTION_UPTO:
+            # PERF: many short sets (the critic's N + 1 sets of 2..9 agents): explicit
+            # matmuls and softmax, 10-25 % faster forward + backward on CPU than SDPA (torch
+            # 2.15, `docs/performance.md`); the same numbers within float rounding
+            # (`test_attention_paths_agree`).
+            logits = (q @ k.transpose(-1, -2) * dh**-0.5).masked_fill(~mask[:, None, None, :], MASKED_LOGIT)
+            y = torch.softmax(logits, dim=-1) @ v  # (R, h, M, dh)
+        else:
+            bias = torch.zeros((r, 1, 1, m), dtype=x.dtype, device=x.device).masked_fill(
+                ~mask[:, None, None, :], MASKED_LOGIT
+            )  # (R, 1, 1, M) additive key mask
+            # PERF: SDPA is 1.6x faster than explicit matmuls on CPU for sets of 64.
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)
+        return x + self.proj(y.transpose(1, 2).reshape(r, m, d))
 
     def feed_forward(self, x: Tensor) -> Tensor:
         """The feed-forward half: `x + ff2(relu(ff1(norm2(x))))`, per token (any shape `(..., D)`)."""
@@ -504,7 +544,7 @@ class TeamCritic(nn.Module):
         #: Teams of at least this many agents compute the baselines with
         #: `ResidualSelfAttention.baseline_sets` (N² per env step) instead of N + 1 separate
         #: sets (N³); both give the same numbers, the per-set pass is faster for small teams.
-        self.shared_baselines_from = SHARED_BASELINES_FROM
+        self.shared_baselines_from = SHARED_BASELINES_FROM[ff]
         self.head_norm = nn.LayerNorm(embed)
         self.head_fc = nn.Linear(embed, embed)
         self.head_out = nn.Linear(embed, len(catalogue) if self.kind_heads else 1)

@@ -25,7 +25,7 @@ from corral.spec import KindLayout, kind_layouts
 
 from .policies import PolicySource
 
-_OBS_DTYPES = {"grid": torch.uint8}
+_OBS_DTYPES = {"grid": torch.uint8, "grid_channels": torch.uint8}
 ObsDict = Mapping[str, np.ndarray]
 
 
@@ -69,6 +69,9 @@ def or_pool_np(grid: np.ndarray, p: int) -> np.ndarray:
 
 
 def _obs_shape(layout: KindLayout, key: str, pool: int = 1) -> tuple[int, ...]:
+    if key == "grid_channels":
+        side = -(-layout.grid_size // pool)
+        return (layout.num_categories, side, side)
     if key == "grid":
         side = -(-layout.grid_size // pool)
         return (side, side)
@@ -82,6 +85,12 @@ def _obs_shape(layout: KindLayout, key: str, pool: int = 1) -> tuple[int, ...]:
     raise KeyError(key)
 
 
+def _buffer_keys(layout: KindLayout, network_form: bool) -> tuple[str, ...]:
+    """The obs keys a rollout buffer stores for a kind: `grid_channels` for `grid` where the
+    env writes the network form the encoders take."""
+    return tuple("grid_channels" if key == "grid" and network_form else key for key in layout.obs_keys)
+
+
 def _obs_dtype(key: str) -> torch.dtype:
     if key.endswith("_mask"):
         return torch.bool
@@ -93,7 +102,11 @@ class RolloutBuffer:
 
     `grid_pool[kind] = p` stores that kind's grids OR-pooled by `p` (what its encoders would
     compute from them in every forward; PERF: pooled once per step instead of once per
-    forward, and 16x less memory for the observers' 100 × 100 grids at p = 4)."""
+    forward, and 16x less memory for the observers' 100 × 100 grids at p = 4). Where the
+    env writes the network-form grid of that pool (`KindLayout.grid_pool == p`, the
+    scenario's `robots.<kind>.grid.pool`) the buffer stores it, `u8 (C, n, n)` per robot,
+    under `grid_channels` instead of `grid`: no bit is unpacked or pooled in Python
+    (`network_form`)."""
 
     def __init__(self, kinds: Mapping[str, KindLayout], num_steps: int, num_envs: int, device: torch.device,
                  grid_pool: Mapping[str, int] | None = None) -> None:
@@ -101,6 +114,8 @@ class RolloutBuffer:
         self.num_steps, self.num_envs, self.device = t, e, device
         self.kinds = dict(kinds)
         self.grid_pool = {k: int((grid_pool or {}).get(k, 1)) for k in kinds}
+        #: Kinds whose grids arrive in network form (`grid_channels`) and are stored so.
+        self.network_form = {k: lay.grid_pool > 0 and lay.grid_pool == self.grid_pool[k] for k, lay in kinds.items()}
         self.obs: dict[str, dict[str, Tensor]] = {}
         self.alive: dict[str, Tensor] = {}  # (T+1, E, n)
         self.u: dict[str, Tensor] = {}  # (T, E, n, A) pre-squash
@@ -112,7 +127,7 @@ class RolloutBuffer:
             self.obs[name] = {
                 key: torch.zeros((t + 1, e, n, *_obs_shape(lay, key, self.grid_pool[name])), dtype=_obs_dtype(key),
                                  device=device)
-                for key in lay.obs_keys
+                for key in _buffer_keys(lay, self.network_form[name])
             }
             self.alive[name] = torch.zeros((t + 1, e, n), dtype=torch.bool, device=device)
             self.u[name] = torch.zeros((t, e, n, lay.act_dim), device=device)

@@ -41,6 +41,7 @@ import torch
 import corral
 from corral.learner.checkpoint import read_checkpoint, save_checkpoint
 from corral.learner.evaluation import summarize
+from corral.learner.networks import with_network_grids
 from corral.learner.poca import PocaLearner
 from corral.learner.policies import ActorPolicy
 from corral.learner.rollout import Collector
@@ -81,6 +82,8 @@ class Envs:
 
     def build(self, scenario: Any, stage: int) -> Any:
         if not self.remote:
+            # PERF: the env writes the grids in the form the encoders take (`grid_channels`).
+            scenario = with_network_grids(scenario, self.cfg.learner.grid_target)
             return corral.VecEnv(scenario, self.cfg.num_envs, seed=self.cfg.seed + 101 * stage,
                                  threads=self.cfg.env_threads or None)
         if not self._served:

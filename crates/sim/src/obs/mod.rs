@@ -30,13 +30,62 @@ struct Viewer {
     follows: Option<RunnerIdx>,
 }
 
+/// One kind's grid sensor and the block side of its network-form grid (0: none).
+#[derive(Clone, Copy)]
+struct KindGrid {
+    grid: GridSpec,
+    pool: usize,
+}
+
+impl std::ops::Deref for KindGrid {
+    type Target = GridSpec;
+    fn deref(&self) -> &GridSpec {
+        &self.grid
+    }
+}
+
+/// The network form of one `n × n` bit-mask grid: `out[c][bi][bj]` (`Category::COUNT`
+/// channels of `⌈n/p⌉²` blocks, row-major) is 1 where bit c is set in any cell of block
+/// `(bi, bj)` (a last block short of `p` cells ORs the cells it has).
+pub fn or_pool_channels(grid: &[u8], n: usize, p: usize, out: &mut [u8]) {
+    let side = n.div_ceil(p);
+    let plane = side * side;
+    assert_eq!(out.len(), Category::COUNT * plane, "network-form grid buffer of the wrong size");
+    // The OR of every block's bit masks, in channel 0's plane (no scratch buffer on the
+    // step path), then spread to the channels, channel 0 last.
+    let (first, rest) = out.split_at_mut(plane);
+    // PERF: rows first (p contiguous rows ORed into one, which vectorises), then the
+    // columns of that one row: 3x faster than block by block on the observers' 100 × 100.
+    let mut acc = [0u8; crate::scenario::MAX_GRID_SIZE as usize];
+    let acc = &mut acc[..n];
+    for (rows, b) in grid.chunks(n * p).zip(first.chunks_exact_mut(side)) {
+        acc.fill(0);
+        for row in rows.chunks_exact(n) {
+            for (a, &c) in acc.iter_mut().zip(row) {
+                *a |= c;
+            }
+        }
+        for (o, cells) in b.iter_mut().zip(acc.chunks(p)) {
+            *o = cells.iter().fold(0, |x, &c| x | c);
+        }
+    }
+    for (c, chan) in rest.chunks_exact_mut(plane).enumerate() {
+        for (o, &bits) in chan.iter_mut().zip(first.iter()) {
+            *o = (bits >> (c + 1)) & 1;
+        }
+    }
+    for o in first.iter_mut() {
+        *o &= 1;
+    }
+}
+
 /// Sensor state of one arena: the rasterisation scene and the communication model.
 pub struct Sensors {
     scene: Scene,
     /// Scene item of each robot this step (`None` when not drawn).
     items: Vec<Option<ItemId>>,
     comms: Comms,
-    specs: [GridSpec; RobotKind::COUNT],
+    specs: [KindGrid; RobotKind::COUNT],
     runner_cap: usize,
     /// Scratch: `(distance, runner)` of the known runners of one robot.
     order: Vec<(f32, RunnerIdx)>,
@@ -48,7 +97,7 @@ impl Sensors {
         let n = cfg.robots.total();
         let specs = RobotKind::ALL.map(|k| {
             let g = cfg.robots.grid(k);
-            GridSpec { size: g.size as usize, cell: g.cell }
+            KindGrid { grid: GridSpec { size: g.size as usize, cell: g.cell }, pool: g.pool as usize }
         });
         Self {
             scene: Scene::with_capacity(4 + cfg.arena.obstacles.count as usize, n + cfg.arena.moving_obstacles.count as usize),
@@ -93,18 +142,24 @@ impl Sensors {
         for kind in RobotKind::ALL {
             let k = kind as usize;
             let spec = self.specs[k];
-            let cells = spec.size * spec.size;
+            let cells = spec.grid.size * spec.grid.size;
             for (j, id) in robots.ids(kind).enumerate() {
                 let r = &robots[id];
                 let theta = if kind.is_ground() { r.theta } else { NORTH_UP };
                 let grid = &mut rows.kinds[k].grid[j * cells..(j + 1) * cells];
-                self.scene.render(&spec, GridPose { x: r.pos[0], y: r.pos[1], theta }, self.items[id.0], grid);
+                self.scene.render(&spec.grid, GridPose { x: r.pos[0], y: r.pos[1], theta }, self.items[id.0], grid);
                 if drop > 0.0 {
                     for cell in grid.iter_mut().filter(|c| **c != 0) {
                         if rng.random::<f32>() < drop {
                             *cell = 0;
                         }
                     }
+                }
+                if spec.pool > 0 {
+                    let side = spec.size.div_ceil(spec.pool);
+                    let len = Category::COUNT * side * side;
+                    let out = &mut rows.kinds[k].grid_channels[j * len..(j + 1) * len];
+                    or_pool_channels(grid, spec.size, spec.pool, out);
                 }
                 let mut own = r.pos;
                 if noise > 0.0 {

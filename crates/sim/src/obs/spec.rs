@@ -57,6 +57,9 @@ pub struct KindSpec {
     pub grid_size: usize,
     /// Grid cell side in m.
     pub grid_cell: f32,
+    /// Block side p of the network-form grid `grid_channels`, `u8 (envs, robots, C, ⌈N/p⌉,
+    /// ⌈N/p⌉)` (0: not written; `robots.<kind>.grid.pool`).
+    pub grid_pool: usize,
     /// Whether the grid is world-aligned (north-up) rather than heading-up.
     pub grid_north_up: bool,
     /// Vector observation fields; the buffer is `f32 (envs, robots, D)`.
@@ -128,6 +131,7 @@ impl ObsSpec {
                     act_fields: if kind.is_ground() { vec!["v", "omega"] } else { vec!["vx", "vy", "vz"] },
                     grid_size: g.size as usize,
                     grid_cell: g.cell,
+                    grid_pool: g.pool as usize,
                     grid_north_up: !kind.is_ground(),
                     vec_fields: VEC_FIELDS.to_vec(),
                     entities,

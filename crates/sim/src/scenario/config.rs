@@ -143,6 +143,23 @@ pub struct GridConfig {
     /// Cell side in m (default 0.5).
     #[serde(default = "default_cell")]
     pub cell: f32,
+    /// Block side p of the network-form grid (default 0: not written). With p ≥ 1 the env
+    /// also writes `grid_channels`, `u8 (envs, robots, C, ⌈N/p⌉, ⌈N/p⌉)`: channel c of a
+    /// block is 1 where category c touches any of its p × p cells (an OR-pool of bit c), the
+    /// input the learner's grid encoder consumes, so no learner unpacks bits per step.
+    #[serde(default)]
+    pub pool: u32,
+}
+
+impl GridConfig {
+    /// Side of the network-form grid, `⌈size / pool⌉` (0 when `pool` is 0).
+    pub fn pooled_side(&self) -> u32 {
+        if self.pool == 0 {
+            0
+        } else {
+            self.size.div_ceil(self.pool)
+        }
+    }
 }
 
 fn default_cell() -> f32 {
@@ -207,7 +224,7 @@ impl Default for ObserverConfig {
             min_altitude: 3.0,
             max_altitude: 10.0,
             start_altitude: 5.0,
-            grid: GridConfig { size: 100, cell: 0.5 },
+            grid: GridConfig { size: 100, cell: 0.5, pool: 0 },
         }
     }
 }
@@ -233,7 +250,7 @@ impl Default for RobotsConfig {
             radius: default_radius(),
             max_speed,
             max_turn_rate: default_turn_rate(),
-            grid: GridConfig { size, cell: default_cell() },
+            grid: GridConfig { size, cell: default_cell(), pool: 0 },
         };
         Self {
             catcher: ground(3, 2.0, 40),
@@ -275,7 +292,7 @@ impl RobotsConfig {
     pub fn grid(&self, kind: RobotKind) -> GridConfig {
         match kind {
             RobotKind::Observer => self.observer.grid,
-            k => self.ground(k).map_or(GridConfig { size: 1, cell: 1.0 }, |g| g.grid),
+            k => self.ground(k).map_or(GridConfig { size: 1, cell: 1.0, pool: 0 }, |g| g.grid),
         }
     }
 

@@ -7,6 +7,7 @@
 
 mod config;
 mod validate;
+pub use validate::MAX_GRID_SIZE;
 
 pub use config::*;
 

@@ -119,6 +119,12 @@ impl ScenarioConfig {
                 );
             }
             positive(&format!("robots.{name}.grid.cell"), grid.cell)?;
+            if grid.pool > grid.size {
+                return fail(
+                    format!("robots.{name}.grid.pool"),
+                    format!("must be in 0..={} (the grid side; 0: no network-form grid), got {}", grid.size, grid.pool),
+                );
+            }
             if let Some(g) = r.ground(kind) {
                 non_negative(&format!("robots.{name}.max_turn_rate"), g.max_turn_rate)?;
                 // NOTE: a body that moves more than its radius per physics step could tunnel.

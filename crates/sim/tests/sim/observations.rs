@@ -241,3 +241,65 @@ fn an_observer_is_told_which_runner_it_follows_and_nobody_else_is() {
         drive(&mut arena, 1, IDLE);
     }
 }
+
+/// The network-form grid of `grid` (bit masks, `n × n`) computed cell by cell: channel c
+/// of block (bi, bj) is 1 iff bit c is set in a cell of rows `bi·p..`, columns `bj·p..`.
+fn pooled_by_hand(grid: &[u8], n: usize, p: usize) -> Vec<u8> {
+    let side = n.div_ceil(p);
+    let mut out = vec![0u8; corral_sensors::Category::COUNT * side * side];
+    for c in 0..corral_sensors::Category::COUNT {
+        for bi in 0..side {
+            for bj in 0..side {
+                let any = (bi * p..((bi + 1) * p).min(n))
+                    .any(|i| (bj * p..((bj + 1) * p).min(n)).any(|j| grid[i * n + j] >> c & 1 == 1));
+                out[(c * side + bi) * side + bj] = any as u8;
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_network_form_grid_is_the_or_pool_of_each_category_bit() {
+    // Catcher grid 10 pooled by 3 (a short last block of 1 cell), observer 24 by 4, comm
+    // robot off (pool 0: an empty buffer); a runner, an observer overhead and walls in view.
+    let cfg = config(
+        [2, 1, 1, 1],
+        "[robots.catcher]\ngrid = { size = 10, cell = 0.5, pool = 3 }\n\
+         [robots.communication]\ngrid = { size = 4, cell = 0.5 }\n\
+         [robots.observer]\ngrid = { size = 24, cell = 0.5, pool = 4 }\n",
+    );
+    let mut arena = Scene::new()
+        .with(Catcher, at(1.5, 3.0, 0.3))
+        .with(Catcher, at(6.0, 5.0, 2.0))
+        .with(Observer, up(4.0, 4.0, 5.0))
+        .with(Communication, at(9.0, 9.0, 0.0))
+        .with(Runner, at(3.0, 3.5, 0.0))
+        .build(&cfg);
+    let mut out = StepOutput::new(&cfg, 1);
+    let mut seen = 0;
+    for _ in 0..5 {
+        drive(&mut arena, 1, IDLE);
+        out.write_env(0, &mut arena);
+        for (kind, n, p) in [(Catcher, 10usize, 3usize), (Observer, 24, 4)] {
+            let k = out.kind(kind);
+            let (cells, side) = (n * n, n.div_ceil(p));
+            let len = corral_sensors::Category::COUNT * side * side;
+            assert_eq!(k.grid_channels.len(), k.dims.robots * len, "{kind:?}");
+            for j in 0..k.dims.robots {
+                let grid = &k.grid[j * cells..(j + 1) * cells];
+                assert_eq!(&k.grid_channels[j * len..(j + 1) * len], pooled_by_hand(grid, n, p).as_slice(), "{kind:?} {j}");
+                seen += grid.iter().filter(|c| **c != 0).count();
+            }
+        }
+        assert!(out.kind(Communication).grid_channels.is_empty(), "pool 0 writes no network-form grid");
+    }
+    assert!(seen > 0, "the grids saw something");
+}
+
+#[test]
+fn a_grid_pool_larger_than_the_grid_is_refused_with_its_key() {
+    let text = "[robots.catcher]\ngrid = { size = 8, cell = 0.5, pool = 9 }\n";
+    let err = ScenarioConfig::from_toml_str(text, "test", &[]).map(|_| ()).unwrap_err().to_string();
+    assert!(err.contains("robots.catcher.grid.pool"), "{err}");
+}
