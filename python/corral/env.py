@@ -13,6 +13,11 @@ key                dtype, shape           meaning
                                           cell (``corral.categories()`` gives the bit
                                           order); heading-up for ground robots, north-up
                                           for observers; row 0 = ahead / north
+``grid_channels``  uint8 (E, n, C, M, M)  only where the scenario sets
+                                          ``robots.<kind>.grid.pool = p``: channel ``c``
+                                          of a block is 1 where category ``c`` touches one
+                                          of its p × p cells, M = ⌈N/p⌉ (the learner's
+                                          grid encoders take it as it is)
 ``vec``            float32 (E, n, 9)      x, y, z (/ arena size), cos θ, sin θ,
                                           vx, vy, vz (/ max speed), time (step/max)
 ``runners``        float32 (E, n, K, 6)   known runners: x, y, forward, left, distance

@@ -81,6 +81,7 @@ class FakeVecEnv:
             "act_fields": ["vx", "vy", "vz"] if kind == "observer" else ["v", "omega"],
             "grid_size": self.grid[kind],
             "grid_cell": 0.5,
+            "grid_pool": 0,
             "grid_north_up": kind == "observer",
             "vec_fields": VEC_FIELDS,
             "entities": ents,

@@ -5,6 +5,7 @@ and a short end-to-end run through three stages with self-play freezing and a re
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -142,7 +143,11 @@ def test_ablation_overrides_extend_the_paper_config():
         (only,) = alone.curriculum
         assert (only.teacher, only.mix, only.mix_share) == (stage.teacher, stage.mix, stage.mix_share), name
         assert {**alone.overrides, **only.overrides} == {**paper.overrides, **stage.overrides}, name  # the same arena
-        assert alone.learner == paper.learner, name
+        # The learner is the paper's but for the architecture the init checkpoint fixes: the
+        # shipped stage-4/5 teams were trained with `critic_ff = "tokens"` before paper.toml
+        # moved to "pooled" (the arch fields must match the checkpoint's to load it).
+        saved = PocaConfig.saved(read_checkpoint(alone.init)["learner"]["config"])  # old ones predate the key
+        assert alone.learner == replace(paper.learner, critic_ff=saved["critic_ff"]), name
         budget = stage.steps or paper.total_steps - ran
         assert alone.total_steps == budget, name
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
@@ -153,7 +158,9 @@ def test_ablation_overrides_extend_the_paper_config():
     # The team-size sweep: every size from the stage-5 team's catchers, the same budget, runners and learner
     sweep = load_train_config(CONFIGS / "scale-base.toml")
     assert sweep.init.endswith("models/paper-sim/stage5/checkpoint.pt") and Path(sweep.init).exists()
-    assert sweep.curriculum == [] and sweep.learner == paper.learner and sweep.policies["runner"].policy == "flee"
+    swept = PocaConfig.saved(read_checkpoint(sweep.init)["learner"]["config"])["critic_ff"]  # the init's architecture
+    assert sweep.curriculum == [] and sweep.learner == replace(paper.learner, critic_ff=swept)
+    assert sweep.policies["runner"].policy == "flee"
     for n in range(2, 8):
         scaled = load_train_config(CONFIGS / f"scale-{n}.toml")
         assert scaled.overrides == {**sweep.overrides, "robots.catcher.count": n}
