@@ -558,7 +558,11 @@ def write_outputs(report: Mapping[str, Any], out: Path) -> None:
 
     from .study_plots import bridging_plot
 
+    from corral.provenance import provenance
+
     out.mkdir(parents=True, exist_ok=True)
+    if "provenance" not in report:
+        report = {**report, "provenance": provenance()}
     (out / "eval.json").write_text(json.dumps(json_safe(report), indent=1, allow_nan=False))
     (out / "table.md").write_text(markdown(report))
     bridging_plot(report, out / "bridging.png")
@@ -681,8 +685,9 @@ def merge_reports(reports: list[Mapping[str, Any]]) -> dict[str, Any]:
                             np.array(teams[b]["horizons"][str(h)]["values"], float))
             for h in base["horizons"]
         }
+    # Where each merged report came from (a report written before provenance existed: None).
     return {"config": cfg, "seconds": float(sum(r["seconds"] for r in reports)), "teams": teams, "tests": tests,
-            "merged_from": len(reports)}
+            "merged_from": len(reports), "provenance": [r.get("provenance") for r in reports]}
 
 
 def main(argv: list[str] | None = None) -> int:

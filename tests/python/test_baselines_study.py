@@ -36,6 +36,9 @@ def test_eval_with_greedy_s2m2_and_random_prints_the_table_and_writes_the_files(
         assert all(a <= b for a, b in zip(h["20"]["values"], h["60"]["values"]))  # cumulative
         assert h["60"]["mean"] == pytest.approx(np.mean(h["60"]["values"]))
     assert set(report["tests"]["greedy vs random"]["60"]) == {"mean_diff", "welch", "paired"}
+    prov = report["provenance"]  # where the table came from
+    assert prov["command"][:2] == ["cli.py", "eval"] and "--team" in prov["command"]
+    assert prov["packages"]["numpy"] == np.__version__ and prov["machine"]["cores"] >= 1
     assert (tmp_path / "table.md").read_text().startswith("Catch steps")
     assert (tmp_path / "bridging.png").stat().st_size > 10_000
     rows = [json.loads(line) for line in (tmp_path / "replans.jsonl").read_text().splitlines()]

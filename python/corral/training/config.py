@@ -39,8 +39,11 @@ team is trained when all its kinds are. A run whose `[policies]` script a kind h
 self-play pool (a `[selfplay]` table, inherited or not, is ignored with a note), and a stage
 with its own `policies` runs without the pool. A file may start with `extends = "<base config>"`:
 its tables override the base's key by key (lists, such as the curriculum stages, are
-replaced whole), which is how the ablations in `configs/` are written. An unknown key
-anywhere is an error that names the key, its table and the file.
+replaced whole), which is how the ablations in `configs/` are written, and `remove = [...]`
+takes inherited keys out before that: `/`-separated key paths, `"selfplay"` for a whole
+table, `"learner/epochs"` for one key, `"overrides/episode.max_steps"` for a scenario
+override (a path the base lacks is an error). An unknown key anywhere is an error that names
+the key, its table and the file.
 """
 
 from __future__ import annotations
@@ -543,11 +546,41 @@ def _read_table(path: Path, depth: int = 0) -> dict[str, Any]:
             if isinstance(pol, dict) and "path" in pol:
                 pol["path"] = resolve_path(str(pol["path"]), path.parent)
     parent = table.pop("extends", None)
+    remove = table.pop("remove", None)
     if parent is None:
+        if remove is not None:
+            raise ValueError(f"{path}: `remove` takes keys out of the config a file extends; this one has no `extends`")
         return table
     if depth > 8:
         raise ValueError(f"{path}: `extends` chain deeper than 8 files")
-    return _merge(_read_table(Path(resolve_path(str(parent), path.parent)), depth + 1), table)
+    base = _read_table(Path(resolve_path(str(parent), path.parent)), depth + 1)
+    return _merge(_removed(base, remove, path), table)
+
+
+def _removed(base: dict[str, Any], remove: Any, path: Path) -> dict[str, Any]:
+    """`base` without the inherited keys `remove` names: a list of `/`-separated key paths
+    (`"selfplay"` a whole table, `"learner/epochs"` one key, `"overrides/episode.max_steps"`
+    a scenario override: dots belong to override keys, so the separator is `/`). A path the
+    base lacks is an error that names it and the file."""
+    if remove is None:
+        return base
+    if not isinstance(remove, list) or not all(isinstance(r, str) and r for r in remove):
+        raise ValueError(f"{path}: `remove` must be a list of key paths such as \"selfplay\" or \"learner/epochs\", "
+                         f"got {remove!r}")
+    import copy
+
+    out = copy.deepcopy(base)
+    for entry in remove:
+        *parents, last = entry.split("/")
+        table: Any = out
+        for i, key in enumerate(parents):
+            table = table.get(key) if isinstance(table, dict) else None
+            if not isinstance(table, dict):
+                raise ValueError(f"{path}: remove {entry!r}: the extended config has no table {'/'.join(parents[:i + 1])!r}")
+        if not isinstance(table, dict) or last not in table:
+            raise ValueError(f"{path}: remove {entry!r}: the extended config has no key {entry!r}")
+        del table[last]
+    return out
 
 
 def load_train_config(path: str | os.PathLike[str]) -> TrainConfig:

@@ -45,6 +45,7 @@ from corral.learner.networks import with_network_grids
 from corral.learner.poca import PocaLearner
 from corral.learner.policies import ActorPolicy
 from corral.learner.rollout import Collector
+from corral.provenance import provenance
 from corral.spec import Spec, team_layouts
 from corral.remote import RemoteVecEnv
 
@@ -130,6 +131,8 @@ def train(
     ckpt = out / "checkpoint.pt"
     payload = read_checkpoint(ckpt) if resume else None
     extra: dict[str, Any] = {} if payload is None else payload["extra"]
+    # Every session that wrote into the run (a resumed run lists each), newest last.
+    sessions = list(extra.get("provenance", [])) + [provenance()]
     if payload is None:
         (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     cur = Curriculum(cfg.stages)
@@ -277,7 +280,8 @@ def train(
                  "stage_wall_s": stage_wall + time.monotonic() - stage_t0, "config": cfg.to_dict(),
                  "curriculum": cur.state_dict(), "stages": stages_done, "record": record.state_dict(),
                  "stage_rows": [r.tolist() for r in stage_rows], "collector_seed": collector_seed,
-                 "actions": actions.state_dict(), "selfplay": None if sp is None else sp.state_dict()}
+                 "actions": actions.state_dict(), "selfplay": None if sp is None else sp.state_dict(),
+                 "provenance": sessions}
         save_checkpoint(ckpt, learner, collector, state)
         if sp is not None:
             sp.prune_files()
@@ -384,4 +388,5 @@ def train(
         "final_metrics": summarize(result["metrics"], result["metric_names"]),
         "train_catch_steps_last": record.last("catch_steps"),
         "selfplay": None if sp is None else sp.summary(), "files": files, "config": cfg.to_dict(),
+        "provenance": sessions,
     })
