@@ -157,3 +157,46 @@ def test_extends_can_remove_an_inherited_table_or_key(tmp_path):
     alone.write_text('scenario = "x.toml"\nremove = ["selfplay"]\n')
     with pytest.raises(ValueError, match="no `extends`"):
         load_train_config(alone)
+
+
+def test_scripted_policies_give_env_i_the_same_draws_in_any_batch():
+    """FleePolicy (its noise and random walk) and RandomPolicy: env i's actions over steps
+    depend on (seed, i) only, not on the batch size."""
+    import numpy as np
+
+    import corral
+    from corral.learner import FleePolicy, RandomPolicy
+
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    big = corral.VecEnv(scenarios / "smoke-2v1.toml", 5, seed=3)
+    obs, info = big.reset()
+    flee5, flee3 = FleePolicy(big.spec, seed=9, noise=0.5), FleePolicy(big.spec, seed=9, noise=0.5)
+    walk5, walk3 = RandomPolicy(2, seed=4, hold=3), RandomPolicy(2, seed=4, hold=3)
+    state = np.array(info["global_state"])
+    for t in range(8):
+        o = {k: np.array(v) for k, v in obs["runner"].items()}
+        first = {k: v[:3] for k, v in o.items()}
+        st = None if t < 4 else state  # without a state the flee policy random-walks
+        assert np.array_equal(flee5.act("runner", o, st)[:3], flee3.act("runner", first, None if st is None else st[:3]))
+        assert np.array_equal(walk5.act("runner", o, None)[:3], walk3.act("runner", first, None))
+        obs, _, _, _, info = big.step({k: np.zeros((5, big.counts[k], big.act_dims[k]), np.float32) for k in big.kinds})
+        state = np.array(info["global_state"])
+    other = RandomPolicy(2, seed=5, hold=3)
+    assert not np.array_equal(other.act("runner", o, None), RandomPolicy(2, seed=4, hold=3).act("runner", o, None))
+
+
+def test_a_batched_study_of_8_episodes_is_the_first_8_of_a_batched_study_of_32():
+    from corral.study import StudyConfig, run_batched
+
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    for runners in ("flee", "walk"):
+        for team in ("greedy", "pursuit", "random"):
+            rows = {}
+            for n in (8, 32):
+                cfg = StudyConfig(scenario=str(scenarios / "smoke-2v1.toml"), teams=[team], runners=runners,
+                                  episodes=n, horizons=[30, 60], seed=777, batched=True)
+                rows[n] = run_batched(cfg, team)
+            for a, b in zip(rows[8], rows[32][:8]):
+                assert a["catch_steps"] == b["catch_steps"], (runners, team, a["index"])
+                _assert_same(a["metrics"], b["metrics"], f"{runners} {team} {a['index']}")
+            assert any(r["catch_steps"]["60"] > 0 for r in rows[32]) or team == "random", (runners, team)

@@ -6,7 +6,9 @@ is the seam where the self-play pool plugs frozen runner snapshots (`ActorPolicy
 scripted opponents live (`RandomPolicy`, `FleePolicy`), and what evaluation runs.
 
 Sources own their randomness (`np.random.default_rng` / `torch.Generator` seeded at
-construction) and expose it through `state_dict()` so a checkpoint restores it.
+construction) and expose it through `state_dict()` so a checkpoint restores it. The scripted
+ones draw from one stream per env (`EnvStreams`, seeded by `(seed, env index)`), so env i
+plays the same episode in a batch of 1, 8 or 200 envs.
 """
 
 from __future__ import annotations
@@ -68,6 +70,47 @@ class ActorPolicy:
         self.generator.set_state(state["generator"])
 
 
+class EnvStreams:
+    """One `np.random.Generator` per env, env i's seeded by `SeedSequence([seed, salt, i])`:
+    a draw for a batch of E envs is env by env, so what env i gets does not depend on E or
+    on the other envs (PERF: E small draws a step, ~1 µs each). Created for the batch size
+    of the first draw; a later draw for more envs adds their streams."""
+
+    def __init__(self, seed: int, salt: int = 0) -> None:
+        self.seed, self.salt = int(seed), int(salt)
+        self.streams: list[np.random.Generator] = []
+
+    def _grow(self, envs: int) -> None:
+        for i in range(len(self.streams), envs):
+            self.streams.append(np.random.default_rng(np.random.SeedSequence([self.seed, self.salt, i])))
+
+    def uniform(self, low: float, high: float, shape: tuple[int, ...], envs: int) -> np.ndarray:
+        """`(envs, *shape)` uniform draws, row i from env i's stream."""
+        self._grow(envs)
+        return np.stack([g.uniform(low, high, size=shape) for g in self.streams[:envs]])
+
+    def normal(self, shape: tuple[int, ...], envs: int) -> np.ndarray:
+        """`(envs, *shape)` standard normal draws, row i from env i's stream."""
+        self._grow(envs)
+        return np.stack([g.standard_normal(shape) for g in self.streams[:envs]])
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"seed": self.seed, "salt": self.salt, "streams": [g.bit_generator.state for g in self.streams]}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.seed, self.salt = int(state["seed"]), int(state["salt"])
+        self.streams = []
+        self._grow(len(state["streams"]))
+        for g, st in zip(self.streams, state["streams"]):
+            g.bit_generator.state = st
+
+
+def _legacy_stream(state: Mapping[str, Any]) -> bool:
+    """Whether a source's saved `rng` is the one batch-wide generator of checkpoints from
+    before per-env streams (such a run resumes with fresh per-env streams)."""
+    return isinstance(state.get("rng"), Mapping) and "bit_generator" in state["rng"]
+
+
 class RandomPolicy:
     """Uniform random actions in [-1, 1], each held for `hold` steps (1: white noise,
     larger: a random walk of piecewise-constant commands)."""
@@ -77,23 +120,24 @@ class RandomPolicy:
             raise ValueError(f"hold must be >= 1 step, got {hold}")
         self.act_dim = act_dim
         self.hold = hold
-        self.rng = np.random.default_rng(seed)
+        self.rng = EnvStreams(seed, 0x7A1C)
         self._current: np.ndarray | None = None
         self._age = 0
 
     def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
         e, n = obs["vec"].shape[:2]
         if self._current is None or self._current.shape[:2] != (e, n) or self._age % self.hold == 0:
-            self._current = self.rng.uniform(-1.0, 1.0, size=(e, n, self.act_dim)).astype(np.float32)
+            self._current = self.rng.uniform(-1.0, 1.0, (n, self.act_dim), e).astype(np.float32)
         self._age += 1
         return self._current.copy()
 
     def state_dict(self) -> dict[str, Any]:
         current = None if self._current is None else torch.from_numpy(self._current.copy())
-        return {"rng": self.rng.bit_generator.state, "current": current, "age": self._age}
+        return {"rng": self.rng.state_dict(), "current": current, "age": self._age}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.rng.bit_generator.state = state["rng"]
+        if not _legacy_stream(state):
+            self.rng.load_state_dict(state["rng"])
         current = state["current"]
         self._current = None if current is None else np.asarray(current, dtype=np.float32).copy()
         self._age = int(state["age"])
@@ -140,7 +184,7 @@ class FleePolicy:
         self._obstacle_bits = sum(1 << sp.categories.index(c) for c in _OBSTACLES)
         self.noise = noise
         self.walk = RandomPolicy(2, seed=seed, hold=10)
-        self.rng = np.random.default_rng(seed + 1)
+        self.rng = EnvStreams(seed, 0xF1EE)
         n, cell = lay.grid_size, lay.grid_cell
         idx = np.arange(n, dtype=np.float32)
         forward = (0.5 * n - idx - 0.5)[:, None] * cell  # (N, 1) metres, row 0 is ahead
@@ -178,8 +222,9 @@ class FleePolicy:
         norm = np.maximum(np.hypot(fwd, lft), 1e-9)
         occupied = ((grid & self._obstacle_bits) != 0).astype(np.float32)  # (E, n, N, N)
         push = np.einsum("enij,ijk->enk", occupied, self._push)  # (E, n, 2)
-        goal_f = fwd / norm + push[..., 0] + self.noise * self.rng.standard_normal((e, n))
-        goal_l = lft / norm + push[..., 1] + self.noise * self.rng.standard_normal((e, n))
+        noise = self.rng.normal((2, n), e)  # (E, 2, n): env i's from its own stream
+        goal_f = fwd / norm + push[..., 0] + self.noise * noise[:, 0]
+        goal_l = lft / norm + push[..., 1] + self.noise * noise[:, 1]
         err = np.arctan2(goal_l, goal_f)
         backwards = np.abs(err) > 0.5 * math.pi
         steer = np.where(backwards, np.angle(np.exp(1j * (err - math.pi))), err)
@@ -187,8 +232,9 @@ class FleePolicy:
         return np.where(threatened, action, walk).astype(np.float32)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"walk": self.walk.state_dict(), "rng": self.rng.bit_generator.state}
+        return {"walk": self.walk.state_dict(), "rng": self.rng.state_dict()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.walk.load_state_dict(state["walk"])
-        self.rng.bit_generator.state = state["rng"]
+        if not _legacy_stream(state):
+            self.rng.load_state_dict(state["rng"])
