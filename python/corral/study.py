@@ -95,7 +95,8 @@ class StudyConfig:
     live: str | None = None
     #: Pace of the live view, simulated seconds per second (0: as fast as it runs).
     live_speed: float = 1.0
-    #: `S2m2Options` fields for the s2m2 team (e.g. replan_every).
+    #: `S2m2Options` fields for the s2m2 team (e.g. replan_every; `deterministic = true`
+    #: bounds its search by work instead of seconds, so stored rows replay).
     s2m2: dict[str, Any] = field(default_factory=dict)
 
     def check(self) -> None:
@@ -589,6 +590,10 @@ def parser() -> argparse.ArgumentParser:
                    help="play each team's episodes side by side in one batched env (fast for learned teams)")
     p.add_argument("--seed", type=int, help="seed of episode 0 (default 12345)")
     p.add_argument("--replan-every", type=int, help="S2M2 re-plan period in steps (default 10)")
+    p.add_argument("--s2m2-deterministic", action="store_true", default=None,
+                   help="bound S2M2's MILPs and search by work (HiGHS nodes and simplex iterations), not seconds: "
+                        "the same plans under any CPU load, for stored studies (recorded in eval.json as "
+                        "s2m2.deterministic)")
     p.add_argument("--out", help="output folder for eval.json, table.md, bridging.png")
     p.add_argument("--trajectories", metavar="DIR",
                    help="write every episode's trajectories (t_s,robot,x,y,z,theta per robot and step) as CSV into DIR")
@@ -652,6 +657,8 @@ def config_from_args(args: argparse.Namespace) -> StudyConfig:
         cfg.overrides[k.strip()] = _value(v.strip())
     if args.replan_every is not None:
         cfg.s2m2["replan_every"] = args.replan_every
+    if args.s2m2_deterministic:
+        cfg.s2m2["deterministic"] = True
     return cfg
 
 

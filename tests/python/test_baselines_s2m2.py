@@ -195,3 +195,41 @@ def test_agents_starting_at_contact_distance_do_not_make_the_search_fail():
     far = [Agent(np.array([1.0, 5.0]), np.array([9.0, 5.0]), RHO, SPEED, 0.1),
            Agent(np.array([5.0, 1.0]), np.array([5.0, 9.0]), RHO, SPEED, 0.1)]
     assert_pairwise_clear(Pbs([], 10.0, 10.0, pbs_opts()).solve(far).plans, far)  # pairs apart still are
+
+
+def test_deterministic_mode_plans_by_work_the_same_under_cpu_load():
+    """`MilpOptions.deterministic`: no wall-clock limit is used (a 1 ns budget and MILP time
+    limit still solve, where the wall-clock mode gives up), and the plans are the same
+    with a CPU-bound process beside the search as without."""
+    import subprocess
+    import sys
+    from dataclasses import replace
+
+    walls = [box(4.5, 0.0, 5.5, 4.2), box(4.5, 5.8, 5.5, 10.0)]
+    agents = [Agent(np.array([1.5, 5.0]), np.array([8.5, 5.0]), RHO, SPEED, 0.1),
+              Agent(np.array([8.5, 5.0]), np.array([1.5, 5.0]), RHO, SPEED, 0.1)]
+    base = pbs_opts()
+    tiny = replace(base, budget=1e-9, milp=replace(base.milp, time_limit=1e-9, deterministic=True))
+    quiet = Pbs(walls, 10.0, 10.0, tiny).solve(agents)
+    assert quiet.plans is not None and not quiet.stats.timed_out
+    burn = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        busy = Pbs(walls, 10.0, 10.0, tiny).solve(agents)
+    finally:
+        for p in burn:
+            p.kill()
+            p.wait()
+    assert busy.plans is not None and busy.stats.nodes == quiet.stats.nodes
+    assert busy.stats.milp.milps == quiet.stats.milp.milps
+    for p, q in zip(quiet.plans, busy.plans):
+        assert np.array_equal(p.points, q.points) and np.array_equal(p.times, q.times)
+    wall = replace(tiny, milp=replace(tiny.milp, deterministic=False))
+    assert Pbs(walls, 10.0, 10.0, wall).solve(agents).stats.timed_out, "the wall-clock mode runs out of its 1 ns"
+
+
+def test_s2m2_options_deterministic_switches_the_search_to_work_limits():
+    from corral.baselines.s2m2.catching import S2m2Options
+
+    assert S2m2Options(deterministic=True).pbs.milp.deterministic
+    assert not S2m2Options().pbs.milp.deterministic
+    assert S2m2Options(pbs={"max_nodes": 7, "milp": {"max_nodes": 9}}).pbs.milp.max_nodes == 9

@@ -291,3 +291,19 @@ def test_trajectories_are_written_per_episode_as_csv_of_every_robot(tmp_path, ba
     again = tmp_path / "again"
     run_study(StudyConfig(**{**cfg.__dict__, "trajectories": str(again)}), progress=False)
     assert (again / files[1]).read_text() == (tmp_path / files[1]).read_text()
+
+
+def test_s2m2_deterministic_studies_replay_and_record_their_mode(tmp_path):
+    """Two runs of a study with `--s2m2-deterministic` give the same per-episode values, and
+    eval.json says which mode ran."""
+    reports = []
+    for name in ("a", "b"):
+        out = corral_eval("--team", "s2m2", "--runners", "flee", "--scenario", str(SCENARIOS / "smoke-2v1.toml"),
+                          "--episodes", "2", "--horizons", "40", "--s2m2-deterministic", "--out", str(tmp_path / name),
+                          "--no-progress")
+        assert out.returncode == 0, out.stderr
+        reports.append(json.loads((tmp_path / name / "eval.json").read_text()))
+    a, b = reports
+    assert a["config"]["s2m2"] == {"deterministic": True}
+    assert a["teams"]["s2m2"]["horizons"]["40"]["values"] == b["teams"]["s2m2"]["horizons"]["40"]["values"]
+    assert a["teams"]["s2m2"]["replans"]["catcher"]["replans"] > 0

@@ -39,6 +39,7 @@ import numpy as np
 from ..world import ArenaGeometry, KindSource, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
 from .checker import first_contact, plan_clearance
 from .geometry import Plan, polygon_from_shape
+from .milp import MilpOptions
 from .pbs import Agent, Pbs, PbsOptions
 
 #: Catching-team kinds with an S2M2 instance each, in planning order.
@@ -64,6 +65,16 @@ class S2m2Options:
     sensing: str = "state"
     #: Search settings (horizon, pieces, budget per step, MILP time limit, ...).
     pbs: PbsOptions = field(default_factory=PbsOptions)
+    #: Bound the search by work, not seconds (`MilpOptions.deterministic`: the same plans
+    #: under any CPU load, what stored studies use); False keeps the wall-clock limits.
+    deterministic: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.pbs, dict):
+            milp_opts = self.pbs.pop("milp", {})
+            self.pbs = PbsOptions(**self.pbs, milp=MilpOptions(**milp_opts) if isinstance(milp_opts, dict) else milp_opts)
+        if self.deterministic:
+            self.pbs.milp.deterministic = True
 
 
 @dataclass

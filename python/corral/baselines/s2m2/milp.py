@@ -89,6 +89,16 @@ class MilpOptions:
     mip_rel_gap: float = 0.5
     #: HiGHS random seed (fixed: same inputs, same plan).
     seed: int = 0
+    #: Bound each MILP by work instead of seconds: at most `max_nodes` branch-and-bound
+    #: nodes and `max_iterations` simplex iterations, no time limit (`time_limit` is
+    #: ignored). With one HiGHS thread and a fixed seed the same inputs then give the same
+    #: plan on any machine under any load: the mode of stored studies. Off: `time_limit`, for
+    #: real-time use.
+    deterministic: bool = False
+    #: Branch-and-bound nodes per MILP in deterministic mode (HiGHS `mip_max_nodes`).
+    max_nodes: int = 500
+    #: Simplex iterations per MILP in deterministic mode (HiGHS `simplex_iteration_limit`).
+    max_iterations: int = 50_000
 
 
 @dataclass
@@ -239,7 +249,12 @@ def _solve(m: _Model, objective: int, opts: MilpOptions) -> tuple[np.ndarray | N
 
     h = _highs()
     h.setOptionValue("output_flag", False)
-    h.setOptionValue("time_limit", float(opts.time_limit))
+    if opts.deterministic:
+        h.setOptionValue("time_limit", highspy.kHighsInf)
+        h.setOptionValue("mip_max_nodes", int(opts.max_nodes))
+        h.setOptionValue("simplex_iteration_limit", int(opts.max_iterations))
+    else:
+        h.setOptionValue("time_limit", float(opts.time_limit))
     h.setOptionValue("mip_rel_gap", float(opts.mip_rel_gap))
     h.setOptionValue("random_seed", int(opts.seed))
     h.setOptionValue("threads", 1)

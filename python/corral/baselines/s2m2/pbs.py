@@ -60,7 +60,8 @@ class PbsOptions:
     near: float = 1.0
     #: Most nodes expanded.
     max_nodes: int = 30
-    #: Wall-clock budget of one search in s (checked between MILPs).
+    #: Wall-clock budget of one search in s (checked between MILPs; not used when
+    #: `milp.deterministic`: the search is then bounded by `max_nodes` and the MILPs' work).
     budget: float = 1.0
     #: Local window: only obstacles within this many m of the box spanned by an agent's
     #: start and goal enter its MILP; a plan that hits an obstacle outside is re-planned
@@ -146,6 +147,10 @@ class Pbs:
                 best = (i, j, t)
         return best
 
+    def _over_budget(self, t_start: float) -> bool:
+        """Whether the search has used its wall-clock budget (never in deterministic mode)."""
+        return not self.opts.milp.deterministic and _time.perf_counter() - t_start > self.opts.budget
+
     def solve(self, agents: list[Agent]) -> PbsResult:
         """Plans for every agent, pairwise collision-free within the horizon (or None)."""
         t_start = _time.perf_counter()
@@ -153,7 +158,7 @@ class Pbs:
         k = len(agents)
         root: list[Plan | None] = []
         for a in agents:
-            if _time.perf_counter() - t_start > self.opts.budget:
+            if self._over_budget(t_start):
                 stats.timed_out = True
                 root.append(None)
             else:
@@ -168,7 +173,7 @@ class Pbs:
         counter = itertools.count()
         heap = [(0, next(counter), frozenset(), list(root))]
         while heap:
-            if stats.nodes >= self.opts.max_nodes or _time.perf_counter() - t_start > self.opts.budget:
+            if stats.nodes >= self.opts.max_nodes or self._over_budget(t_start):
                 stats.timed_out = True
                 break
             _, _, edges, plans = heapq.heappop(heap)
@@ -196,7 +201,7 @@ class Pbs:
         for a in order:
             if a not in todo and not (_below(edges, lo, a) and self._collides_above(a, plans, agents, edges)):
                 continue
-            if _time.perf_counter() - t_start > self.opts.budget:
+            if self._over_budget(t_start):
                 return None
             pieces = [p for h in _above(edges, a) if (min(h, a), max(h, a)) in self._apart
                       for p in self.tube(plans[h], agents[h])]
