@@ -105,12 +105,15 @@ class StudyConfig:
 
         if not self.teams:
             raise ValueError("no team: pass --team greedy|s2m2|random|learned:PATH (repeatable)")
-        for t in self.teams:
+        for team in self.teams:
+            t = team_spec(team)
             if t not in TEAMS and not t.startswith(CHECKPOINT_TEAMS):
-                raise ValueError(f"unknown team {t!r}: choose {', '.join(TEAMS)}, learned:PATH or untrained:PATH")
+                raise ValueError(f"unknown team {team!r}: choose {', '.join(TEAMS)}, learned:PATH or untrained:PATH "
+                                 "(NAME=TEAM names its row)")
             if t.startswith(CHECKPOINT_TEAMS) and not os.path.isfile(t.split(":", 1)[1]):
-                raise ValueError(f"team {t!r}: checkpoint {t.split(':', 1)[1]!r} not found")
-        if len(set(self.teams)) != len(self.teams):
+                raise ValueError(f"team {team!r}: checkpoint {t.split(':', 1)[1]!r} not found")
+        labels = [team_label(t) for t in self.teams]
+        if len(set(labels)) != len(labels):
             raise ValueError(f"a team is named twice in {self.teams}")
         if self.runners not in ("flee", "walk") and not self.runners.startswith("frozen:"):
             raise ValueError(f"unknown runners {self.runners!r}: choose flee, walk or frozen:PATH")
@@ -146,10 +149,26 @@ class StudyConfig:
 # ------------------------------------------------------------------------ episodes
 
 
+def _named(team: str) -> bool:
+    head = team.split("=", 1)[0]
+    return "=" in team and bool(head) and not any(c in head for c in ":/\\")
+
+
+def team_label(team: str) -> str:
+    """The row name of a `--team` entry: NAME of `NAME=TEAM`, else the entry itself."""
+    return team.split("=", 1)[0] if _named(team) else team
+
+
+def team_spec(team: str) -> str:
+    """What plays for a `--team` entry: TEAM of `NAME=TEAM`, else the entry itself."""
+    return team.split("=", 1)[1] if _named(team) else team
+
+
 def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str, Any], Any]:
     from corral.baselines import CATCHING_KINDS, make_team
     from corral.baselines.runners import make_runners
 
+    team = team_spec(team)
     handle = None
     if team.startswith(CHECKPOINT_TEAMS):
         from corral.baselines.checkpoints import checkpoint_sources
@@ -183,7 +202,7 @@ def write_trajectory(path: Path, dt: float, steps: list[Mapping[str, np.ndarray]
 
 def _trajectory_path(cfg: StudyConfig, team: str, seed: int, env: int | None = None, *, folder: str | None = None,
                      suffix: str = ".csv") -> Path:
-    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in team.split("/")[-1]) or "team"
+    name = "".join(c if c.isalnum() or c in "-_." else "_" for c in team_label(team).split("/")[-1]) or "team"
     where = folder if folder is not None else cfg.trajectories
     return Path(where or ".") / (f"{name}-{seed}" + ("" if env is None else f"-env{env}") + suffix)
 
@@ -472,7 +491,8 @@ def compare(a: np.ndarray, b: np.ndarray) -> dict[str, Any]:
 
 def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -> dict[str, Any]:
     """The report: per team and horizon statistics, pairwise tests, S2M2 re-plan stats."""
-    by_team = {t: sorted((r for r in results if r["team"] == t), key=lambda r: r["index"]) for t in cfg.teams}
+    by_team = {team_label(t): sorted((r for r in results if r["team"] == t), key=lambda r: r["index"])
+               for t in cfg.teams}
     teams = {}
     for t, rows in by_team.items():
         entry: dict[str, Any] = {"horizons": _team_summary(rows, cfg.horizons),
@@ -488,7 +508,7 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
             entry["metrics"] = {k: _finite_stats([m[k] for m in metrics]) for k in metrics[0]}
         teams[t] = entry
     tests = {}
-    for a, b in itertools.combinations(cfg.teams, 2):
+    for a, b in itertools.combinations(list(teams), 2):
         tests[f"{a} vs {b}"] = {
             str(h): compare(np.array(teams[a]["horizons"][str(h)]["values"], float),
                             np.array(teams[b]["horizons"][str(h)]["values"], float))
@@ -578,7 +598,7 @@ def parser() -> argparse.ArgumentParser:
         description="Evaluation study: catching teams on the same seeds, catch steps at horizons, t-tests, "
                     "eval.json / table.md / bridging.png (or `corral eval CHECKPOINT` for one checkpoint's metrics).")
     p.add_argument("--config", help="study TOML (keys as StudyConfig fields; flags override)")
-    p.add_argument("--team", action="append", help="greedy | pursuit (greedy catchers straight at their nearest runner) | s2m2 | random | learned:PATH | untrained:PATH (repeat for several)")
+    p.add_argument("--team", action="append", help="greedy | pursuit (greedy catchers straight at their nearest runner) | s2m2 | random | learned:PATH | untrained:PATH, or NAME=TEAM to name its row (repeat for several)")
     p.add_argument("--runners", help="flee | walk | frozen:PATH (default flee)")
     p.add_argument("--scenario", help="scenario file (default scenarios/paper-sim.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")

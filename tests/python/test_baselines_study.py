@@ -307,3 +307,19 @@ def test_s2m2_deterministic_studies_replay_and_record_their_mode(tmp_path):
     assert a["config"]["s2m2"] == {"deterministic": True}
     assert a["teams"]["s2m2"]["horizons"]["40"]["values"] == b["teams"]["s2m2"]["horizons"]["40"]["values"]
     assert a["teams"]["s2m2"]["replans"]["catcher"]["replans"] > 0
+
+
+def test_a_team_entry_NAME_eq_TEAM_names_its_row_and_a_bad_one_is_refused(tmp_path):
+    out = corral_eval("--team", "scripted=greedy", "--team", "straight=pursuit", "--runners", "flee",
+                      "--scenario", str(SCENARIOS / "smoke-2v1.toml"), "--episodes", "2", "--horizons", "20",
+                      "--batched", "--out", str(tmp_path), "--no-progress")
+    assert out.returncode == 0, out.stderr
+    report = json.loads((tmp_path / "eval.json").read_text())
+    assert list(report["teams"]) == ["scripted", "straight"] and "scripted vs straight" in report["tests"]
+    assert report["config"]["teams"] == ["scripted=greedy", "straight=pursuit"]  # what played each row
+    assert "| scripted |" in out.stdout
+    bad = corral_eval("--team", "x=nope", "--scenario", str(SCENARIOS / "smoke-2v1.toml"), "--episodes", "2")
+    assert bad.returncode != 0 and "unknown team 'x=nope'" in bad.stderr
+    twice = corral_eval("--team", "a=greedy", "--team", "a=pursuit", "--scenario", str(SCENARIOS / "smoke-2v1.toml"),
+                        "--episodes", "2")
+    assert twice.returncode != 0 and "named twice" in twice.stderr
