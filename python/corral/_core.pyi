@@ -46,6 +46,7 @@ class VecArena:
         threads: int | None = None,
         autoreset: str = "next_step",
         observations: bool = True,
+        first_env: int = 0,
     ) -> None: ...
     def buffers(self) -> dict[str, np.ndarray]:
         """Read-only views of every output buffer, named `<kind>/<field>` or the per-env name."""

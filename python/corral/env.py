@@ -240,15 +240,22 @@ class VecEnv(BatchedEnv):
         *,
         copy: bool = False,
         autoreset: str = "next_step",
+        first_env: int = 0,
     ) -> None:
         if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive int, got {num_envs!r}")
+        if not isinstance(first_env, (int, np.integer)) or first_env < 0:
+            raise ValueError(f"first_env must be a non-negative int, got {first_env!r}")
+        #: Index of env 0 in the seed's streams: env i plays env `first_env + i` of a
+        #: `VecEnv` of the same seed (one episode of a batch replayed alone).
+        self.first_env = int(first_env)
         if threads is not None and (not isinstance(threads, (int, np.integer)) or threads < 1):
             raise ValueError(f"threads must be a positive int or None, got {threads!r}")
         self.scenario = load_scenario(scenario)
         self.num_envs = int(num_envs)
         self._copy = bool(copy)
-        self._arena = _core.VecArena(self.scenario, self.num_envs, int(seed), threads, autoreset)
+        self._arena = _core.VecArena(self.scenario, self.num_envs, int(seed), threads, autoreset,
+                                     first_env=self.first_env)
         self.spec: dict[str, Any] = json.loads(self._arena.spec_json())
         self.layout = Spec.parse(self.spec)
         self.metadata: Mapping[str, Any] = MappingProxyType({"autoreset_mode": autoreset})

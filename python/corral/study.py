@@ -3,9 +3,11 @@ team on the same seeds, catch steps counted cumulatively at several horizons of 
 episode per seed (so every horizon is paired across teams), Welch and paired t-tests, a
 markdown table and the bridging plot (paper §IV-B4, Fig. 15).
 
-Every episode is one env built with its own seed (``seed + i`` for episode ``i``) and its
-own policy sources seeded from it, so an episode's outcome depends only on its seed and
-team, whatever ``--workers`` is. Teams: ``greedy``, ``s2m2``, ``random`` (scripted,
+Episode ``i`` is env ``i`` of the study's seed (``corral.VecEnv(seed=seed)``: its layout and
+noise) with scripted policies drawing from env ``i``'s own streams
+(`corral.learner.policies.EnvStreams`), so it is the same episode played alone (a one-env
+``VecEnv(first_env=i)``, the per-episode mode, whatever ``--workers`` is) or side by side
+with the others (``--batched``), in a batch of any size: rows of both modes merge. Teams: ``greedy``, ``s2m2``, ``random`` (scripted,
 `corral.baselines`), ``learned:PATH`` (the catching-team policies of a checkpoint,
 deterministic) and ``untrained:PATH`` (the same networks with the weights that checkpoint's
 run started from). Runners: ``flee``, ``walk``, ``frozen:PATH``.
@@ -75,17 +77,17 @@ class StudyConfig:
     workers: int = 1
     #: Play each team's episodes side by side in one batched env (episode i = env i of a
     #: `VecEnv` seeded with `seed`; PERF: one network forward per step for all episodes,
-    #: ~50x faster for learned teams). Other episodes than the per-seed ones (the same for
-    #: every team, so comparisons stay paired); `workers` is then ignored.
+    #: ~50x faster for learned teams). The same episodes as one at a time; `workers` is
+    #: then ignored.
     batched: bool = False
-    #: Seed of episode 0 (episode i uses seed + i).
+    #: Seed of the study's episodes (episode i is env i of this seed).
     seed: int = 12345
     #: Output folder (None: print only).
     out: str | None = None
-    #: Folder for per-episode trajectories `<team>-<seed>[-env<i>].csv` (`t_s,robot,x,y,z,theta`
+    #: Folder for per-episode trajectories `<team>-<seed>-env<i>.csv` (`t_s,robot,x,y,z,theta`
     #: of every robot at every step, true poses; None: none written).
     trajectories: str | None = None
-    #: Folder for per-episode MCAP recordings `<team>-<seed>[-env<i>].mcap` (Foxglove; `corral
+    #: Folder for per-episode MCAP recordings `<team>-<seed>-env<i>.mcap` (Foxglove; `corral
     #: replay` draws them; None: none written).
     record: str | None = None
     #: Robots whose grid observations the recordings hold: all | first | none.
@@ -207,14 +209,16 @@ def _trajectory_path(cfg: StudyConfig, team: str, seed: int, env: int | None = N
     return Path(where or ".") / (f"{name}-{seed}" + ("" if env is None else f"-env{env}") + suffix)
 
 
-def _start_recordings(cfg: StudyConfig, team: str, env: Any, seed: int, batched: bool, first: bool) -> tuple[list, Any]:
-    """The study's recordings of ``env`` (one per env, see `StudyConfig.record`) and its live
-    view (env 0 of the team's first episode), attached before its first step."""
+def _start_recordings(cfg: StudyConfig, team: str, env: Any, seed: int, batched: bool, first: bool,
+                      index: int = 0) -> tuple[list, Any]:
+    """The study's recordings of ``env`` (one per env, named by episode: env i of a batch,
+    episode ``index`` alone; see `StudyConfig.record`) and its live view (env 0 of the
+    team's first episode), attached before its first step."""
     recs = []
     if cfg.record:
         Path(cfg.record).mkdir(parents=True, exist_ok=True)
         for i in range(env.num_envs):
-            path = _trajectory_path(cfg, team, seed, i if batched else None, folder=cfg.record, suffix=".mcap")
+            path = _trajectory_path(cfg, team, seed, i if batched else index, folder=cfg.record, suffix=".mcap")
             recs.append(env.record(i, path, grids=cfg.record_grids))
     view = None
     if cfg.live and first:
@@ -236,17 +240,18 @@ def catch_flags(state: Mapping[str, np.ndarray], alive: Mapping[str, np.ndarray]
 
 
 def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
-    """One episode of ``team`` with seed ``cfg.seed + index``: cumulative catch steps at
-    each horizon, the episode's metrics and (for s2m2) the re-plan statistics."""
+    """Episode ``index`` of ``team`` alone (env ``index`` of seed ``cfg.seed``, the same
+    episode as in `run_batched`): cumulative catch steps at each horizon, the episode's
+    metrics and (for s2m2) the re-plan statistics."""
     import corral
 
-    seed = cfg.seed + index
+    seed = cfg.seed
     sc = corral.load_scenario(cfg.scenario, **cfg.scenario_overrides())
-    env = corral.VecEnv(sc, 1, seed=seed, threads=1)
+    env = corral.VecEnv(sc, 1, seed=seed, threads=1, first_env=index)
     try:
         radius = float(sc.to_dict()["episode"]["catch_radius"])
         sources, handle = _sources(cfg, team, env, seed)
-        recs, view = _start_recordings(cfg, team, env, seed, batched=False, first=index == 0)
+        recs, view = _start_recordings(cfg, team, env, seed, batched=False, first=index == 0, index=index)
         obs, info = env.reset()
         state = np.array(info["global_state"])
         horizon = max(cfg.horizons)
@@ -270,8 +275,8 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
     finally:
         env.close()
     if track is not None:
-        write_trajectory(_trajectory_path(cfg, team, seed), float(sc.to_dict()["arena"]["dt"]), track)
-    out = _row(cfg, team, index, np.cumsum(flags), metrics, seconds, seed=seed)
+        write_trajectory(_trajectory_path(cfg, team, seed, env=index), float(sc.to_dict()["arena"]["dt"]), track)
+    out = _row(cfg, team, index, np.cumsum(flags), metrics, seconds, seed=seed, env=index)
     stats = getattr(getattr(handle, "team", None), "stats", None)
     if stats is not None:
         out["replans"] = [asdict(s) for s in stats]

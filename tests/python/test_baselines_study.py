@@ -279,8 +279,7 @@ def test_trajectories_are_written_per_episode_as_csv_of_every_robot(tmp_path, ba
                       batched=batched, trajectories=str(tmp_path))
     run_study(cfg, progress=False)
     files = sorted(p.name for p in tmp_path.glob("*.csv"))
-    assert files == (["greedy-12345-env0.csv", "greedy-12345-env1.csv"] if batched else
-                     ["greedy-12345.csv", "greedy-12346.csv"])
+    assert files == ["greedy-12345-env0.csv", "greedy-12345-env1.csv"]  # episode i is env i either way
     rows = [line.split(",") for line in (tmp_path / files[1]).read_text().splitlines()]
     assert rows[0] == ["t_s", "robot", "x", "y", "z", "theta"]
     robots = {r[1] for r in rows[1:]}

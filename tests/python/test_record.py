@@ -225,7 +225,7 @@ def test_record_with_an_exported_policy_drives_its_kinds(server_bin, tmp_path):
 
 
 def test_eval_record_writes_one_file_per_episode_and_replay_draws_it(tmp_path):
-    """`corral eval --team greedy --record DIR`: one MCAP per episode (its seed in the name);
+    """`corral eval --team greedy --record DIR`: one MCAP per episode (seed and env in the name);
     `corral replay` draws the pictures and the GIF of one of them."""
     rec_dir = tmp_path / "rec"
     cmd = [sys.executable, "-m", "corral.cli", "eval", "--team", "greedy", "--runners", "flee", "--scenario",
@@ -234,7 +234,7 @@ def test_eval_record_writes_one_file_per_episode_and_replay_draws_it(tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     files = sorted(p.name for p in rec_dir.glob("*.mcap"))
-    assert files == ["greedy-7.mcap", "greedy-8.mcap"], files
+    assert files == ["greedy-7-env0.mcap", "greedy-7-env1.mcap"], files
     rows = json.loads((tmp_path / "study" / "eval.json").read_text())
     for path in rec_dir.glob("*.mcap"):
         counts = check_foxglove_fields(path)
@@ -242,7 +242,7 @@ def test_eval_record_writes_one_file_per_episode_and_replay_draws_it(tmp_path):
         steps = [m for _, _, _, m in decoded(path, ["/corral/v1/step"])]
         assert {m.episode for m in steps} == {0} and steps[-1].episode_done
     out = tmp_path / "replay"
-    done = subprocess.run([sys.executable, "-m", "corral.cli", "replay", str(rec_dir / "greedy-7.mcap"), "--out",
+    done = subprocess.run([sys.executable, "-m", "corral.cli", "replay", str(rec_dir / "greedy-7-env0.mcap"), "--out",
                            str(out), "--stride", "4"], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     for name in ("trajectories.png", "end_scene.png", "coverage.png", "episode.gif"):

@@ -185,8 +185,8 @@ def test_scripted_policies_give_env_i_the_same_draws_in_any_batch():
     assert not np.array_equal(other.act("runner", o, None), RandomPolicy(2, seed=4, hold=3).act("runner", o, None))
 
 
-def test_a_batched_study_of_8_episodes_is_the_first_8_of_a_batched_study_of_32():
-    from corral.study import StudyConfig, run_batched
+def test_a_batched_study_of_8_episodes_is_the_first_8_of_one_of_32_and_the_per_episode_study():
+    from corral.study import StudyConfig, run_batched, run_episode
 
     scenarios = Path(__file__).resolve().parents[2] / "scenarios"
     for runners in ("flee", "walk"):
@@ -196,6 +196,10 @@ def test_a_batched_study_of_8_episodes_is_the_first_8_of_a_batched_study_of_32()
                 cfg = StudyConfig(scenario=str(scenarios / "smoke-2v1.toml"), teams=[team], runners=runners,
                                   episodes=n, horizons=[30, 60], seed=777, batched=True)
                 rows[n] = run_batched(cfg, team)
+            alone = [run_episode(cfg, team, i) for i in (0, 5)]  # one env at a time, the same episodes
+            for a, b in zip(alone, (rows[8][0], rows[8][5])):
+                assert a["catch_steps"] == b["catch_steps"], (runners, team, "per-episode", a["index"])
+                _assert_same(a["metrics"], b["metrics"], f"{runners} {team} per-episode {a['index']}")
             for a, b in zip(rows[8], rows[32][:8]):
                 assert a["catch_steps"] == b["catch_steps"], (runners, team, a["index"])
                 _assert_same(a["metrics"], b["metrics"], f"{runners} {team} {a['index']}")

@@ -99,7 +99,8 @@ impl PyVecArena {
     /// `num_envs` arenas of `scenario` reset with `seed`, stepped on `threads` workers
     /// (default one per core); `autoreset` is `"next_step"` or `"disabled"`.
     #[new]
-    #[pyo3(signature = (scenario, num_envs, seed = 0, threads = None, autoreset = "next_step", observations = true))]
+    #[pyo3(signature = (scenario, num_envs, seed = 0, threads = None, autoreset = "next_step", observations = true, first_env = 0))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         scenario: &PyScenario,
@@ -108,6 +109,7 @@ impl PyVecArena {
         threads: Option<usize>,
         autoreset: &str,
         observations: bool,
+        first_env: u64,
     ) -> PyResult<Self> {
         let autoreset = match autoreset {
             "next_step" => AutoReset::NextStep,
@@ -118,7 +120,7 @@ impl PyVecArena {
                 )))
             }
         };
-        let opts = VecArenaOptions { threads, autoreset, skip_observations: !observations };
+        let opts = VecArenaOptions { threads, autoreset, skip_observations: !observations, first_env };
         let cfg = scenario.cfg.clone();
         let inner = py.detach(|| VecArena::new(cfg, num_envs, seed, opts)).map_err(|e| sim_err(py, e))?;
         Ok(Self { inner, closed: false, views: None, recorders: Vec::new(), next_recorder: 0 })

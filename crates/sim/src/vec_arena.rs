@@ -34,6 +34,10 @@ pub struct VecArenaOptions {
     /// Skip the observations (grids, vectors, entity lists, global state) to time the
     /// physics alone; the observation buffers then stay zero (default false).
     pub skip_observations: bool,
+    /// Index of the first env in the seed's streams (default 0): env `e` plays the
+    /// episodes of env `first_env + e` of a `VecArena` of the same seed, so one episode of
+    /// a large batch can be replayed alone (a per-seed study, a re-run of one row).
+    pub first_env: u64,
 }
 
 struct Slot {
@@ -100,6 +104,7 @@ impl VecArena {
             self.seed = s;
         }
         let base = self.seed;
+        let first = self.options.first_env;
         let raw = self.out.raw();
         let restart = seed.is_some();
         let observe = !self.options.skip_observations;
@@ -118,7 +123,7 @@ impl VecArena {
                 if restart {
                     slot.episodes = 0;
                 }
-                slot.start_episode(base, e, &mut out, observe)
+                slot.start_episode(base, first + e as u64, &mut out, observe)
             })
         })?;
         Ok(&self.out)
@@ -146,6 +151,7 @@ impl VecArena {
             }
         }
         let base = self.seed;
+        let first = self.options.first_env;
         let autoreset = self.options.autoreset;
         let observe = !self.options.skip_observations;
         let raw = self.out.raw();
@@ -159,7 +165,7 @@ impl VecArena {
                 out.metrics.fill(f32::NAN);
                 if slot.needs_reset {
                     out.reset[0] = true;
-                    return slot.start_episode(base, e, &mut out, observe);
+                    return slot.start_episode(base, first + e as u64, &mut out, observe);
                 }
                 out.reset[0] = false;
                 let env_actions = RobotKind::ALL.map(|kind| {
@@ -240,13 +246,13 @@ impl VecArena {
 }
 
 impl Slot {
-    /// Starts env `e`'s next episode under base seed `seed` and writes its first state into
+    /// Starts the next episode of env `stream` of base seed `seed` and writes its first state into
     /// `out` (zero rewards; observations unless `observe` is false).
-    fn start_episode(&mut self, seed: u64, e: usize, out: &mut EnvRows<'_>, observe: bool) -> Result<(), SimError> {
-        let rngs = episode_rngs(seed, e as u64, self.episodes);
+    fn start_episode(&mut self, seed: u64, stream: u64, out: &mut EnvRows<'_>, observe: bool) -> Result<(), SimError> {
+        let rngs = episode_rngs(seed, stream, self.episodes);
         self.episodes += 1;
         self.needs_reset = false;
-        self.arena.reset(rngs, e)?;
+        self.arena.reset(rngs, stream as usize)?;
         out.write_step(&self.arena, true);
         if observe {
             self.arena.observe(out);

@@ -31,7 +31,9 @@ def make_team(name: str, env: Any, seed: int = 0, **options: Any) -> dict[str, A
     if name == "random":
         from corral.learner.policies import RandomPolicy
 
-        return {k: RandomPolicy(env.act_dims[k], seed=seed + 31 * i) for i, k in enumerate(CATCHING_KINDS) if k in env.kinds}
+        first = int(getattr(env, "first_env", 0))
+        return {k: RandomPolicy(env.act_dims[k], seed=seed + 31 * i, first_env=first)
+                for i, k in enumerate(CATCHING_KINDS) if k in env.kinds}
     if name in ("greedy", "pursuit"):
         from .greedy import GreedyTeam
 

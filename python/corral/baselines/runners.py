@@ -19,11 +19,12 @@ def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[st
     if "runner" not in env.kinds:
         return {}
     act_dim = env.act_dims["runner"]
+    first = int(getattr(env, "first_env", 0))  # the env's place in its seed's streams
     if name == "flee":
-        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense="state")}
+        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense="state", first_env=first)}
     if name == "walk":
         hold = max(1, round(1.0 / float(env.scenario.to_dict()["arena"]["dt"])))
-        return {"runner": RandomPolicy(act_dim, seed=seed, hold=hold)}
+        return {"runner": RandomPolicy(act_dim, seed=seed, hold=hold, first_env=first)}
     if name.startswith("frozen:"):
         from .checkpoints import checkpoint_sources
 

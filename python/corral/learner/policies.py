@@ -71,18 +71,19 @@ class ActorPolicy:
 
 
 class EnvStreams:
-    """One `np.random.Generator` per env, env i's seeded by `SeedSequence([seed, salt, i])`:
-    a draw for a batch of E envs is env by env, so what env i gets does not depend on E or
-    on the other envs (PERF: E small draws a step, ~1 µs each). Created for the batch size
-    of the first draw; a later draw for more envs adds their streams."""
+    """One `np.random.Generator` per env, env i's seeded by `SeedSequence([seed, salt,
+    first + i])`: a draw for a batch of E envs is env by env, so what env i gets does not
+    depend on E or on the other envs (PERF: E small draws a step, ~1 µs each), and `first`
+    = k gives a one-env batch env k's stream (`VecEnv(first_env=k)`). Created for the batch
+    size of the first draw; a later draw for more envs adds their streams."""
 
-    def __init__(self, seed: int, salt: int = 0) -> None:
-        self.seed, self.salt = int(seed), int(salt)
+    def __init__(self, seed: int, salt: int = 0, first: int = 0) -> None:
+        self.seed, self.salt, self.first = int(seed), int(salt), int(first)
         self.streams: list[np.random.Generator] = []
 
     def _grow(self, envs: int) -> None:
         for i in range(len(self.streams), envs):
-            self.streams.append(np.random.default_rng(np.random.SeedSequence([self.seed, self.salt, i])))
+            self.streams.append(np.random.default_rng(np.random.SeedSequence([self.seed, self.salt, self.first + i])))
 
     def uniform(self, low: float, high: float, shape: tuple[int, ...], envs: int) -> np.ndarray:
         """`(envs, *shape)` uniform draws, row i from env i's stream."""
@@ -95,10 +96,11 @@ class EnvStreams:
         return np.stack([g.standard_normal(shape) for g in self.streams[:envs]])
 
     def state_dict(self) -> dict[str, Any]:
-        return {"seed": self.seed, "salt": self.salt, "streams": [g.bit_generator.state for g in self.streams]}
+        return {"seed": self.seed, "salt": self.salt, "first": self.first,
+                "streams": [g.bit_generator.state for g in self.streams]}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
-        self.seed, self.salt = int(state["seed"]), int(state["salt"])
+        self.seed, self.salt, self.first = int(state["seed"]), int(state["salt"]), int(state.get("first", 0))
         self.streams = []
         self._grow(len(state["streams"]))
         for g, st in zip(self.streams, state["streams"]):
@@ -115,12 +117,12 @@ class RandomPolicy:
     """Uniform random actions in [-1, 1], each held for `hold` steps (1: white noise,
     larger: a random walk of piecewise-constant commands)."""
 
-    def __init__(self, act_dim: int, seed: int = 0, hold: int = 1) -> None:
+    def __init__(self, act_dim: int, seed: int = 0, hold: int = 1, first_env: int = 0) -> None:
         if hold < 1:
             raise ValueError(f"hold must be >= 1 step, got {hold}")
         self.act_dim = act_dim
         self.hold = hold
-        self.rng = EnvStreams(seed, 0x7A1C)
+        self.rng = EnvStreams(seed, 0x7A1C, first_env)
         self._current: np.ndarray | None = None
         self._age = 0
 
@@ -154,7 +156,8 @@ class FleePolicy:
     flees what it sees. Obstacle cells of the grid push it away with weight `exp(−d / 1 m)`.
     The command turns towards the resulting direction (driving backwards when it lies
     behind) with the linear command scaled by `speed` (a fraction of the max speed). With
-    no catcher sensed, or no global state under `sense="state"`, it random-walks.
+    no catcher sensed, or no global state under `sense="state"`, it random-walks. Its noise
+    and walk draw from per-env streams (`EnvStreams`; `first_env` as the env's).
     """
 
     def __init__(
@@ -165,6 +168,7 @@ class FleePolicy:
         noise: float = 0.1,
         sense: str = "state",
         speed: float = 1.0,
+        first_env: int = 0,
     ) -> None:
         if sense not in ("state", "grid"):
             raise ValueError(f"sense must be 'state' or 'grid', got {sense!r}")
@@ -183,8 +187,8 @@ class FleePolicy:
         self._catcher_bit = sp.categories.index("catcher")
         self._obstacle_bits = sum(1 << sp.categories.index(c) for c in _OBSTACLES)
         self.noise = noise
-        self.walk = RandomPolicy(2, seed=seed, hold=10)
-        self.rng = EnvStreams(seed, 0xF1EE)
+        self.walk = RandomPolicy(2, seed=seed, hold=10, first_env=first_env)
+        self.rng = EnvStreams(seed, 0xF1EE, first_env)
         n, cell = lay.grid_size, lay.grid_cell
         idx = np.arange(n, dtype=np.float32)
         forward = (0.5 * n - idx - 0.5)[:, None] * cell  # (N, 1) metres, row 0 is ahead

@@ -264,3 +264,35 @@ fn bad_measured_states_are_errors_naming_the_robot() {
     assert!(nan.contains("measured state of catcher_1 is not finite"), "{nan}");
     assert!(v.set_measured(3, &states).unwrap_err().to_string().contains("env 3 out of range"));
 }
+
+#[test]
+fn first_env_replays_one_env_of_a_batch_alone() {
+    // Env 3 of a 5-env arena, and a 1-env arena with first_env = 3, given env 3's actions:
+    // the same steps bit for bit, through an auto-reset.
+    let mut cfg = scenario("smoke-all");
+    cfg.episode.max_steps = 40;
+    let opts = |first_env| VecArenaOptions { threads: Some(1), first_env, ..Default::default() };
+    let mut batch = VecArena::new(cfg.clone(), 5, 9, opts(0)).expect("builds");
+    let mut alone = VecArena::new(cfg.clone(), 1, 9, opts(3)).expect("builds");
+    let row = |out: &StepOutput, e: usize| -> Vec<u32> {
+        let one = |k: &corral_sim::output::KindBuffers| {
+            let (n, g) = (k.state.len() / out.envs, k.grid.len() / out.envs);
+            let state = k.state[e * n..(e + 1) * n].iter().map(|x| x.to_bits());
+            state.chain(k.grid[e * g..(e + 1) * g].iter().map(|&c| u32::from(c))).collect::<Vec<_>>()
+        };
+        out.kinds.iter().flat_map(one).chain([out.episode_step[e], out.episode_done[e] as u32]).collect()
+    };
+    let mut rng = rand_pcg::Pcg64Mcg::seed_from_u64(1);
+    assert_eq!(row(batch.output(), 3), row(alone.output(), 0));
+    assert_ne!(row(batch.output(), 2), row(alone.output(), 0), "another env is another episode");
+    for t in 0..90 {
+        let a = random_actions(&cfg, 5, &mut rng);
+        let mine: [Vec<f32>; 4] = RobotKind::ALL.map(|k| {
+            let per = cfg.robots.count(k) * k.act_dim();
+            a[k as usize][3 * per..4 * per].to_vec()
+        });
+        let b = step(&mut batch, &a).expect("steps");
+        let o = step(&mut alone, &mine).expect("steps");
+        assert_eq!(row(&b, 3), row(&o, 0), "step {t}");
+    }
+}
