@@ -204,3 +204,29 @@ def test_a_batched_study_of_8_episodes_is_the_first_8_of_one_of_32_and_the_per_e
                 assert a["catch_steps"] == b["catch_steps"], (runners, team, a["index"])
                 _assert_same(a["metrics"], b["metrics"], f"{runners} {team} {a['index']}")
             assert any(r["catch_steps"]["60"] > 0 for r in rows[32]) or team == "random", (runners, team)
+
+
+def test_corral_repro_replays_a_stored_study_and_names_a_differing_episode(tmp_path, capsys):
+    from corral import repro
+    from corral.study import StudyConfig, run_study
+
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    out = tmp_path / "study"
+    cfg = StudyConfig(scenario=str(scenarios / "smoke-2v1.toml"), teams=["scripted=greedy", "random"],
+                      runners="flee", episodes=4, horizons=[20, 50], seed=31, batched=True, out=str(out))
+    run_study(cfg, progress=False)
+    path = out / "eval.json"
+    assert repro.main([str(path), "--team", "scripted"]) == 0
+    assert "scripted at 50 steps: 4/4 episodes equal: equal" in capsys.readouterr().out
+    assert repro.main([str(path), "--team", "random", "--episodes", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["equal"] is True
+    # A stored value the code does not play: named, exit 1.
+    report = json.loads(path.read_text())
+    report["teams"]["scripted"]["horizons"]["50"]["values"][2] += 1
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(report))
+    assert repro.main([str(bad), "--team", "scripted"]) == 1
+    text = capsys.readouterr().out
+    assert "DIFFERS from episode 2" in text and "not reproduced" in text
+    assert repro.main([str(path), "--team", "nobody"]) == 2
+    assert "its teams are ['random', 'scripted']" in capsys.readouterr().err
