@@ -124,6 +124,17 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
         assert "Fig." in text or "§" in text  # names what of the paper it reproduces
 
 
+#: Learner fields `configs/paper.toml` changed on 2026-12-21 that the configs warm-starting
+#: from the shipped teams keep at the values those teams were trained with.
+CHANGED_2026_12_21 = ("critic_ff", "epochs", "num_minibatches")
+
+
+def _as_trained(learner: PocaConfig, init: str) -> PocaConfig:
+    """`learner` with the `CHANGED_2026_12_21` fields of the checkpoint `init` was saved with."""
+    saved = PocaConfig.saved(read_checkpoint(init)["learner"]["config"])  # old ones predate some keys
+    return replace(learner, **{k: saved[k] for k in CHANGED_2026_12_21})
+
+
 def test_ablation_overrides_extend_the_paper_config():
     paper = load_train_config(CONFIGS / "paper.toml")
     assert [s.name[0] for s in paper.curriculum] == list("000123456")
@@ -143,11 +154,10 @@ def test_ablation_overrides_extend_the_paper_config():
         (only,) = alone.curriculum
         assert (only.teacher, only.mix, only.mix_share) == (stage.teacher, stage.mix, stage.mix_share), name
         assert {**alone.overrides, **only.overrides} == {**paper.overrides, **stage.overrides}, name  # the same arena
-        # The learner is the paper's but for the architecture the init checkpoint fixes: the
-        # shipped stage-4/5 teams were trained with `critic_ff = "tokens"` before paper.toml
-        # moved to "pooled" (the arch fields must match the checkpoint's to load it).
-        saved = PocaConfig.saved(read_checkpoint(alone.init)["learner"]["config"])  # old ones predate the key
-        assert alone.learner == replace(paper.learner, critic_ff=saved["critic_ff"]), name
+        # The learner is the paper's but for what the init checkpoint was trained with: the
+        # shipped stage-4/5 teams predate paper.toml's "pooled" critic and single pass
+        # (2026-12-21); the arch fields must match the checkpoint's to load it.
+        assert alone.learner == _as_trained(paper.learner, alone.init), name
         budget = stage.steps or paper.total_steps - ran
         assert alone.total_steps == budget, name
     assert load_train_config(CONFIGS / "no-curriculum.toml").curriculum == []
@@ -158,8 +168,7 @@ def test_ablation_overrides_extend_the_paper_config():
     # The team-size sweep: every size from the stage-5 team's catchers, the same budget, runners and learner
     sweep = load_train_config(CONFIGS / "scale-base.toml")
     assert sweep.init.endswith("models/paper-sim/stage5/checkpoint.pt") and Path(sweep.init).exists()
-    swept = PocaConfig.saved(read_checkpoint(sweep.init)["learner"]["config"])["critic_ff"]  # the init's architecture
-    assert sweep.curriculum == [] and sweep.learner == replace(paper.learner, critic_ff=swept)
+    assert sweep.curriculum == [] and sweep.learner == _as_trained(paper.learner, sweep.init)
     assert sweep.policies["runner"].policy == "flee"
     for n in range(2, 8):
         scaled = load_train_config(CONFIGS / f"scale-{n}.toml")
