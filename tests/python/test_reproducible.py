@@ -139,14 +139,18 @@ def test_extends_can_remove_an_inherited_table_or_key(tmp_path):
 
     configs = Path(__file__).resolve().parents[2] / "configs"
     paper = load_train_config(configs / "paper.toml")
-    assert paper.selfplay is not None and "episode.max_steps" in paper.overrides and paper.learner.epochs == 2
+    from corral.learner import PocaConfig
+
+    default_epochs = PocaConfig().epochs
+    assert paper.selfplay is not None and "episode.max_steps" in paper.overrides
+    assert paper.learner.epochs != default_epochs  # so removing the key shows
     child = tmp_path / "child.toml"
     child.write_text(f'extends = "{(configs / "paper.toml").as_posix()}"\n'
                      'remove = ["selfplay", "overrides/episode.max_steps", "learner/epochs"]\n'
                      '[learner]\nnum_minibatches = 2\n')
     cfg = load_train_config(child)
     assert cfg.selfplay is None and "episode.max_steps" not in cfg.overrides
-    assert cfg.learner.epochs == 3 and cfg.learner.num_minibatches == 2  # the default back, a key set on top
+    assert cfg.learner.epochs == default_epochs and cfg.learner.num_minibatches == 2  # the default back, a key set on top
     assert cfg.learner.lr == paper.learner.lr and cfg.curriculum == paper.curriculum  # the rest inherited
     for remove, error in (('["learner/nope"]', "no key 'learner/nope'"), ('["nope/x"]', "no table 'nope'"),
                           ('"selfplay"', "must be a list")):

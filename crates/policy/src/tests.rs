@@ -8,7 +8,10 @@ use std::path::{Path, PathBuf};
 use crate::{samples, Input, KindLayout, Manifest, OnnxPolicy, PolicyError};
 
 fn fixture() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/smoke-all")
+    // NOTE: the run-time variable first (cargo sets it for `cargo test`): a test binary that a
+    // shared target dir reuses across clones at other paths keeps the compile-time one.
+    let manifest = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").to_string());
+    Path::new(&manifest).join("tests/fixtures/smoke-all")
 }
 
 #[test]
