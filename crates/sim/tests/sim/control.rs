@@ -1,7 +1,7 @@
 //! The controllers of `corral_sim::control` on the simulator's kinematic models
 //! (`DiffDrive` + `Twist::substep` for ground robots, `Omni3d` for observers), closed at
 //! 50 Hz through a command latency of 60 ms (3 ticks) and Gaussian pose noise (σ 0.02 m,
-//! 0.01 rad), seeded. The bounds asserted are the ones the README states.
+//! 0.01 rad), seeded. The bounds asserted are the ones docs/robots.md states.
 
 use std::collections::VecDeque;
 
