@@ -11,6 +11,17 @@ SCENARIOS = ROOT / "scenarios"
 
 
 @pytest.fixture
+def one_torch_thread():
+    """Torch intra-op threads at 1 for the test (the learner tests' numbers and speed)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
 def scenarios() -> Path:
     """The shipped scenario folder."""
     return SCENARIOS

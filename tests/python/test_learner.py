@@ -44,12 +44,7 @@ ALL_KINDS = {"catcher": 2, "observer": 1, "communication": 1, "runner": 2}
 SMALL = dict(hidden=32, embed=32, heads=2)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _flags(**kw) -> tuple[torch.Tensor, ...]:

@@ -277,8 +277,11 @@ class ObsEncoder(nn.Module):
     def forward(self, obs: Obs) -> Tensor:
         parts = [F.relu(self.vec(obs["vec"]))]
         if self.grid is not None:
-            # The network-form grid where the env or the rollout buffer has it.
-            parts.insert(0, self.grid(obs["grid_channels"] if "grid_channels" in obs else obs["grid"]))
+            # The network-form grid where the env or the rollout buffer has it at this
+            # encoder's pool (a snapshot of another config's encoder reads the bits).
+            channels = obs.get("grid_channels")
+            fits = channels is not None and channels.shape[-1] == self.grid.side
+            parts.insert(0, self.grid(channels if fits or "grid" not in obs else obs["grid"]))
         for name in self.entity_names:
             x = obs[name]
             if name in self.bearing:
