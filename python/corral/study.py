@@ -7,10 +7,11 @@ Episode ``i`` is env ``i`` of the study's seed (``corral.VecEnv(seed=seed)``: it
 noise) with scripted policies drawing from env ``i``'s own streams
 (`corral.learner.policies.EnvStreams`), so it is the same episode played alone (a one-env
 ``VecEnv(first_env=i)``, the per-episode mode, whatever ``--workers`` is) or side by side
-with the others (``--batched``), in a batch of any size: rows of both modes merge. Teams: ``greedy``, ``s2m2``, ``random`` (scripted,
+with the others (``--batched``), in a batch of any size: rows of both modes merge. Teams: ``greedy``, ``pursuit``, ``s2m2``, ``random`` (scripted,
 `corral.baselines`), ``learned:PATH`` (the catching-team policies of a checkpoint,
-deterministic) and ``untrained:PATH`` (the same networks with the weights that checkpoint's
-run started from). Runners: ``flee``, ``walk``, ``frozen:PATH``.
+deterministic), ``untrained:PATH`` (the same networks with the weights that checkpoint's
+run started from) and ``hybrid:PATH`` (that checkpoint's observers and communication
+robots with scripted `pursuit` catchers: what the learned catchers add). Runners: ``flee``, ``walk``, ``frozen:PATH``.
 
 Observability: ``full`` (default, as in the paper's study) gives every robot the runners'
 true positions (``comms.runner_positions = "given"``) and lets the scripted teams read the
@@ -49,7 +50,7 @@ METRIC_COLUMNS = ("success", "observer_follow_success", "observer_follow", "comm
                   "obstacle_collisions")
 
 #: Team prefixes that name a checkpoint.
-CHECKPOINT_TEAMS = ("learned:", "untrained:")
+CHECKPOINT_TEAMS = ("learned:", "untrained:", "hybrid:")
 
 #: Horizons of the paper's bridging study, in steps.
 PAPER_HORIZONS = (100, 500, 1000, 1500, 2000, 2500)
@@ -63,7 +64,8 @@ class StudyConfig:
     scenario: str = "scenarios/paper-sim.toml"
     #: Dotted-key scenario overrides.
     overrides: dict[str, Any] = field(default_factory=dict)
-    #: Catching teams: greedy | pursuit | s2m2 | random | learned:PATH | untrained:PATH.
+    #: Catching teams: greedy | pursuit | s2m2 | random | learned:PATH | untrained:PATH |
+    #: hybrid:PATH.
     teams: list[str] = field(default_factory=lambda: ["greedy", "s2m2", "random"])
     #: Runner team: flee | walk | frozen:PATH.
     runners: str = "flee"
@@ -110,7 +112,7 @@ class StudyConfig:
         for team in self.teams:
             t = team_spec(team)
             if t not in TEAMS and not t.startswith(CHECKPOINT_TEAMS):
-                raise ValueError(f"unknown team {team!r}: choose {', '.join(TEAMS)}, learned:PATH or untrained:PATH "
+                raise ValueError(f"unknown team {team!r}: choose {', '.join(TEAMS)}, learned:PATH, untrained:PATH or hybrid:PATH "
                                  "(NAME=TEAM names its row)")
             if t.startswith(CHECKPOINT_TEAMS) and not os.path.isfile(t.split(":", 1)[1]):
                 raise ValueError(f"team {team!r}: checkpoint {t.split(':', 1)[1]!r} not found")
@@ -172,7 +174,12 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
 
     team = team_spec(team)
     handle = None
-    if team.startswith(CHECKPOINT_TEAMS):
+    if team.startswith("hybrid:"):
+        from corral.baselines.checkpoints import hybrid_sources
+
+        sensing = "obs" if cfg.observability == "sensors" else "state"
+        sources = hybrid_sources(team.split(":", 1)[1], env, seed, sensing=sensing)
+    elif team.startswith(CHECKPOINT_TEAMS):
         from corral.baselines.checkpoints import checkpoint_sources
 
         path = team.split(":", 1)[1]
@@ -603,7 +610,7 @@ def parser() -> argparse.ArgumentParser:
         description="Evaluation study: catching teams on the same seeds, catch steps at horizons, t-tests, "
                     "eval.json / table.md / bridging.png (or `corral eval CHECKPOINT` for one checkpoint's metrics).")
     p.add_argument("--config", help="study TOML (keys as StudyConfig fields; flags override)")
-    p.add_argument("--team", action="append", help="greedy | pursuit (greedy catchers straight at their nearest runner) | s2m2 | random | learned:PATH | untrained:PATH, or NAME=TEAM to name its row (repeat for several)")
+    p.add_argument("--team", action="append", help="greedy | pursuit (greedy catchers straight at their nearest runner) | s2m2 | random | learned:PATH | untrained:PATH | hybrid:PATH (the checkpoint's observers and comm robots with pursuit catchers), or NAME=TEAM to name its row (repeat for several)")
     p.add_argument("--runners", help="flee | walk | frozen:PATH (default flee)")
     p.add_argument("--scenario", help="scenario file (default scenarios/paper-sim.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")

@@ -322,3 +322,30 @@ def test_a_team_entry_NAME_eq_TEAM_names_its_row_and_a_bad_one_is_refused(tmp_pa
     twice = corral_eval("--team", "a=greedy", "--team", "a=pursuit", "--scenario", str(SCENARIOS / "smoke-2v1.toml"),
                         "--episodes", "2")
     assert twice.returncode != 0 and "named twice" in twice.stderr
+
+
+@pytest.mark.parametrize("observability", ["full", "sensors"])
+def test_the_hybrid_team_plays_learned_observers_with_pursuit_catchers(tmp_path, observability):
+    """`hybrid:PATH`: the checkpoint's observers and comm robots act as in `learned:PATH`
+    (same actions on the same episode), its catchers as `pursuit`'s."""
+    from corral.learner import PocaConfig, PocaLearner, save_checkpoint
+    from corral.study import _sources
+
+    sc = SCENARIOS / "smoke-all.toml"
+    env = corral.VecEnv(sc, 1, seed=0)
+    learner = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=0)
+    path = save_checkpoint(tmp_path / "team.pt", learner, extra={"config": {"scenario": str(sc)}})
+    cfg = StudyConfig(scenario=str(sc), teams=[f"h=hybrid:{path}"], episodes=2, horizons=[30], observability=observability)
+    cfg.check()
+    env = corral.VecEnv(corral.load_scenario(sc, **cfg.scenario_overrides()), 1, seed=0)
+    hybrid, _ = _sources(cfg, f"hybrid:{path}", env, 0)
+    learned, _ = _sources(cfg, f"learned:{path}", env, 0)
+    pursuit, _ = _sources(cfg, "pursuit", env, 0)
+    obs, info = env.reset(seed=0)
+    state = np.asarray(info["global_state"])
+    for kind in ("observer", "communication"):
+        assert np.array_equal(hybrid[kind].act(kind, obs[kind], state), learned[kind].act(kind, obs[kind], state))
+    assert np.array_equal(hybrid["catcher"].act("catcher", obs["catcher"], state),
+                          pursuit["catcher"].act("catcher", obs["catcher"], state))
+    r = run_episode(cfg, f"h=hybrid:{path}", 0)
+    assert 0 <= r["catch_steps"]["30"] <= 30

@@ -115,7 +115,7 @@ def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing)
     sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"comms.runner_positions": "relay", "robots.observer.count": 1})
     env = corral.VecEnv(sc, 16, seed=3, threads=1)
     geom = ArenaGeometry.from_env(env)
-    pursuit = make_team("pursuit", env, 0, sensing=sensing)["catcher"]
+    pursuit = make_team("pursuit", env, 0, sensing=sensing, search=False)["catcher"]
     mover = make_team("random", env, 0)  # observers that lose the runners: envs that see none
     obs, info = env.reset(seed=3)
     blind = seeing = 0
@@ -132,16 +132,31 @@ def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing)
     assert seeing > 0 and blind > 0
 
 
-@pytest.mark.parametrize("team", ["greedy", "s2m2"])
+@pytest.mark.parametrize("team", ["greedy", "pursuit", "greedy-sensors", "pursuit-sensors", "hybrid-sensors", "s2m2"])
 @pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
-def test_team_runs_on_every_shipped_scenario_without_penetration(team, path):
+def test_team_runs_on_every_shipped_scenario_without_penetration(team, path, tmp_path):
+    """Every scripted team (and the hybrid: the observers and comm robots of a checkpoint
+    made for the scenario, with pursuit catchers) on every shipped scenario, on the true state and on the team's
+    sensors (`-sensors`: the identity-keeping, searching observers), with flee runners."""
     overrides = {}
     steps = 40
     if path.stem == "large-50v20":
         steps = 12  # 50 catchers: one re-plan of each team is the point here
     env = corral.VecEnv(corral.load_scenario(path, **overrides), 1, seed=3, threads=1)
+    name, _, sensors = team.partition("-")
     opts = {"pbs": _fast_pbs()} if team == "s2m2" else {}
-    sources = make_team(team, env, seed=3, **opts)
+    if sensors:
+        opts["sensing"] = "obs"
+    if name == "hybrid":
+        from corral.baselines.checkpoints import hybrid_sources
+        from corral.learner import PocaConfig, PocaLearner, save_checkpoint
+
+        learner = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=0)
+        ckpt = save_checkpoint(tmp_path / "team.pt", learner, extra={"config": {"scenario": str(path)}})
+        sources = hybrid_sources(str(ckpt), env, 3, sensing="obs")
+        assert "catcher" in sources and all(k in sources for k in ("observer", "communication") if k in env.kinds)
+    else:
+        sources = make_team(name, env, seed=3, **opts)
     sources.update(make_runners("flee", env, seed=4))
     acts, _ = play(env, sources, steps, no_penetration)
     for a in acts:
@@ -304,3 +319,100 @@ def test_a_checkpoint_team_plays_a_scenario_with_fewer_of_its_kinds():
     assert act.shape == (2, sc.to_dict()["robots"]["catcher"]["count"], env.act_dims["catcher"])
     assert np.isfinite(act).all() and np.abs(act).max() <= 1.0
     env.close()
+
+
+def test_scripted_observers_follow_the_runner_the_env_pairs_them_with():
+    """The greedy observers' pairing is the env's (`env_observer_pairing`): on the true
+    state at reset it names, for every observer, the runner its own `assigned` entry marks;
+    on sensors each observer heads for its `assigned` entry, not for another runner."""
+    from corral.baselines.greedy import GreedyTeam
+    from corral.baselines.world import env_observer_pairing, own_runner_entries
+
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml")
+    env = corral.VecEnv(sc, 16, seed=5, threads=1)
+    geom = ArenaGeometry.from_env(env)
+    obs, info = env.reset(seed=5)
+    state = np.asarray(info["global_state"])
+    checked = 0
+    for e in range(16):
+        oxy = geom.positions(state[e : e + 1], "observer")[0][0]
+        rxy = geom.positions(state[e : e + 1], "runner")[0][0]
+        pairs = env_observer_pairing(oxy, rxy)
+        assert sorted(pairs) == list(range(len(rxy)))
+        for j in range(len(oxy)):
+            exy, _, mine = own_runner_entries(geom, obs["observer"], e, j)
+            if mine.any():
+                marked = np.argmin(np.hypot(*(rxy - exy[mine][0]).T))
+                assert marked == pairs[j], (e, j)
+                checked += 1
+    assert checked >= 16
+    team = GreedyTeam(geom, env.obstacles, sensing="obs")
+    team._obs = obs["observer"]
+    for e in range(16):
+        oxy = geom.positions(state[e : e + 1], "observer")[0][0]
+        goals = team._observer_goals_obs(e, 0.0, oxy)
+        for j in range(len(oxy)):
+            exy, _, mine = own_runner_entries(geom, obs["observer"], e, j)
+            if mine.any():
+                assert np.allclose(goals[j], exy[mine][0])
+    env.close()
+
+
+@pytest.mark.parametrize("side", [50.0, 120.0, 37.0])
+def test_the_sweep_covers_the_arena_with_its_windows_and_spreads_the_robots(side):
+    """`SweepSearch`: every point of the arena lies inside the window centred somewhere on
+    the sweep's path (waypoint to waypoint, round the cycle); the cursors start spread over the cycle and move on only when reached."""
+    from corral.baselines.world import SweepSearch
+
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"arena.width": side, "arena.height": side * 0.8})
+    env = corral.VecEnv(sc, 1, seed=0, threads=1)
+    geom = ArenaGeometry.from_env(env)
+    window = geom.kinds["observer"].window
+    sweep = SweepSearch(geom, window, robots=2)
+    wp = sweep.waypoints
+    g = np.stack(np.meshgrid(np.linspace(0, geom.width, 41), np.linspace(0, geom.height, 41)), -1).reshape(-1, 2)
+    t = np.linspace(0.0, 1.0, 200)[:, None, None]
+    path = (wp[None] + t * (np.roll(wp, -1, axis=0) - wp)[None]).reshape(-1, 2)
+    cheb = np.abs(g[:, None, :] - path[None]).max(-1).min(1)
+    assert (cheb <= 0.5 * window + 1e-9).all()
+    if side <= window:
+        assert len(wp) == 1 and np.allclose(wp[0], [geom.width / 2, geom.height / 2])
+    far = np.full((2, 2), -100.0)
+    first = sweep.goals(0, 0.0, far, np.ones(2, bool))
+    if len(wp) > 1:
+        assert not np.allclose(first[0], first[1])  # the two robots start apart
+    again = sweep.goals(0, 0.01, far, np.ones(2, bool))
+    assert np.array_equal(first, again)  # not reached: same waypoints
+    moved = sweep.goals(0, 0.02, first.copy(), np.array([True, False]))
+    assert np.array_equal(moved, sweep.goals(0, 0.03, far, np.ones(2, bool)))
+    assert len(wp) == 1 or not np.allclose(moved[0], first[0])
+    assert np.array_equal(sweep.goals(0, 0.0, far, np.ones(2, bool)), first)  # a new episode starts over
+    env.close()
+
+
+@pytest.mark.parametrize("team", ["greedy", "pursuit"])
+def test_blind_scripted_teams_search_until_their_observer_finds_the_runner(team):
+    """A 120 m arena, one observer, one catcher, one standing runner, no comm robots
+    (reports go straight to the catcher): on sensors, without searching, the envs whose
+    observer starts out of sight of the runner never see it; with the sweep every env's
+    catcher has had the runner reported within one pass over the arena."""
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{
+        "arena.width": 120.0, "arena.height": 120.0, "arena.obstacles.count": 0, "robots.catcher.count": 1,
+        "robots.observer.count": 1, "robots.communication.count": 0, "robots.runner.count": 1,
+        "episode.max_steps": 900, "episode.end_on_success": False})
+    found = {}
+    for search in (False, True):
+        env = corral.VecEnv(sc, 8, seed=11, threads=1)
+        sources = make_team(team, env, 0, sensing="obs", search=search)
+        obs, info = env.reset(seed=11)
+        seen = np.zeros(8, bool)
+        for _ in range(800):
+            state = np.asarray(info["global_state"])
+            seen |= np.asarray(obs["catcher"]["runners_mask"]).reshape(8, -1).any(1)
+            actions = {k: np.asarray(sources[k].act(k, obs[k], state), np.float32) for k in sources}
+            actions["runner"] = np.zeros((8, 1, env.act_dims["runner"]), np.float32)
+            obs, _, _, _, info = env.step(actions)
+        found[search] = seen
+        env.close()
+    assert not found[False].all(), "every env saw the runner without searching: the test shows nothing"
+    assert found[True].all(), f"envs never told of the runner: {np.flatnonzero(~found[True])}"

@@ -42,3 +42,22 @@ def checkpoint_sources(
     if missing:
         raise ValueError(f"{path}: the checkpoint trains no policy for {missing} (it has {sorted(learner.actors)})")
     return {k: learner.snapshot(k, deterministic=True, seed=seed) for k in want}
+
+
+#: Kinds the `hybrid` team takes from its checkpoint; its catchers are scripted `pursuit`.
+HYBRID_LEARNED_KINDS = ("observer", "communication")
+
+
+def hybrid_sources(path: str, env: Any, seed: int, sensing: str = "state") -> dict[str, Any]:
+    """The hybrid control team (`corral eval --team hybrid:PATH`): the learned observers and
+    communication robots of the checkpoint at ``path`` with scripted `pursuit` catchers
+    (each straight at its nearest runner, searching when the team sees none; ``sensing``
+    as for the scripted teams), so that a study measures what the learned catchers add to
+    the team that carries them."""
+    from corral.baselines import make_team
+
+    if "catcher" not in env.kinds:
+        raise ValueError(f"the hybrid team needs catchers, and scenario {env.scenario.id} has none")
+    sources: dict[str, Any] = dict(checkpoint_sources(path, env, HYBRID_LEARNED_KINDS, seed))
+    sources["catcher"] = make_team("pursuit", env, seed, sensing=sensing)["catcher"]
+    return sources

@@ -8,8 +8,10 @@ wherever a policy does: `corral eval --team greedy`, the rollout collector, eval
 
 Assignment (catchers): the Hungarian method (``scipy.optimize.linear_sum_assignment``) on
 the catcher–runner distance matrix pairs ``min(catchers, runners)`` of them; a catcher left
-over (fewer runners than catchers) pursues its nearest runner. Observers are paired with
-runners the same way. Communication robots: one k-means step from their own positions
+over (fewer runners than catchers) pursues its nearest runner. Observers follow the runner
+the env pairs them with (the ``assigned`` field the learned observers see: the nearest pairs
+first, fixed for the episode when observers and runners are as many, else the nearest
+runner; `world.env_observer_pairing`). Communication robots: one k-means step from their own positions
 over the catchers and observers (k = communication robots), each goes to the centroid of
 its cluster, which keeps the team within C2 whenever the clusters are tight.
 
@@ -20,6 +22,14 @@ within ``influence`` metres at clearance ``d`` (surface to body), a repulsion
 90° towards the goal's side (a tangential term that slides the robot around an obstacle
 instead of stopping it in the field's local minimum in front of it). The sum is clipped to
 the max speed and tracked with the differential-drive rule of `world.diff_drive_action`.
+
+Sensing (``sensing="obs"``, `corral eval --observability sensors`): catchers aim at the
+runner entries of all the env's catchers (`world.runner_view`); each observer hovers over its
+own ``assigned`` entry. An entry stays in the observations for ``comms.max_age`` after the
+last sighting, so a robot that loses its runner first goes to where it was last seen; once
+nothing is left, observers and catchers search the arena (`world.SweepSearch`: lanes one
+sensor window apart, the robots of a kind spread over the sweep; on `paper-sim` the
+observers' 50 m footprint makes it the arena's centre, from where they see the whole arena).
 """
 
 from __future__ import annotations
@@ -29,7 +39,8 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .world import ArenaGeometry, KindSource, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
+from .world import (ArenaGeometry, KindSource, ObstacleCache, SweepSearch, diff_drive_action, env_observer_pairing,
+                    obstacle_distance, observer_action, own_runner_entries, runner_view)
 
 
 def assign(cost: np.ndarray) -> np.ndarray:
@@ -122,16 +133,21 @@ class GreedyTeam:
     the env's catchers, pooled by `world.runner_view`, so the label is a function of the
     catcher's own observations only where they hold the runner it picks: on ``paper-sim``
     (`configs/paper.toml` stage 6) 1.7 % of the labelled catcher-steps are not);
-    ``avoidance=False`` drops the potential field (straight at the goal: pure pursuit)."""
+    ``avoidance=False`` drops the potential field (straight at the goal: pure pursuit);
+    ``search=False`` keeps robots that see no runner where they are (the rule before
+    searching was added)."""
 
     def __init__(self, geom: ArenaGeometry, obstacles: Any = None, lead: float = 0.5, influence: float = 2.0,
-                 sensing: str = "state", assignment: str = "hungarian", avoidance: bool = True) -> None:
+                 sensing: str = "state", assignment: str = "hungarian", avoidance: bool = True,
+                 search: bool = True) -> None:
         if sensing not in ("state", "obs"):
             raise ValueError(f"sensing must be 'state' or 'obs', got {sensing!r}")
         if assignment not in ("hungarian", "nearest"):
             raise ValueError(f"assignment must be 'hungarian' or 'nearest', got {assignment!r}")
         self.assignment = assignment
         self.avoidance = avoidance
+        self.search = search
+        self._sweeps: dict[str, SweepSearch] = {}
         self.geom = geom
         self.sensing = sensing
         self._obs: Mapping[str, np.ndarray] | None = None
@@ -193,7 +209,8 @@ class GreedyTeam:
         xy, _, _, _ = self.geom.positions(state, "catcher")
         rxy, rvel, ralive = self._runners(state)
         if not ralive.any():
-            return self._drive("catcher", state, env, time, xy[0])
+            goal = self._sweep("catcher").goals(env, time, xy[0], np.ones(len(xy[0]), bool)) if self.search else xy[0]
+            return self._drive("catcher", state, env, time, goal)
         aim = rxy + self.lead * rvel
         cost = np.hypot(*(xy[0][:, None, :] - rxy[None, :, :]).transpose(2, 0, 1))
         cost = np.where(ralive[None, :], cost, np.inf)
@@ -204,8 +221,10 @@ class GreedyTeam:
         """`_catcher` under ``assignment="nearest"`` without avoidance for every env at once
         (what the `pursuit` teacher labels each step): each catcher drives straight at its
         nearest runner (the runners `runner_view` gives: true and led under ``state``
-        sensing, the kind's observed entries rounded to 0.1 m under ``obs``); an env whose
-        team sees no runner stands still."""
+        sensing, the kind's observed entries rounded to 0.1 m under ``obs``); the catchers
+        of an env whose team sees no runner search (`SweepSearch`, straight at the
+        waypoints; they stand still with ``search=False``). A teacher labels only robots
+        whose kind sees a runner, so the search never reaches its labels."""
         kg = self.geom.kinds["catcher"]
         xy, theta, _, alive = self.geom.positions(state[:num_envs], "catcher")  # (E, n, 2), (E, n), (E, n)
         if self.sensing == "state":
@@ -221,25 +240,60 @@ class GreedyTeam:
         target = np.argmin(np.where(seen[:, None, :], dist, np.inf), axis=2)
         goal = np.take_along_axis(aim, target[..., None], axis=1)  # (E, n, 2)
         goal = np.where(seen.any(1)[:, None, None], goal, xy)
+        if self.search:
+            clock = self.geom.time(state[:num_envs])
+            sweep = self._sweep("catcher")
+            for e in np.flatnonzero(~seen.any(1)):
+                goal[e] = sweep.goals(int(e), float(clock[e]), xy[e], alive[e])
         vel = seek(xy.reshape(-1, 2), goal.reshape(-1, 2))[1].reshape(xy.shape) * kg.max_speed
         act = diff_drive_action(vel, theta, kg.max_speed, kg.max_turn, self.geom.dt)
         return np.where(alive[..., None], act, 0.0).astype(np.float32)
 
     def _observer(self, state: np.ndarray, env: int, time: float) -> np.ndarray:
         kg = self.geom.kinds["observer"]
-        xy, _, _, _ = self.geom.positions(state, "observer")
-        rxy, rvel, ralive = self._runners(state)
-        if not ralive.any():
-            return np.zeros((len(xy[0]), 3), np.float32)
-        pairs = self._observer_pairs.get(env)
-        if pairs is None or time <= 1e-9 or pairs.max(initial=-1) >= len(rxy) or not ralive[pairs].all():
-            cost = np.hypot(*(xy[0][:, None, :] - rxy[None, :, :]).transpose(2, 0, 1))
-            pairs = assign(np.where(ralive[None, :], cost, np.inf))
-            self._observer_pairs[env] = pairs
-        goal = rxy[pairs] + rvel[pairs] * self.geom.dt
+        xy = self.geom.positions(state, "observer")[0][0]
+        if self.sensing == "obs":
+            goal = self._observer_goals_obs(env, time, xy)
+        else:
+            rxy, _, rvel, ralive = self.geom.positions(state, "runner")
+            rxy, rvel, ralive = rxy[0], rvel[0], ralive[0]
+            if not ralive.any():
+                return np.zeros((len(xy), kg.act_dim), np.float32)
+            pairs = self._observer_pairs.get(env)
+            if pairs is None or time <= 1e-9 or len(pairs) != len(xy):
+                # The env's own pairing (what the `assigned` field marks), fixed for the
+                # episode when observers and runners are as many.
+                pairs = env_observer_pairing(xy, rxy) if len(xy) == len(rxy) else np.full(len(xy), -1)
+                self._observer_pairs[env] = pairs
+            near = np.argmin(np.where(ralive[None, :], np.hypot(*(xy[:, None, :] - rxy[None]).transpose(2, 0, 1)), np.inf), axis=1)
+            follow = np.where((pairs >= 0) & ralive[np.maximum(pairs, 0)], pairs, near)
+            goal = rxy[follow] + rvel[follow] * self.geom.dt
         # Proportional hover: close the gap in ~2 steps, at most the max speed.
-        vel = (goal - xy[0]) / (2.0 * self.geom.dt)
+        vel = (goal - xy) / (2.0 * self.geom.dt)
         return observer_action(vel, kg.max_speed)
+
+    def _observer_goals_obs(self, env: int, time: float, xy: np.ndarray) -> np.ndarray:
+        """Observers on their own sensors: each hovers over its ``assigned`` runner entry
+        (the env's pairing; an entry the observer no longer sees is its last sighting, kept
+        for comms.max_age), else searches (`SweepSearch` with its footprint's lanes)."""
+        goal = np.zeros_like(xy)
+        lost = np.zeros(len(xy), bool)
+        for j in range(len(xy)):
+            rxy, _, mine = own_runner_entries(self.geom, self._obs, env, j)
+            if mine.any():
+                goal[j] = rxy[np.flatnonzero(mine)[0]]
+            else:
+                lost[j] = True
+        if lost.any():
+            sweep = self._sweep("observer")
+            goal[lost] = (sweep.goals(env, time, xy, lost) if self.search else xy)[lost]
+        return goal
+
+    def _sweep(self, kind: str) -> SweepSearch:
+        if kind not in self._sweeps:
+            kg = self.geom.kinds[kind]
+            self._sweeps[kind] = SweepSearch(self.geom, kg.window, kg.count)
+        return self._sweeps[kind]
 
     def _communication(self, state: np.ndarray, env: int, time: float) -> np.ndarray:
         xy, _, _, _ = self.geom.positions(state, "communication")

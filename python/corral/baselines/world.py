@@ -11,16 +11,13 @@ max speed (``corral-server validate`` prints the layout).
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
 from corral.spec import Spec
-
-#: Ground kinds (differential drive, they collide with obstacles) and the flying kind.
-GROUND_KINDS = ("catcher", "communication", "runner")
-
 
 @dataclass(frozen=True)
 class KindGeometry:
@@ -36,6 +33,9 @@ class KindGeometry:
     max_turn: float
     #: Action dimension (from the env spec).
     act_dim: int
+    #: Side in m of the square the kind's own sensor sees runners in (grid size × cell:
+    #: world-aligned for observers, in the robot's frame for ground kinds).
+    window: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,8 @@ class ArenaGeometry:
     rows: Mapping[str, tuple[int, int]]
     #: Column of each field of a robot's global-state row (`x`, `cos_theta`, `alive`, ...).
     fields: Mapping[str, int]
+    #: Column of each field of a runner entry (`x`, `y`, ..., `age_s`, `assigned`).
+    runner_fields: Mapping[str, int] = dataclasses.field(default_factory=dict)
 
     @property
     def size(self) -> float:
@@ -74,6 +76,11 @@ class ArenaGeometry:
         """The geometry of a resolved scenario dict and its env spec."""
         robots = cfg["robots"]
         layouts = Spec.parse(spec).kinds
+        runner_fields: tuple[str, ...] = ()
+        for lay in layouts.values():
+            for ent in lay.entities:
+                if ent.name == "runners" and ent.names:
+                    runner_fields = ent.names
         kinds = {}
         for kind, r in robots.items():
             if int(r["count"]) > 0:
@@ -83,6 +90,7 @@ class ArenaGeometry:
                     max_speed=float(r["max_speed"]),
                     max_turn=float(r.get("max_turn_rate", 0.0)),
                     act_dim=layouts[kind].act_dim,
+                    window=layouts[kind].grid_size * layouts[kind].grid_cell,
                 )
         return ArenaGeometry(
             width=float(cfg["arena"]["width"]),
@@ -93,6 +101,7 @@ class ArenaGeometry:
             kinds=kinds,
             rows=Spec.parse(spec).state_rows(),
             fields={f: i for i, f in enumerate(Spec.parse(spec).state_robot_fields)},
+            runner_fields={f: i for i, f in enumerate(runner_fields)},
         )
 
     def positions(self, state: np.ndarray, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -244,6 +253,83 @@ def runner_view(
     entries = np.asarray(obs["runners"])[env][np.asarray(obs["runners_mask"])[env]]  # (m, 6)
     xy = np.unique(np.round(entries[:, 0:2].astype(np.float64) * geom.size, 1), axis=0).reshape(-1, 2)
     return xy, np.zeros_like(xy), np.ones(len(xy), bool)
+
+
+def env_observer_pairing(observer_xy: np.ndarray, runner_xy: np.ndarray) -> np.ndarray:
+    """The runner each observer follows for an episode, as the env pairs them at reset (and
+    marks in the ``assigned`` field of the observers' runner entries): the nearest
+    observer–runner pair first, then the nearest of the rest, ties by observer then runner
+    index (`ObserverAssignment::reset` in crates/sim/src/events.rs). ``observer_xy (o, 2)``,
+    ``runner_xy (r, 2)`` in m; returns ``int64 (o,)``, -1 for an observer left without one."""
+    o, r = len(observer_xy), len(runner_xy)
+    target = np.full(o, -1, dtype=np.int64)
+    d = np.hypot(*(np.asarray(observer_xy, np.float32)[:, None, :] - np.asarray(runner_xy, np.float32)[None]).transpose(2, 0, 1))
+    used_r = np.zeros(r, bool)
+    for flat in np.lexsort((np.tile(np.arange(r), o), np.repeat(np.arange(o), r), d.ravel())):
+        i, j = divmod(int(flat), r)
+        if target[i] < 0 and not used_r[j]:
+            target[i], used_r[j] = j, True
+    return target
+
+
+def own_runner_entries(geom: ArenaGeometry, obs: Mapping[str, np.ndarray], env: int, robot: int
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What one robot's own observation holds about the runners: ``(xy (m, 2) m, age (m,)
+    in units of comms.max_age, assigned bool (m,))`` of its valid runner entries."""
+    entries = np.asarray(obs["runners"])[env, robot][np.asarray(obs["runners_mask"])[env, robot]]
+    f = geom.runner_fields
+    xy = entries[:, [f["x"], f["y"]]].astype(np.float64) * geom.size
+    return xy, entries[:, f["age_s"]].astype(np.float64), entries[:, f["assigned"]] > 0.5
+
+
+class SweepSearch:
+    """Where a robot that has lost its runners looks for them: a boustrophedon (lawnmower)
+    sweep of the arena with lanes one sensor window apart, so the window covers the arena in
+    one pass, cycled back and forth.
+
+    Waypoints: lane centres ``y = w/2, 3w/2, ...`` (the last lane at ``height − w/2``), each
+    lane's two ends at ``x = w/2`` and ``width − w/2`` (the arena's centre line on an axis the
+    window spans: a window as large as the arena gives one waypoint, its centre), visited in
+    snake order and back. Robot ``j`` of ``n`` starts at waypoint ``j·L/n`` of the cycle of
+    ``L`` (the robots spread over it) and moves on when within ``reach`` m of its waypoint;
+    every env keeps its own cursors, set back when the env's time goes back (a new
+    episode)."""
+
+    def __init__(self, geom: ArenaGeometry, window: float, robots: int, reach: float = 1.0) -> None:
+        w = max(float(window), 1e-6)
+
+        def axis(length: float) -> list[float]:
+            if w >= length:
+                return [0.5 * length]
+            n = int(math.ceil(length / w))
+            return [min(0.5 * w + i * w, length - 0.5 * w) for i in range(n)]
+
+        xs, ys = axis(geom.width), axis(geom.height)
+        path = []
+        for i, y in enumerate(ys):
+            ends = [xs[0], xs[-1]] if i % 2 == 0 else [xs[-1], xs[0]]
+            for x in dict.fromkeys(ends):
+                path.append((x, y))
+        cycle = path + path[-2:0:-1]  # there and back, without repeating the turning points
+        self.waypoints = np.array(cycle, dtype=np.float64).reshape(-1, 2)
+        self.robots = robots
+        self.reach = reach
+        self._cursor: dict[int, np.ndarray] = {}
+        self._clock: dict[int, float] = {}
+
+    def goals(self, env: int, time: float, xy: np.ndarray, searching: np.ndarray) -> np.ndarray:
+        """Waypoints ``(n, 2)`` for the robots at ``xy (n, 2)`` of env ``env`` at normalised
+        time ``time``; the cursors of the robots marked ``searching (n,)`` advance when they
+        have reached theirs (the others keep their place in the sweep)."""
+        L = len(self.waypoints)
+        cur = self._cursor.get(env)
+        if cur is None or time <= self._clock.get(env, -1.0):
+            cur = self._cursor[env] = (np.arange(self.robots) * L) // max(self.robots, 1)
+        self._clock[env] = time
+        goal = self.waypoints[cur]
+        there = searching & (np.hypot(*(goal - xy).T) <= self.reach)
+        cur[there] = (cur[there] + 1) % L
+        return self.waypoints[cur]
 
 
 class ScriptedTeam(Protocol):
