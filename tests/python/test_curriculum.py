@@ -309,3 +309,83 @@ def test_a_config_extending_a_shipped_one_from_another_folder_finds_its_files(tm
             if getattr(pol, "path", None):
                 assert Path(cfg.policies[kind].path).resolve() == Path(pol.path).resolve()
                 assert Path(cfg.policies[kind].path).is_file()
+
+
+def _per_level(scenarios, out, total):
+    batch = 4 * 32
+    return TrainConfig.from_dict({
+        "scenario": str(scenarios / "smoke-all.toml"), "output": str(out), "num_envs": 4, "num_steps": 32,
+        "total_steps": total * batch, "threads": 1, "env_threads": 1, "checkpoint_every": 1, "eval_episodes": 2,
+        "learner": TINY, "selfplay": {"schedule": "per-level", "save_steps": batch},
+        "curriculum": [
+            {"name": "catchers", "steps": 3 * batch, "runner_steps": 2 * batch,
+             "overrides": {"robots.observer.count": 0, "robots.communication.count": 0,
+                           "comms.runner_positions": "given", "episode.max_steps": 40}},
+            {"name": "full team", "runner_steps": 2 * batch, "overrides": {"episode.max_steps": 40}},
+        ],
+    }), batch
+
+
+def _snapshot(out, sid):
+    return torch.load(out / "selfplay" / "runner" / f"{sid:06d}.pt", weights_only=True)["runner"]
+
+
+def test_per_level_self_play_trains_the_runners_in_every_level_and_freezes_the_last(scenarios, tmp_path):
+    """`schedule = "per-level"`: in each of two levels the runners learn for the stage's
+    `runner_steps` (their weights change in both), then freeze; a level row records each
+    freeze; π_r^T (the summary's, the exported `runners_frozen.pt`) is the last level's;
+    no runner snapshot falls outside the learning windows; a run killed inside the second
+    level's learning window resumes to the same checkpoint bit for bit (the runners'
+    critic, parked at the first freeze, comes back with it)."""
+    torch.set_num_threads(1)
+    cfg, batch = _per_level(scenarios, tmp_path / "run", 6)
+    summary = train(cfg, tmp_path / "run", progress=False)
+    sp = summary["selfplay"]
+    levels = sp["levels"]
+    assert [(r["stage"], r["start_step"], r["freeze_step"]) for r in levels] == [(0, 0, 2 * batch), (1, 3 * batch, 5 * batch)]
+    for r in levels:
+        assert sum(r["episodes"].values()) > 0 and r["runner_elo"] > 0
+    assert sp["frozen_runner"] == levels[-1]["frozen_runner"]
+    steps = sorted(s["step"] for s in sp["pools"]["runner"])
+    assert all(s <= 2 * batch or 3 * batch <= s <= 5 * batch for s in steps), steps
+    out = tmp_path / "run"
+    first = {s["step"]: s["id"] for s in sp["pools"]["runner"]}[0]
+    w0, w1, w2 = (_snapshot(out, i) for i in (first, levels[0]["frozen_runner"], levels[1]["frozen_runner"]))
+    assert any(not torch.equal(w0[k], w1[k]) for k in w0), "the runners did not learn in level 1"
+    assert any(not torch.equal(w1[k], w2[k]) for k in w1), "the runners did not learn in level 2"
+    exported = torch.load(out / "runners_frozen.pt", weights_only=True)
+    actors = exported["learner"]["actors"] if "learner" in exported else exported
+    got = {k[len("runner."):]: v for k, v in actors.items() if k.startswith("runner.")}
+    assert got.keys() == w2.keys() and all(torch.equal(got[k], w2[k]) for k in w2)
+
+    # The same run in pieces: to the end of level 1's learning, to the end of level 1 (the
+    # runners' critic parked in the checkpoint), into level 2 (given back), to the end.
+    again = tmp_path / "again"
+    ckpts = {}
+    for i, n in enumerate((2, 3, 4, 6)):
+        last = train(_per_level(scenarios, again, n)[0], again, resume=i > 0, progress=False)
+        ckpts[n] = read_checkpoint(again / "checkpoint.pt")
+    critic = {k: v for k, v in ckpts[2]["learner"]["critics"].items() if k.startswith("runner.")}
+    parked = ckpts[3]["extra"]["parked"]["runner"]
+    assert ckpts[3]["learner"]["teams"] == ["catching"] and critic.keys() == parked["critics"].keys()
+    assert all(torch.equal(critic[k], parked["critics"][k]) for k in critic)
+    assert ckpts[4]["learner"]["teams"] == ["catching", "runner"] and "runner" not in ckpts[4]["extra"]["parked"]
+    count = lambda c: sum(n["count"] for n in c["learner"]["value_norm"]["runner"].values())  # noqa: E731
+    assert count(ckpts[4]) > count(ckpts[2]), "the runners' value normaliser started afresh in level 2"
+    assert last["selfplay"]["levels"] == levels
+    a, b = read_checkpoint(out / "checkpoint.pt")["learner"], ckpts[6]["learner"]
+    for group in ("actors", "critics"):
+        assert a[group].keys() == b[group].keys()
+        assert all(torch.equal(a[group][k], b[group][k]) for k in a[group]), group
+
+
+def test_per_level_config_errors_name_what_is_wrong(scenarios, tmp_path):
+    cfg, _ = _per_level(scenarios, tmp_path, 6)
+    values = cfg.to_dict()
+    with pytest.raises(ValueError, match="only the \\[selfplay\\] schedule \"per-level\" reads"):
+        TrainConfig.from_dict({**values, "selfplay": {"schedule": "time-constrained"}})
+    with pytest.raises(ValueError, match="needs runner_steps in at least one"):
+        TrainConfig.from_dict({**values, "curriculum": [{**s, "runner_steps": None} for s in values["curriculum"]]})
+    with pytest.raises(ValueError, match="exceed the stage's steps"):
+        TrainConfig.from_dict({**values, "curriculum": [{**values["curriculum"][0], "runner_steps": 10**6},
+                                                         values["curriculum"][1]]})

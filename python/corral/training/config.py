@@ -240,6 +240,11 @@ class Stage:
     mix_share: float = 0.0
     #: A scripted team the learned kinds imitate in this stage (`TeacherConfig`); None: none.
     teacher: TeacherConfig | None = None
+    #: Self-play schedule `per-level`: env steps at the start of this stage in which the
+    #: runners learn too (both teams against each other's live policy); then the runners
+    #: freeze (this level's π_r) and the catching team trains on against it. None or 0: the
+    #: runners play the last frozen policy (the run's latest snapshot before any freeze).
+    runner_steps: int | None = None
 
     def __post_init__(self) -> None:
         arch = sorted(set(self.learner) & set(PocaConfig.ARCH_FIELDS))
@@ -256,6 +261,11 @@ class Stage:
             raise ValueError(f"curriculum stage {self.name!r}: steps must be >= 1, got {self.steps}")
         if self.window < 1:
             raise ValueError(f"curriculum stage {self.name!r}: window must be >= 1, got {self.window}")
+        if self.runner_steps is not None and int(self.runner_steps) < 0:
+            raise ValueError(f"curriculum stage {self.name!r}: runner_steps must be >= 0, got {self.runner_steps}")
+        if self.runner_steps and self.policies:
+            raise ValueError(f"curriculum stage {self.name!r}: runner_steps needs the self-play pool, "
+                             "and a stage with its own policies runs without it")
         if self.mix and not 0.0 < self.mix_share < 1.0:
             raise ValueError(f"curriculum stage {self.name!r}: mix_share must be in (0, 1) with mix, got {self.mix_share}")
         if not self.mix and self.mix_share != 0.0:
@@ -289,7 +299,7 @@ class Stage:
 
 # ----------------------------------------------------------------------------- self-play
 
-SCHEDULES = ("time-constrained", "alternate")
+SCHEDULES = ("time-constrained", "per-level", "alternate")
 SAMPLERS = ("latest", "ghost", "delta-uniform")
 GATES = ("window", "all")
 
@@ -298,7 +308,9 @@ GATES = ("window", "all")
 class SelfPlayConfig:
     """`[selfplay]` table of a training config (see `corral.training.selfplay`)."""
 
-    #: `time-constrained` (paper) or `alternate` (ghost trainer).
+    #: `time-constrained` (paper: one freeze at `freeze_step`), `per-level` (the runners
+    #: learn for each stage's `runner_steps`, then freeze, at every curriculum level) or
+    #: `alternate` (ghost trainer).
     schedule: str = "time-constrained"
     #: Env steps between snapshots of each learning side (default 20 000).
     save_steps: int = 20_000
@@ -403,6 +415,21 @@ class TrainConfig:
             raise ValueError(f"training config: record_every must be >= 0, got {self.record_every}")
         if self.device not in ("auto", "cpu", "cuda"):
             raise ValueError(f"training config: device must be auto, cpu or cuda, got {self.device!r}")
+        levels = [s.name for s in self.curriculum if s.runner_steps]
+        per_level = self.selfplay is not None and self.selfplay.schedule == "per-level"
+        if levels and not per_level:
+            raise ValueError(f"training config: stages {levels} set runner_steps, which only the [selfplay] "
+                             "schedule \"per-level\" reads")
+        if per_level and not levels:
+            raise ValueError("training config: [selfplay] schedule \"per-level\" needs runner_steps in at least one "
+                             "[[curriculum]] stage (the runners would never learn)")
+        for s in self.curriculum:
+            if s.runner_steps and s.steps is not None and int(s.runner_steps) > int(s.steps):
+                raise ValueError(f"curriculum stage {s.name!r}: runner_steps {s.runner_steps} exceed the stage's "
+                                 f"steps {s.steps}")
+            if s.runner_steps and s.mix and "runner" in s.mix:
+                raise ValueError(f"curriculum stage {s.name!r}: mix replaces the runners while they learn "
+                                 "(runner_steps); mix them in a stage without runner_steps")
 
     @property
     def stages(self) -> list[Stage]:

@@ -159,6 +159,9 @@ def train(
         sp.metric_names = list(spec.metrics)
         if payload is not None:
             sp.load_state_dict(extra["selfplay"])
+    # The critic and value normaliser of a team the learner drops (the runners at a freeze),
+    # kept for the stage in which it learns again (`per-level` self-play).
+    parked: dict[str, Any] = dict(extra.get("parked", {}))
     actions = ActionLog(out / "actions.bin")
     enc = dict(cfg.learner.encoder_kwargs())
 
@@ -223,6 +226,28 @@ def train(
         """The learner state of `cfg.init`, read once."""
         return read_checkpoint(cfg.init)["learner"]
 
+    def begin_level() -> None:
+        if pooled():
+            sp.begin_level(cur.index, cur.stage.name, cur.stage_start, cur.stage.runner_steps)
+
+    def rejoin(old: PocaLearner, new: PocaLearner) -> None:
+        """Parks the critics and value normalisers of the teams `new` drops; gives the teams
+        it takes up again theirs back."""
+        for team in old.teams:
+            if team not in new.teams:
+                st = old.state_dict()
+                parked[team] = {"critics": {k: v for k, v in st["critics"].items() if k.startswith(f"{team}.")},
+                                "value_norm": {k: v for k, v in st["value_norm"].items() if k == team}}
+        for team in new.teams:
+            if team not in old.teams and team in parked:
+                got = parked.pop(team)
+                mine = new.critics.state_dict()
+                new.critics.load_state_dict({**mine, **{k: v for k, v in got["critics"].items()
+                                                        if k in mine and mine[k].shape == v.shape}})
+                for k, v in got["value_norm"].items():
+                    new.value_norm[k].load_state_dict(v)
+
+    begin_level()
     if payload is None:
         warm = warm_state() if cfg.init else None
         init = None
@@ -281,7 +306,7 @@ def train(
                  "curriculum": cur.state_dict(), "stages": stages_done, "record": record.state_dict(),
                  "stage_rows": [r.tolist() for r in stage_rows], "collector_seed": collector_seed,
                  "actions": actions.state_dict(), "selfplay": None if sp is None else sp.state_dict(),
-                 "provenance": sessions}
+                 "parked": parked, "provenance": sessions}
         save_checkpoint(ckpt, learner, collector, state)
         if sp is not None:
             sp.prune_files()
@@ -301,10 +326,14 @@ def train(
                 env = envs.build(scenario, cur.index)
                 spec = Spec.parse(env.spec)
                 bar.note(f"step {env_steps}: curriculum stage {cur.index} ({cur.stage.name})")
+                begin_level()
             if pooled() and sp.freeze_due(env_steps):
                 sp.maybe_snapshot(env_steps, {k: a for k, a in learner.actors.items() if spec.kind_team[k] == "runner"},
                                   force=True)
-                bar.note(f"step {env_steps}: runners frozen")
+                row = sp.freeze(env_steps)
+                level = "" if row is None else (f" (level {row['stage']}: runner Elo {row['runner_elo']:.0f}, catching "
+                                                f"win rate {row['catching_win_rate'] or 0:.2f})")
+                bar.note(f"step {env_steps}: runners frozen{level}")
             teams = teams_for(spec, env_steps)
             if stage_changed or teams != list(learner.teams):
                 old = learner
@@ -316,6 +345,7 @@ def train(
                     learner.load_weights(warm_state(), partial=True, skip=set(copied), norms=False)
                 if sp is not None:
                     sp.load_latest(learner, old)
+                    rejoin(old, learner)
             new_key = opponents()
             if stage_changed or new_key != key or collector.learner is not learner:
                 latest = None if stage_changed else collector.latest()

@@ -14,6 +14,13 @@ Schedules (`SelfPlayConfig.schedule`):
   at once, each playing the other's newest policy (the live one, of which the newest
   snapshot is a copy); from T on the runners are frozen at `π_r^T` (the snapshot taken at
   T) and only the catching team learns.
+- `per-level` (the paper's §IV-C1c, self-play at every curriculum level): a stage with
+  `runner_steps` R starts with both teams learning for R env steps, each against the other's
+  live policy (the runners resume from their newest snapshot, with the critic and value
+  normaliser they had when they last froze); then the runners freeze at that level's π_r
+  (a snapshot, recorded in `levels` with the level's Elo and win/draw/loss record) and the
+  catching team trains on against it for the rest of the stage. Stages without
+  `runner_steps` play the last frozen π_r; the run's π_r^T is the last level's.
 - `alternate` (ML-Agents' ghost trainer): one team learns at a time, switching every
   `team_change` steps; the other plays snapshots of its menagerie drawn by Ω, the candidate
   set refreshed every `swap_steps`.
@@ -305,23 +312,47 @@ class SelfPlay:
         self.metric_names: list[str] = []
         self.sources: dict[str, PoolPolicy] = {}  # kind -> the PoolPolicy of its side
         self.pool_sources: list[PoolPolicy] = []
+        #: `per-level`: the current level (stage index, name, start step, runner steps).
+        self.level: dict[str, Any] | None = None
+        #: `per-level`: one row per frozen level (see `freeze`).
+        self.levels: list[dict[str, Any]] = []
+        #: Outcomes of the current level's episodes while the runners learn.
+        self.level_record = {"win": 0, "draw": 0, "loss": 0}
 
     def _pool_folder(self, side: str) -> Path | None:
         return None if self.folder is None else self.folder / side
 
     # --- schedule
 
+    def begin_level(self, stage: int, name: str, start: int, runner_steps: int | None) -> None:
+        """`per-level`: curriculum stage `stage` (named `name`) runs from env step `start`,
+        its runners learning for its first `runner_steps`. Called at every stage start and
+        on resume (the same stage again changes nothing)."""
+        if self.cfg.schedule != "per-level" or (self.level is not None and self.level["stage"] == stage):
+            return
+        self.level = {"stage": int(stage), "name": str(name), "start": int(start), "runner_steps": int(runner_steps or 0)}
+        self.level_record = {"win": 0, "draw": 0, "loss": 0}
+
+    def _level_frozen(self) -> bool:
+        return self.level is not None and any(r["stage"] == self.level["stage"] for r in self.levels)
+
+    def _runners_learn(self, step: int) -> bool:
+        if self.cfg.schedule == "time-constrained":
+            return step < self.cfg.freeze_step
+        lv = self.level
+        return lv is not None and step < lv["start"] + lv["runner_steps"] and not self._level_frozen()
+
     def learning(self, step: int) -> list[str]:
         """Sides that learn at env step `step`."""
-        if self.cfg.schedule == "time-constrained":
-            return list(SIDES) if step < self.cfg.freeze_step else ["catching"]
+        if self.cfg.schedule in ("time-constrained", "per-level"):
+            return list(SIDES) if self._runners_learn(step) else ["catching"]
         return [SIDES[(step // self.cfg.team_change) % 2]]
 
     def opponent_ids(self, side: str, step: int) -> list[int]:
         """Candidate snapshot ids the frozen `side` plays at `step` (empty: it learns)."""
         if side in self.learning(step):
             return []
-        if self.cfg.schedule == "time-constrained":
+        if self.cfg.schedule in ("time-constrained", "per-level"):
             if self.frozen_runner is None:
                 self.frozen_runner = self.pools["runner"].latest().id
             return [self.frozen_runner]
@@ -349,9 +380,32 @@ class SelfPlay:
         return done
 
     def freeze_due(self, step: int) -> bool:
-        """True at the first call with `step >= T` (time-constrained): the caller snapshots
-        the runners (`maybe_snapshot(force=True)` before this step) and rebuilds its learner."""
-        return self.cfg.schedule == "time-constrained" and step >= self.cfg.freeze_step and self.frozen_runner is None
+        """True at the first call with `step >= T` (time-constrained) or past the current
+        level's `runner_steps` (per-level): the caller snapshots the runners
+        (`maybe_snapshot(force=True)`), calls `freeze` and rebuilds its learner."""
+        if self.cfg.schedule == "time-constrained":
+            return step >= self.cfg.freeze_step and self.frozen_runner is None
+        lv = self.level
+        return (self.cfg.schedule == "per-level" and lv is not None and lv["runner_steps"] > 0
+                and step >= lv["start"] + lv["runner_steps"] and not self._level_frozen())
+
+    def freeze(self, step: int) -> dict[str, Any] | None:
+        """Freezes the runners at their newest snapshot (π_r of this level; call it after
+        `maybe_snapshot(force=True)`); per-level, returns the level's row: stage, name,
+        start and freeze steps, the snapshot id, both live Elos and the catching team's
+        win/draw/loss record and win rate over the level's learning episodes."""
+        self.frozen_runner = self.pools["runner"].latest().id
+        if self.cfg.schedule != "per-level" or self.level is None:
+            return None
+        n = sum(self.level_record.values())
+        row = {"stage": self.level["stage"], "name": self.level["name"], "start_step": self.level["start"],
+               "freeze_step": int(step), "runner_steps": int(step - self.level["start"]),
+               "frozen_runner": self.frozen_runner, "runner_elo": float(self.live_elo["runner"]),
+               "catching_elo": float(self.live_elo["catching"]), "episodes": dict(self.level_record),
+               "catching_win_rate": self.level_record["win"] / n if n else None,
+               "runner_win_rate": self.level_record["loss"] / n if n else None}
+        self.levels.append(row)
+        return row
 
     def build_sources(self, spec: Mapping[str, Any], step: int, num_envs: int, seed: int, device: Any, hidden: int,
                       log_std_init: float, encoder: Mapping[str, Any]) -> dict[str, PoolPolicy]:
@@ -403,6 +457,8 @@ class SelfPlay:
             frozen_side = None if frozen is None else frozen.side
             for i, s in enumerate(scores.tolist()):
                 self.record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
+                if frozen_side is None and self.level is not None:
+                    self.level_record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
                 if frozen_side is None:
                     a, b = elo_update(self.live_elo["catching"], self.live_elo["runner"], s, self.cfg.k_factor)
                     self.live_elo["catching"], self.live_elo["runner"] = a, b
@@ -428,12 +484,13 @@ class SelfPlay:
         out = {f"selfplay/{s}_elo": self.live_elo[s] for s in SIDES}
         out.update({f"selfplay/{s}_pool": float(len(self.pools[s])) for s in SIDES})
         out.update({f"selfplay/catching_{k}_rate": v / n for k, v in self.record.items()})
-        out["selfplay/runner_frozen"] = float(self.frozen_runner is not None)
+        out["selfplay/runner_frozen"] = float(any(src.side == "runner" for src in self.pool_sources))
         self.record = {"win": 0, "draw": 0, "loss": 0}
         return out
 
     def summary(self) -> dict[str, Any]:
         return {"live_elo": dict(self.live_elo), "frozen_runner": self.frozen_runner,
+                "levels": [dict(r) for r in self.levels],
                 "pools": {s: [x.meta() for x in p.snapshots] for s, p in self.pools.items()}}
 
     def state_dict(self) -> dict[str, Any]:
@@ -444,7 +501,9 @@ class SelfPlay:
         return {"live_elo": {k: float(v) for k, v in self.live_elo.items()}, "rng": self.rng.bit_generator.state,
                 "last_save": dict(self.last_save), "frozen_runner": self.frozen_runner,
                 "candidates": {k: list(v) for k, v in self.candidates.items()}, "last_swap": self.last_swap,
-                "record": dict(self.record), "pools": {s: p.index() for s, p in self.pools.items()}}
+                "record": dict(self.record), "pools": {s: p.index() for s, p in self.pools.items()},
+                "level": None if self.level is None else dict(self.level), "levels": [dict(r) for r in self.levels],
+                "level_record": dict(self.level_record)}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.live_elo = {k: float(v) for k, v in state["live_elo"].items()}
@@ -454,6 +513,9 @@ class SelfPlay:
         self.candidates = {k: [int(i) for i in v] for k, v in state["candidates"].items()}
         self.last_swap = int(state["last_swap"])
         self.record = {k: int(v) for k, v in state["record"].items()}
+        self.level = None if state.get("level") is None else dict(state["level"])
+        self.levels = [dict(r) for r in state.get("levels", [])]
+        self.level_record = {k: int(v) for k, v in state.get("level_record", {"win": 0, "draw": 0, "loss": 0}).items()}
         for side, index in state["pools"].items():
             folder = self._pool_folder(side)
             if folder is None:
