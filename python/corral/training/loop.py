@@ -331,7 +331,7 @@ def train(
                 sp.maybe_snapshot(env_steps, {k: a for k, a in learner.actors.items() if spec.kind_team[k] == "runner"},
                                   force=True)
                 row = sp.freeze(env_steps)
-                level = "" if row is None else (f" (level {row['stage']}: runner Elo {row['runner_elo']:.0f}, catching "
+                level = "" if row is None else (f" (stage {row['stage']} level: runner Elo {row['runner_elo']:.0f}, catching "
                                                 f"win rate {row['catching_win_rate'] or 0:.2f})")
                 bar.note(f"step {env_steps}: runners frozen{level}")
             teams = teams_for(spec, env_steps)
