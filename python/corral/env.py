@@ -20,8 +20,10 @@ key                dtype, shape           meaning
                                           grid encoders take it as it is)
 ``vec``            float32 (E, n, 9)      x, y, z (/ arena size), cos θ, sin θ,
                                           vx, vy, vz (/ max speed), time (step/max)
-``runners``        float32 (E, n, K, 6)   known runners: x, y, forward, left, distance
-                                          (/ arena size), age of the report in s
+``runners``        float32 (E, n, K, 7)   known runners: x, y, forward, left, distance
+                                          (/ arena size), age of the report
+                                          (/ comms.max_age), assigned (1 in an
+                                          observer's entry of the runner it follows)
 ``runners_mask``   bool (E, n, K)         valid entries of ``runners``
 ``team``           float32 (E, n, K, 11)  communication robots only: catching-team
                                           poses/velocities + one-hot kind
@@ -33,9 +35,9 @@ robots ``[v, ω]`` (differential drive), observers ``[vx, vy, vz]``. NaN/inf is 
 
 ``step`` returns ``obs, rewards, terminated, truncated, info``: ``rewards[kind]`` float32
 ``(E, n)``; ``terminated``/``truncated`` bool ``(E,)``; ``info`` holds ``team_reward``
-``(E, 2)`` (catching, runner), ``reward_terms[kind]`` ``(E, n, 6)``, ``alive[kind]``
+``(E, 2)`` (catching, runner), ``reward_terms[kind]`` ``(E, n, T)`` (T = ``len(env.reward_terms)``, 7), ``alive[kind]``
 ``(E, n)``, ``state[kind]`` ``(E, n, 7)`` (true x, y, z, θ, vx, vy, vz), ``episode_done``
-``(E,)``, ``metrics`` ``(E, 14)`` (the finished episode's metrics where ``episode_done``,
+``(E,)``, ``metrics`` ``(E, M)`` (M = ``len(env.metric_names)``, 14; the finished episode's metrics where ``episode_done``,
 NaN elsewhere), ``reset`` ``(E,)``, ``episode_step`` ``(E,)``, ``global_state`` ``(E, S)``.
 
 Missing values: in the float arrays above NaN marks "no value" (a metric row of an env whose
@@ -70,6 +72,8 @@ from corral.spec import Spec
 
 #: Robot kinds in buffer order.
 KINDS = ("catcher", "observer", "communication", "runner")
+#: Kinds of the catching team (the rest of `KINDS` are the runners).
+CATCHING_KINDS = KINDS[:3]
 
 _OBS_KEYS = ("grid", "vec", "runners", "runners_mask")
 _TEAM_KEYS = ("team", "team_mask")

@@ -5,7 +5,7 @@ index within the kind). Each agent's observation is a Gymnasium ``Dict``:
 
 - ``grid``: ``Box(0, 255, (N, N), uint8)`` -- bit masks, see :mod:`corral.env`;
 - ``vec``: ``Box(-inf, inf, (9,), float32)``;
-- ``runners``: ``Box(-inf, inf, (K, 6), float32)`` and ``runners_mask``: ``MultiBinary(K)``;
+- ``runners``: ``Box(-inf, inf, (K, 7), float32)`` (the fields of :mod:`corral.env`'s ``runners``) and ``runners_mask``: ``MultiBinary(K)``;
 - communication robots also ``team`` ``(K_team, 11)`` and ``team_mask`` ``MultiBinary(K_team)``.
 
 Actions are ``Box(-1, 1, (act_dim,), float32)``. Rewards are per robot (the robot's own
@@ -42,6 +42,8 @@ class ParallelEnv(_ParallelEnv):
         self.scenario = load_scenario(scenario)
         self._env = VecEnv(self.scenario, 1, seed=seed, threads=1, copy=True, autoreset="disabled")
         self._spec = self._env.layout.kinds
+        #: Column of each kind's team in ``info["team_reward"]`` (the spec's team order).
+        self._team_col = {k.kind: self._env.layout.teams.index(k.team) for k in self._env.layout.all_kinds}
         self.possible_agents: list[str] = []
         self._slot: dict[str, tuple[str, int]] = {}
         for kind in self._env.kinds:
@@ -104,7 +106,7 @@ class ParallelEnv(_ParallelEnv):
             term[agent] = done_t or not bool(info["alive"][kind][0, i])
             trunc[agent] = done_tr and not term[agent]
             infos[agent] = {
-                "team_reward": float(info["team_reward"][0, 0 if kind != "runner" else 1]),
+                "team_reward": float(info["team_reward"][0, self._team_col[kind]]),
                 "reward_terms": dict(zip(self._env.reward_terms, info["reward_terms"][kind][0, i].tolist())),
             }
             if info["episode_done"][0]:

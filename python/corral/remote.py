@@ -64,6 +64,13 @@ from corral.spec import Spec
 
 #: Endpoint ``corral-server serve`` listens on by default.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7450"
+#: Root of every zenoh key of a Corral server (`corral_server::serve`'s keys).
+KEY_ROOT = "corral/v1"
+
+
+def key(server_id: str, rest: str) -> str:
+    """The zenoh key ``corral/v1/<server_id>/<rest>`` of one server."""
+    return f"{KEY_ROOT}/{server_id}/{rest}"
 
 _DTYPES = {"F32": np.float32, "U8": np.uint8, "BOOL": np.bool_, "U32": np.uint32, "I64": np.int64}
 
@@ -195,7 +202,7 @@ class RemoteVecEnv(BatchedEnv):
         self._closed = False
         # NOTE: the servers end this client's lease at once when its token disappears.
         self._tokens = [
-            self._session.liveliness().declare_token(f"corral/v1/{s}/client/{self.client_id}") for s in self.server_ids
+            self._session.liveliness().declare_token(key(s, f"client/{self.client_id}")) for s in self.server_ids
         ]
         specs = [self._wait_spec(s) for s in self.server_ids]
         first = specs[0]
@@ -221,27 +228,27 @@ class RemoteVecEnv(BatchedEnv):
         params = [f"client={self.client_id}" + (";out=slot" if sl else "") for sl in self._slots]
         takeover_param = ";takeover=true" if self.takeover else ""
         self._selectors = {
-            op: [f"corral/v1/{sid}/{op}?{p}" + (takeover_param if op == "reset" else "") for sid, p in zip(self.server_ids, params)]
+            op: [key(sid, f"{op}?{p}") + (takeover_param if op == "reset" else "") for sid, p in zip(self.server_ids, params)]
             for op in ("reset", "step")
         }
         self._attachments = [p.encode() for p in params]
         #: The attachment of the server's publications of outputs served to this client.
         self._me = f"client={self.client_id}".encode()
         if mode == "stream":
-            self._pubs = [self._session.declare_publisher(f"corral/v1/{s}/act") for s in self.server_ids]
+            self._pubs = [self._session.declare_publisher(key(s, "act")) for s in self.server_ids]
             self._subs = [
-                self._session.declare_subscriber(f"corral/v1/{s}/{'ready' if sl else 'obs'}")
+                self._session.declare_subscriber(key(s, 'ready' if sl else 'obs'))
                 for s, sl in zip(self.server_ids, self._slots)
             ]
             self._errs = [
-                self._session.declare_subscriber(f"corral/v1/{s}/errors/{self.client_id}") for s in self.server_ids
+                self._session.declare_subscriber(key(s, f"errors/{self.client_id}")) for s in self.server_ids
             ]
             # NOTE: a put before the server's act subscriber is known here would be lost.
             deadline = time.monotonic() + self.timeout
             for sid, pub in zip(self.server_ids, self._pubs):
                 while not pub.matching_status.matching:
                     if time.monotonic() > deadline:
-                        raise RemoteError(f"server {sid!r} does not subscribe to corral/v1/{sid}/act")
+                        raise RemoteError(f"server {sid!r} does not subscribe to {key(sid, 'act')}")
                     time.sleep(0.01)
 
     # ------------------------------------------------------------------ API
@@ -292,12 +299,12 @@ class RemoteVecEnv(BatchedEnv):
         """Per server: ``{"server", "envs", "steps", "lease": {"driver": None | {"client",
         "since", "since_unix_s", "steps", "idle_s", "expired"}, "timeout_s"}}``."""
         self._check_open()
-        pending = [self._session.get(f"corral/v1/{sid}/status", timeout=self.timeout) for sid in self.server_ids]
+        pending = [self._session.get(key(sid, "status"), timeout=self.timeout) for sid in self.server_ids]
         out = []
         for sid, replies in zip(self.server_ids, pending):
             reply = next(iter(replies), None)
             if reply is None:
-                raise RemoteError(f"server {sid!r} did not answer on corral/v1/{sid}/status within {self.timeout} s")
+                raise RemoteError(f"server {sid!r} did not answer on {key(sid, 'status')} within {self.timeout} s")
             if reply.ok is None:
                 raise _server_error(sid, reply.err.payload.to_string())
             out.append(json.loads(reply.ok.payload.to_string()))
@@ -321,7 +328,7 @@ class RemoteVecEnv(BatchedEnv):
         few seconds frees it anyway once this session's token is gone."""
         wait = min(self.timeout, 5.0)
         pending = [
-            self._session.get(f"corral/v1/{sid}/release?client={self.client_id}", timeout=wait) for sid in self.server_ids
+            self._session.get(key(sid, f"release?client={self.client_id}"), timeout=wait) for sid in self.server_ids
         ]
         for replies in pending:
             for _ in replies:
@@ -336,12 +343,12 @@ class RemoteVecEnv(BatchedEnv):
     def _wait_spec(self, sid: str) -> dict[str, Any]:
         deadline = time.monotonic() + self.timeout
         while True:
-            for reply in self._session.get(f"corral/v1/{sid}/spec", timeout=2.0):
+            for reply in self._session.get(key(sid, "spec"), timeout=2.0):
                 if reply.ok is not None:
                     return json.loads(reply.ok.payload.to_string())
                 raise RemoteError(f"server {sid!r}: {reply.err.payload.to_string()}")
             if time.monotonic() > deadline:
-                raise RemoteError(f"server {sid!r} did not answer on corral/v1/{sid}/spec within {self.timeout} s")
+                raise RemoteError(f"server {sid!r} did not answer on {key(sid, 'spec')} within {self.timeout} s")
             time.sleep(0.1)
 
     def _query_all(self, op: str, payloads: list[bytes]) -> list[dict[str, np.ndarray]]:

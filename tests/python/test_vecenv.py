@@ -80,7 +80,7 @@ def test_outputs_are_read_only_views_of_rust_buffers_updated_in_place():
     obs0, _ = env.reset()
     grid = obs0["observer"]["grid"]
     assert not grid.flags.owndata and not grid.flags.writeable
-    assert isinstance(grid.base, np.ndarray) or grid.base is not None
+    assert np.shares_memory(grid, env._arena.buffers()["observer/grid"]), "a view of the env's own buffer"
     with pytest.raises(ValueError):
         grid[0, 0, 0, 0] = 1
     before = obs0["catcher"]["vec"].copy()
@@ -280,15 +280,44 @@ def test_python_outputs_are_bitwise_identical_to_the_rust_loop(scenario):
             assert _same_bits(value, ref[key]), f"step {t}: {key} differs"
 
 
-def test_same_seed_same_episode_any_thread_count():
-    def run(threads):
-        env = corral.VecEnv(PAPER, 4, seed=9, threads=threads, copy=True)
-        rng = np.random.default_rng(0)
-        env.reset()
-        return [env.step(random_actions(env, rng))[0]["observer"]["grid"] for _ in range(5)]
+def _every_output(obs, rewards, terminated, truncated, info):
+    """Every array a reset or step hands out, by a flat name."""
+    out = {"terminated": terminated, "truncated": truncated} if terminated is not None else {}
+    for kind, d in obs.items():
+        out.update({f"obs/{kind}/{k}": v for k, v in d.items()})
+    for kind, v in (rewards or {}).items():
+        out[f"rewards/{kind}"] = v
+    for k, v in info.items():
+        if isinstance(v, dict):
+            out.update({f"info/{k}/{kk}": vv for kk, vv in v.items()})
+        else:
+            out[f"info/{k}"] = v
+    return {k: np.asarray(v) for k, v in out.items()}
 
-    for a, b in zip(run(1), run(2)):
-        assert np.array_equal(a, b)
+
+def test_same_seed_same_episode_any_thread_count():
+    """Every output (observations of every kind, rewards, reward terms, flags, metrics,
+    global state) of a reset and 120 random steps across an episode boundary (autoreset,
+    60-step episodes) is bitwise the same on 1, 2 and 3 threads."""
+    sc = corral.load_scenario(PAPER, **{"episode.max_steps": 60})
+
+    def run(threads):
+        env = corral.VecEnv(sc, 5, seed=9, threads=threads, copy=True)
+        rng = np.random.default_rng(0)
+        obs, info = env.reset()
+        steps = [_every_output(obs, None, None, None, info)]
+        for _ in range(120):
+            steps.append(_every_output(*env.step(random_actions(env, rng))))
+        env.close()
+        return steps
+
+    one = run(1)
+    assert any(s["info/reset"].any() for s in one[1:]), "no episode restarted: the boundary was not crossed"
+    for threads in (2, 3):
+        for t, (a, b) in enumerate(zip(one, run(threads))):
+            assert a.keys() == b.keys()
+            for k in a:
+                assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), (threads, t, k)
 
 
 def test_bench_figures_are_rates_of_the_timed_steps():

@@ -12,11 +12,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from corral.env import CATCHING_KINDS
+
 #: Scripted catching teams `make_team` knows.
 TEAMS = ("greedy", "pursuit", "s2m2", "random")
-
-#: Kinds of the catching team.
-CATCHING_KINDS = ("catcher", "observer", "communication")
 
 
 def make_team(name: str, env: Any, seed: int = 0, **options: Any) -> dict[str, Any]:

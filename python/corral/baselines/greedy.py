@@ -39,6 +39,8 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from corral.env import CATCHING_KINDS
+
 from .world import (ArenaGeometry, KindSource, ObstacleCache, SweepSearch, diff_drive_action, env_observer_pairing,
                     obstacle_distance, observer_action, own_runner_entries, runner_view)
 
@@ -158,7 +160,7 @@ class GreedyTeam:
 
     def sources(self) -> dict[str, KindSource]:
         """A policy source per catching-team kind present."""
-        return {k: KindSource(self) for k in ("catcher", "observer", "communication") if k in self.geom.kinds}
+        return {k: KindSource(self) for k in CATCHING_KINDS if k in self.geom.kinds}
 
     # ------------------------------------------------------------------ kinds
 

@@ -180,11 +180,6 @@ class GridEncoder(nn.Module):
         n = (n + 1) // 2
         self.fc = nn.Linear(channels[1] * n * n, out_dim)
 
-    @property
-    def pooled_side(self) -> int:
-        """Side of the grid after the OR-pool (cells)."""
-        return self.side
-
     def forward(self, grid: Tensor) -> Tensor:
         """`grid`: bit masks `u8 (B, N, N)`, or already OR-pooled `(B, n, n)`, or the
         network form `(B, C, n, n)` (0/1 per category, any dtype: the env's `grid_channels`

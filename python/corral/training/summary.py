@@ -143,27 +143,3 @@ def write_summary(out: Path, summary: Mapping[str, Any]) -> dict[str, Any]:
     clean = json_safe({"schema": SCHEMA, **summary})
     (out / "summary.json").write_text(json.dumps(clean, indent=2, allow_nan=False) + "\n")
     return clean
-
-
-def replot_learning_curves(run: str | Path) -> Path:
-    """Rewrites `<run>/learning_curve.png` from the run's checkpoint (its learning curves)
-    and `summary.json` (its stages; the checkpoint's when the run has no summary yet), with
-    the stage boundaries marked: for runs written before the boundaries were drawn, or a
-    run stopped early."""
-    from corral.learner.checkpoint import read_checkpoint
-    from corral.learner.plots import plot_learning_curves
-
-    run = Path(run)
-    extra = read_checkpoint(run / "checkpoint.pt")["extra"]
-    curves = extra["record"]["curves"]
-    summary = run / "summary.json"
-    if summary.exists():
-        stages = json.loads(summary.read_text())["stages"]
-    else:  # the finished stages, then the one in progress
-        cur, names_cfg = extra["curriculum"], [s["name"] for s in (extra.get("config") or {}).get("curriculum", [])]
-        stages = list(extra.get("stages", [])) + [{"start_step": cur["stage_start"], "index": cur["index"],
-                                                   "name": names_cfg[cur["index"]] if names_cfg else "train"}]
-    shown = {CURVE_TITLES[k]: v for k, v in curves.items() if k in CURVE_TITLES}
-    scenario = (extra.get("config") or {}).get("scenario", "")
-    return plot_learning_curves(run / "learning_curve.png", shown, title=f"MA-POCA on {Path(scenario).stem}",
-                                boundaries=stage_boundaries(stages))

@@ -36,14 +36,13 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from corral.env import CATCHING_KINDS
+
 from ..world import ArenaGeometry, KindSource, ObstacleCache, diff_drive_action, obstacle_distance, observer_action, runner_view
 from .checker import first_contact, plan_clearance
 from .geometry import Plan, polygon_from_shape
 from .milp import MilpOptions
 from .pbs import Agent, Pbs, PbsOptions
-
-#: Catching-team kinds with an S2M2 instance each, in planning order.
-TEAM_KINDS = ("catcher", "observer", "communication")
 
 
 @dataclass
@@ -124,7 +123,7 @@ class S2m2Team:
 
     def sources(self) -> dict[str, KindSource]:
         """A policy source per catching-team kind present."""
-        return {k: KindSource(self) for k in TEAM_KINDS if k in self.geom.kinds}
+        return {k: KindSource(self) for k in CATCHING_KINDS if k in self.geom.kinds}
 
     def summary(self) -> dict[str, Any]:
         """`summarize_replans` of ``stats``."""

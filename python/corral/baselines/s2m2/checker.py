@@ -115,15 +115,3 @@ def min_distance(a: Plan, b: Plan, horizon: float = math.inf) -> float:
         s = 0.0 if vv <= 0.0 else min(t1 - t0, max(0.0, -float(r0 @ v) / vv))
         best = min(best, float(np.linalg.norm(r0 + v * s)))
     return best
-
-
-def earliest_conflict(plans: list[Plan], distance: float, horizon: float = math.inf) -> tuple[int, int, float] | None:
-    """The pair ``(i, j, time)`` of plans whose first contact (closer than ``distance``)
-    comes earliest, or None when the plans are pairwise collision-free."""
-    best = None
-    for i in range(len(plans)):
-        for j in range(i + 1, len(plans)):
-            t = first_contact(plans[i], plans[j], distance, horizon)
-            if t is not None and (best is None or t < best[2]):
-                best = (i, j, t)
-    return best
