@@ -178,7 +178,7 @@ def test_batched_study_plays_every_team_on_the_same_episodes_and_merges(tmp_path
 def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
     import io
 
-    from corral.study import _QuietProgress
+    from corral.study.pool import _QuietProgress
 
     out = io.StringIO()
     bar = _QuietProgress(3, every_s=0.0, out=out)
@@ -222,7 +222,7 @@ def test_interrupted_study_terminates_its_workers_at_once():
     import time
     from concurrent.futures import ProcessPoolExecutor
 
-    from corral.study import _stop_workers, _watch_parent
+    from corral.study.pool import _stop_workers, _watch_parent
 
     pool = ProcessPoolExecutor(2, mp_context=mp.get_context("spawn"), initializer=_watch_parent, initargs=(os.getpid(),))
     futures = [pool.submit(time.sleep, 60) for _ in range(4)]
@@ -250,7 +250,7 @@ def test_workers_of_a_killed_study_end_themselves(tmp_path):
     script.write_text(
         "import multiprocessing as mp, os, sys, time\n"
         "from concurrent.futures import ProcessPoolExecutor\n"
-        "from corral.study import _watch_parent\n"
+        "from corral.study.pool import _watch_parent\n"
         "if __name__ == '__main__':\n"
         "    pool = ProcessPoolExecutor(1, mp_context=mp.get_context('spawn'), initializer=_watch_parent,\n"
         "                               initargs=(os.getpid(),))\n"
@@ -329,7 +329,7 @@ def test_the_hybrid_team_plays_learned_observers_with_pursuit_catchers(tmp_path,
     """`hybrid:PATH`: the checkpoint's observers and comm robots act as in `learned:PATH`
     (same actions on the same episode), its catchers as `pursuit`'s."""
     from corral.learner import PocaConfig, PocaLearner, save_checkpoint
-    from corral.study import _sources
+    from corral.study.episodes import _sources
 
     sc = SCENARIOS / "smoke-all.toml"
     env = corral.VecEnv(sc, 1, seed=0)
