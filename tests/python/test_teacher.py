@@ -15,7 +15,8 @@ import torch
 import corral
 from corral.baselines import make_team
 from corral.learner import PocaLearner
-from corral.learner.poca import PocaConfig, imitation_loss
+from corral.learner.losses import imitation_loss
+from corral.learner.poca_config import PocaConfig
 from corral.learner.rollout import Collector
 from corral.train import main
 from corral.training import TrainConfig, train

@@ -22,7 +22,10 @@ from .checkpoint import (
 )
 from .evaluation import run_episodes, summarize
 from .networks import Actor, ResidualSelfAttention, TeamCritic
-from .poca import PocaConfig, PocaLearner, RunningNorm, clipped_value_loss, policy_loss
+from .losses import clipped_value_loss, policy_loss
+from .normalize import RunningNorm
+from .poca import PocaLearner
+from .poca_config import PocaConfig
 from .policies import ActorPolicy, FleePolicy, PolicySource, RandomPolicy
 from .returns import GroupFlags, agent_valid, group_flags, lambda_returns
 from .rollout import Collector, RolloutBuffer, RolloutStats

@@ -54,7 +54,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Union
 
 from corral._config import check_keys, from_mapping
-from corral.learner.poca import PocaConfig
+from corral.learner.poca_config import PocaConfig
 
 # ----------------------------------------------------------------------------- policies
 
@@ -157,7 +157,7 @@ TEACHERS = ("greedy", "pursuit")
 @dataclass
 class TeacherConfig:
     """A stage's `teacher` table: a scripted team whose actions in the learner's own states
-    the learned `kinds` imitate (DAgger), next to their MA-POCA loss (`poca.imitation_loss`).
+    the learned `kinds` imitate (DAgger), next to their MA-POCA loss (`corral.learner.losses.imitation_loss`).
     The teacher labels a robot only while its team sees a runner (`training.teacher`)."""
 
     #: The scripted team (`TEACHERS`): `greedy` or `pursuit`.

@@ -3,7 +3,7 @@
 DAgger-style imitation next to MA-POCA: while the learned team plays, the scripted team
 (`corral.baselines`, greedy) is asked what its robots of the taught kinds would do in the
 same observations and global state, and the learner adds `w ‖tanh(μ(o)) − a*(o)‖²` to its
-loss for those robots (`corral.learner.poca.imitation_loss`). The labels come from the
+loss for those robots (`corral.learner.losses.imitation_loss`). The labels come from the
 learner's own state distribution, so the policy learns what to do where it actually goes,
 not only along the teacher's trajectories; the teacher never acts.
 
