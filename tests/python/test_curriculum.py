@@ -373,6 +373,14 @@ def test_per_level_self_play_trains_the_runners_in_every_level_and_freezes_the_l
     count = lambda c: sum(n["count"] for n in c["learner"]["value_norm"]["runner"].values())  # noqa: E731
     assert count(ckpts[4]) > count(ckpts[2]), "the runners' value normaliser started afresh in level 2"
     assert last["selfplay"]["levels"] == levels
+    # Each stage's end is kept: stage 0's team is the one of the checkpoint at its end.
+    assert [s["checkpoint"] for s in summary["stages"]] == ["stages/stage-0.pt", "stages/stage-1.pt"]
+    end0 = read_checkpoint(out / "stages" / "stage-0.pt")
+    assert end0["extra"]["env_steps"] == 3 * batch and end0["collector"] is None
+    for group in ("actors", "critics"):
+        assert all(torch.equal(v, ckpts[3]["learner"][group][k]) for k, v in end0["learner"][group].items())
+    final = read_checkpoint(out / "stages" / "stage-1.pt")["learner"]["actors"]
+    assert all(torch.equal(v, read_checkpoint(out / "checkpoint.pt")["learner"]["actors"][k]) for k, v in final.items())
     a, b = read_checkpoint(out / "checkpoint.pt")["learner"], ckpts[6]["learner"]
     for group in ("actors", "critics"):
         assert a[group].keys() == b[group].keys()

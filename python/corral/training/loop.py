@@ -284,7 +284,7 @@ def train(
         rec = {"name": cur.stage.name, "index": cur.index, "start_step": cur.stage_start, "steps": end - cur.stage_start,
                "wall_time_s": wall, "sps": (end - cur.stage_start) / wall if wall > 0 else None, "scenario": scenario.id,
                "overrides": cur.overrides(cfg.overrides), "final_train_metrics": stage_metrics(list(stage_rows), list(spec.metrics)),
-               "episodes_in_window": len(stage_rows)}
+               "episodes_in_window": len(stage_rows), "checkpoint": f"stages/stage-{cur.index}.pt"}
         if sp is not None:
             rec["elo"] = dict(sp.live_elo)
             rec["pool_elo"] = {s: [x.elo for x in p.snapshots] for s, p in sp.pools.items()}
@@ -300,13 +300,19 @@ def train(
 
     checkpoints = 0
 
-    def checkpoint() -> None:
+    def checkpoint(path: Path = ckpt) -> None:
+        """Writes the run's state to `path`: `checkpoint.pt` (what `--resume` continues), or
+        a stage's end, `stages/stage-<index>.pt`, the team as that stage left it (learner,
+        counters and config: for `corral eval --team learned:...`, not for resuming)."""
         state = {"update": update, "env_steps": env_steps, "wall_time_s": wall_before + time.monotonic() - t_start,
                  "stage_wall_s": stage_wall + time.monotonic() - stage_t0, "config": cfg.to_dict(),
                  "curriculum": cur.state_dict(), "stages": stages_done, "record": record.state_dict(),
                  "stage_rows": [r.tolist() for r in stage_rows], "collector_seed": collector_seed,
                  "actions": actions.state_dict(), "selfplay": None if sp is None else sp.state_dict(),
                  "parked": parked, "provenance": sessions}
+        if path != ckpt:
+            save_checkpoint(path, learner, None, state)
+            return
         save_checkpoint(ckpt, learner, collector, state)
         if sp is not None:
             sp.prune_files()
@@ -318,6 +324,7 @@ def train(
             # ---------------------------------------------------------- advance (stage, freeze, opponents)
             stage_changed = cur.due(env_steps)
             if stage_changed:
+                checkpoint(out / "stages" / f"stage-{cur.index}.pt")
                 stages_done.append(stage_record(env_steps))
                 cur.advance(env_steps)
                 stage_rows.clear()
@@ -394,6 +401,7 @@ def train(
                     record_episode(replace(cfg, policies=policies()), scenario, eval_sources(), device, path)
                     bar.note(f"step {env_steps}: recorded an evaluation episode to {path}")
         checkpoint()
+        checkpoint(out / "stages" / f"stage-{cur.index}.pt")
     finally:
         bar.close()
         log.close()
