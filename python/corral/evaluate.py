@@ -21,7 +21,7 @@ from typing import Any
 import corral
 from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
 from corral.learner.evaluation import json_safe, run_episodes, summarize
-from corral.training.config import FleeConfig, checkpoint_config, checkpoint_scenario, policy_config
+from corral.training.config import FleeConfig, checkpoint_config, checkpoint_play_scenario, policy_config
 from corral.training.sources import build_sources
 
 
@@ -42,15 +42,8 @@ def evaluate(
     """Runs the evaluation; returns the JSON-ready report."""
     extra = read_checkpoint(checkpoint)["extra"]
     cfg = None if extra.get("config") is None else checkpoint_config(extra["config"], checkpoint)
-    if cfg is None and scenario is None:
-        raise ValueError(f"{checkpoint}: no training config inside; pass --scenario")
-    overrides: dict[str, Any] = {}
-    if cfg is not None:
-        stage = cfg.stages[int(extra.get("curriculum", {}).get("index", len(cfg.stages) - 1))]
-        overrides = {**stage.overrides, **cfg.overrides}
-    if steps is not None:
-        overrides["episode.max_steps"] = int(steps)
-    sc = corral.load_scenario(scenario or checkpoint_scenario(cfg.scenario, checkpoint), **overrides)
+    sc = checkpoint_play_scenario(extra, checkpoint, scenario,
+                                  **({} if steps is None else {"episode.max_steps": int(steps)}))
     env = corral.VecEnv(sc, min(num_envs, episodes), seed=seed)
     spec = env.spec
     learner = learner_from_checkpoint(checkpoint, spec, device)

@@ -85,18 +85,13 @@ def _need_onnx() -> Any:
 
 
 def scenario_of(checkpoint: Mapping[str, Any], path: Path) -> Any:
-    """The scenario of a checkpoint's current stage (its config's scenario file and overrides)."""
-    import corral
-    from corral.training.config import TrainConfig, checkpoint_scenario
-    from corral.training.curriculum import Curriculum
+    """The scenario of a checkpoint's current stage (`training.config.checkpoint_play_scenario`)."""
+    from corral.training.config import checkpoint_play_scenario
 
     extra = checkpoint.get("extra") or {}
-    if "config" not in extra or "curriculum" not in extra:
+    if "config" not in extra:
         raise ValueError(f"{path}: no training config in the checkpoint; give --scenario")
-    cfg = TrainConfig.from_dict(extra["config"])
-    cur = Curriculum(cfg.stages)
-    cur.load_state_dict(extra["curriculum"])
-    return corral.load_scenario(checkpoint_scenario(cfg.scenario, path), **cur.overrides(cfg.overrides))
+    return checkpoint_play_scenario(extra, path)
 
 
 def export_onnx(checkpoint: str | Path, out: str | Path, scenario: Any = None, steps: int = 50,

@@ -72,14 +72,6 @@ def dotted(table: Mapping[str, Any], key: str) -> Any:
     return node
 
 
-def last_stage_overrides(cfg: Any) -> dict[str, Any]:
-    """The scenario overrides of the run's last stage (the team it ends with)."""
-    from corral.training.curriculum import Curriculum
-
-    cur = Curriculum(cfg.stages)
-    return {**cur.stages[-1].overrides, **cfg.overrides}
-
-
 def train_or_resume(cfg: Any, out: Path, quiet: bool) -> dict[str, Any]:
     """The run's summary: read when the run has finished, else trained (or resumed)."""
     from corral.training.loop import train
@@ -116,7 +108,9 @@ def evaluate(cfg: Any, checkpoint: Path, args: argparse.Namespace,
     import corral
     from corral.study import StudyConfig, compare as t_tests, run_study
 
-    overrides = last_stage_overrides(cfg)
+    from corral.training.config import stage_overrides
+
+    overrides = stage_overrides(cfg)
     sc = corral.load_scenario(cfg.scenario, **overrides)
     horizon = int(sc.to_dict()["episode"]["max_steps"])
     team = f"learned:{checkpoint}"
@@ -219,7 +213,7 @@ def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral sweep`."""
     args = parser().parse_args(argv)
-    from corral.training.config import load_train_config
+    from corral.training.config import load_train_config, stage_overrides
     import corral
 
     if args.episodes < 2:
@@ -236,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.total_steps < 1:
                 raise ValueError(f"--total-steps must be >= 1, got {args.total_steps}")
             cfg = replace(cfg, total_steps=args.total_steps)
-        x = dotted(corral.load_scenario(cfg.scenario, **last_stage_overrides(cfg)).to_dict(), args.key)
+        x = dotted(corral.load_scenario(cfg.scenario, **stage_overrides(cfg)).to_dict(), args.key)
         configs.append((path, cfg, x))  # every config is checked before the first run starts
     rows = []
     for path, cfg, x in configs:

@@ -521,6 +521,34 @@ def checkpoint_scenario(stored: str, checkpoint: str | os.PathLike[str]) -> str:
     return found
 
 
+def stage_overrides(cfg: "TrainConfig", extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The scenario overrides of the team a run holds: those of the stage its checkpoint's
+    `extra["curriculum"]` is at (the last stage, the one a finished run ends with, when there
+    is no such entry), the run's own `overrides` on top (as `Curriculum.overrides`)."""
+    cur = (extra or {}).get("curriculum")
+    index = len(cfg.stages) - 1 if cur is None else int(cur["index"])
+    return {**cfg.stages[index].overrides, **cfg.overrides}
+
+
+def checkpoint_play_scenario(extra: Mapping[str, Any], checkpoint: str | os.PathLike[str], scenario: str | None = None,
+                             **overrides: Any) -> Any:
+    """The scenario a checkpoint's team plays, the one answer of every command that loads a
+    checkpoint (`corral evaluate`, `export`, the frozen-runner export): the scenario file of
+    its config (found by `checkpoint_scenario`; `scenario` replaces it) with the overrides of
+    its stage (`stage_overrides`) and `overrides` on top. Raises `ValueError` naming the
+    checkpoint when it holds no config and no `scenario` is given."""
+    import corral
+
+    values = extra.get("config")
+    if values is None:
+        if scenario is None:
+            raise ValueError(f"{checkpoint}: no training config inside; pass --scenario")
+        return corral.load_scenario(scenario, **overrides)
+    cfg = checkpoint_config(values, checkpoint)
+    return corral.load_scenario(scenario or checkpoint_scenario(cfg.scenario, checkpoint),
+                                **{**stage_overrides(cfg, extra), **overrides})
+
+
 def checkpoint_config(values: Mapping[str, Any], checkpoint: str | os.PathLike[str]) -> "TrainConfig":
     """The training config stored in a checkpoint, with its checkpoint policies' paths (the
     frozen runners of `configs/paper.toml`, ...) found like `locate_stored` (left as stored

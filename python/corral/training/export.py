@@ -15,8 +15,7 @@ import corral
 from corral.learner.checkpoint import read_checkpoint, save_checkpoint
 from corral.learner.poca import PocaConfig, PocaLearner
 
-from .config import TrainConfig
-from .curriculum import Curriculum
+from .config import TrainConfig, checkpoint_play_scenario
 
 
 def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Path:
@@ -31,11 +30,9 @@ def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Pat
         raise ValueError(f"{run}: the run has not frozen its runners (no time-constrained freeze yet)")
     cfg = TrainConfig.from_dict(extra["config"])
     weights = torch.load(run / "selfplay" / "runner" / f"{int(snap_id):06d}.pt", map_location="cpu", weights_only=True)
-    cur = Curriculum(cfg.stages)
-    cur.load_state_dict(extra["curriculum"])
-    stage = cfg.stages[cur.index]
+    stage = cfg.stages[int(extra["curriculum"]["index"])]
     learner_cfg: dict[str, Any] = {**PocaConfig.saved(payload["learner"]["config"]), **stage.learner}
-    scenario = corral.load_scenario(cfg.scenario, **cur.overrides(cfg.overrides))
+    scenario = checkpoint_play_scenario(extra, run / "checkpoint.pt")
     spec = corral.VecEnv(scenario, 1).spec
     learner = PocaLearner(spec, PocaConfig.from_dict(learner_cfg), seed=cfg.seed, teams=["runner"])
     with torch.no_grad():
