@@ -75,9 +75,6 @@ KINDS = ("catcher", "observer", "communication", "runner")
 #: Kinds of the catching team (the rest of `KINDS` are the runners).
 CATCHING_KINDS = KINDS[:3]
 
-_OBS_KEYS = ("grid", "vec", "runners", "runners_mask")
-_TEAM_KEYS = ("team", "team_mask")
-
 
 def load_scenario(scenario: "str | os.PathLike[str] | _core.Scenario", **overrides: Any) -> _core.Scenario:
     """A :class:`Scenario` from a path or a ``Scenario`` (overrides are dotted keys)."""
@@ -135,24 +132,25 @@ def check_actions(
     return out
 
 
-def nest_outputs(flat: Mapping[str, np.ndarray], kinds: tuple[str, ...]) -> tuple[dict, dict, Any, Any, dict]:
+def nest_outputs(flat: Mapping[str, np.ndarray], layout: Spec) -> tuple[dict, dict, Any, Any, dict]:
     """``obs, rewards, terminated, truncated, info`` (the layout of the module docs) from flat
-    arrays named ``<kind>/<field>`` and the batch-level names (``team_reward``, ...)."""
-    obs = {k: {key: flat[f"{k}/{key}"] for key in _OBS_KEYS + (_TEAM_KEYS if k == "communication" else ())} for k in kinds}
-    for k in kinds:
-        # The network-form grid of the kinds whose scenario sets `robots.<kind>.grid.pool`.
-        channels = flat.get(f"{k}/grid_channels")
-        if channels is not None and channels.size:
-            obs[k]["grid_channels"] = channels
-    rewards = {k: flat[f"{k}/reward"] for k in kinds}
-    info = {
-        "team_reward": flat["team_reward"],
-        "reward_terms": {k: flat[f"{k}/reward_terms"] for k in kinds},
-        "alive": {k: flat[f"{k}/alive"] for k in kinds},
-        "state": {k: flat[f"{k}/state"] for k in kinds},
-        **{key: flat[key] for key in ("episode_done", "metrics", "reset", "episode_step", "global_state")},
-    }
-    return obs, rewards, flat["terminated"], flat["truncated"], info
+    arrays named ``<kind>/<field>`` and the per-env names (``team_reward``, ...), nested as
+    the spec's buffer roles say (`Spec.nesting`: the field table's, nothing listed here)."""
+    plan, (term, trunc) = layout.nesting
+    obs: dict[str, dict[str, np.ndarray]] = {k: {} for k in layout.kinds}
+    rewards: dict[str, np.ndarray] = {}
+    info: dict[str, Any] = {}
+    for name, role, field, kind in plan:
+        v = flat[name]
+        if role == "obs":
+            obs[kind][field] = v
+        elif role == "reward":
+            rewards[kind] = v
+        elif kind is None:
+            info[field] = v
+        else:
+            info.setdefault(field, {})[kind] = v
+    return obs, rewards, flat[term], flat[trunc], info
 
 
 def metrics_dict(names: "list[str] | tuple[str, ...]", row: Any) -> dict[str, float | None]:
@@ -268,7 +266,7 @@ class VecEnv(BatchedEnv):
         self.counts: dict[str, int] = {k: lay.count for k, lay in self.layout.kinds.items()}
         self.act_dims: dict[str, int] = {k.kind: k.act_dim for k in self.layout.all_kinds}
         flat = dict(self._arena.buffers())
-        self._obs, self._rewards, self._terminated, self._truncated, self._info = nest_outputs(flat, self.kinds)
+        self._obs, self._rewards, self._terminated, self._truncated, self._info = nest_outputs(flat, self.layout)
         self._closed = False
         # NOTE: the Rust arena is reset (episode 0 of `seed`) on construction; the first
         # `reset()` without a seed returns that episode instead of starting the next one.

@@ -425,7 +425,7 @@ class RemoteVecEnv(BatchedEnv):
             t = {name: np.concatenate([p[name] for p in parts], axis=0) for name in parts[0]}
         if self._copy:
             t = {k: v.copy() for k, v in t.items()}
-        return nest_outputs(t, self.kinds)
+        return nest_outputs(t, self.layout)
 
 
 def _yield() -> None:

@@ -11,8 +11,44 @@ the agent axis `N` of every team tensor.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any, Mapping
+
+#: What an output buffer is for (`corral_sim::fields::Role`): how `nest_outputs` files it.
+BUFFER_ROLES = ("obs", "reward", "done", "info")
+
+
+@dataclass(frozen=True)
+class BufferLayout:
+    """One output buffer of the env's field table, as the spec describes it."""
+
+    #: Field name (`grid`, `reward`, `terminated`, ...).
+    name: str
+    #: numpy dtype name.
+    dtype: str
+    #: Shape after the env axis (per-kind buffers start with the robot axis).
+    shape: tuple[int, ...]
+    #: `obs`, `reward`, `done` or `info` (`BUFFER_ROLES`).
+    role: str
+
+    @property
+    def written(self) -> bool:
+        """False for a buffer with an empty dimension past the robot axis (a kind without
+        teammate entries, a grid without a pool): the env hands it out as no observation."""
+        return all(d > 0 for d in self.shape[1:])
+
+    @staticmethod
+    def parse(buffers: Mapping[str, Any]) -> "tuple[BufferLayout, ...]":
+        """The layouts of a spec's `buffers` map (name -> dtype, shape, role)."""
+        out = []
+        for name, b in buffers.items():
+            role = str(b.get("role", ""))
+            if role not in BUFFER_ROLES:
+                raise ValueError(f"spec buffer {name!r}: role {role!r} is not one of {BUFFER_ROLES}")
+            out.append(BufferLayout(str(name), str(b["dtype"]), tuple(int(d) for d in b["shape"]), role))
+        return tuple(out)
+
 
 @dataclass(frozen=True)
 class EntityLayout:
@@ -56,6 +92,8 @@ class KindLayout:
     #: (channel c of a block is 1 where category c touches one of its cells), written by
     #: the env when the scenario sets `robots.<kind>.grid.pool`; 0 when it is not written.
     grid_pool: int = 0
+    #: The kind's output buffers, in the spec's order (empty for a spec without them).
+    buffers: tuple[BufferLayout, ...] = ()
 
     @property
     def pooled_side(self) -> int:
@@ -64,11 +102,25 @@ class KindLayout:
 
     @property
     def obs_keys(self) -> tuple[str, ...]:
-        """Every obs array key of the kind, in a fixed order."""
+        """The observation keys the networks read, in a fixed order: `grid`, `vec`, then each
+        entity list and its mask (the kind's written `obs` buffers; `grid_channels`, the
+        grid's network form, stands in for `grid` where a rollout buffer keeps it)."""
         keys = ["grid", "vec"]
         for ent in self.entities:
             keys += [ent.name, f"{ent.name}_mask"]
+        if self.buffers:
+            written = {b.name for b in self.buffers if b.role == "obs" and b.written}
+            missing = [k for k in keys if k not in written]
+            if missing:
+                raise ValueError(f"kind {self.kind!r}: the spec's observation buffers lack {missing}")
         return tuple(keys)
+
+    def buffer(self, name: str) -> BufferLayout:
+        """The kind's buffer `name` (a `KeyError` naming the kind when there is none)."""
+        for b in self.buffers:
+            if b.name == name:
+                return b
+        raise KeyError(f"kind {self.kind!r} has no buffer {name!r}")
 
     @staticmethod
     def from_spec(kind_spec: Mapping[str, Any], num_categories: int) -> "KindLayout":
@@ -89,6 +141,7 @@ class KindLayout:
                 team=str(kind_spec["team"]),
                 num_categories=int(num_categories),
                 grid_pool=int(kind_spec.get("grid_pool", 0)),
+                buffers=BufferLayout.parse(kind_spec.get("buffers", {})),
             )
         except KeyError as err:
             raise ValueError(f"kind spec {kind_spec.get('kind', '?')!r} lacks key {err}") from None
@@ -149,6 +202,8 @@ class Spec:
     global_state_dim: int
     #: Team names in team-reward order.
     teams: tuple[str, ...]
+    #: The per-env output buffers, in the spec's order (empty for a spec without them).
+    buffers: tuple[BufferLayout, ...] = ()
 
     @staticmethod
     def parse(spec: "Mapping[str, Any] | Spec") -> "Spec":
@@ -167,9 +222,29 @@ class Spec:
                 state_robot_fields=tuple(str(f) for f in spec["state_robot_fields"]),
                 global_state_dim=int(spec["global_state_dim"]),
                 teams=tuple(str(t) for t in spec["teams"]),
+                buffers=BufferLayout.parse(spec.get("buffers", {})),
             )
         except KeyError as err:
             raise ValueError(f"env spec lacks key {err}") from None
+
+    @functools.cached_property
+    def nesting(self) -> tuple[tuple[tuple[str, str, str, str | None], ...], tuple[str, str]]:
+        """How the flat ``<kind>/<field>`` and per-env views nest into ``obs, rewards,
+        terminated, truncated, info`` (`corral.env.nest_outputs`), read off the buffers'
+        roles once: ``((flat name, role, field, kind or None), ...)`` for the kinds present
+        (observations only where written), and the flat names of the two done flags."""
+        plan = []
+        for lay in self.kinds.values():
+            if not lay.buffers:
+                raise ValueError(f"env spec of {self.scenario}: kind {lay.kind!r} lists no buffers")
+            for b in lay.buffers:
+                if b.role != "obs" or b.written:
+                    plan.append((f"{lay.kind}/{b.name}", b.role, b.name, lay.kind))
+        done = tuple(b.name for b in self.buffers if b.role == "done")
+        if done != ("terminated", "truncated"):
+            raise ValueError(f"env spec of {self.scenario}: done flags {done}, expected terminated and truncated")
+        plan.extend((b.name, b.role, b.name, None) for b in self.buffers if b.role != "done")
+        return tuple(plan), (done[0], done[1])
 
     @property
     def kinds(self) -> dict[str, KindLayout]:

@@ -31,6 +31,10 @@ METRICS = [
 CATCH_RADIUS = 0.15
 
 
+def _buf(dtype: str, shape: list[int], role: str) -> dict[str, Any]:
+    return {"dtype": dtype, "shape": shape, "role": role}
+
+
 class FakeVecEnv:
     """`num_envs` fake arenas with `counts[kind]` robots and `grid[kind]` grid sides."""
 
@@ -63,6 +67,16 @@ class FakeVecEnv:
             "global_state_dim": self.total * len(STATE_ROBOT_FIELDS) + 1,
             "state_robot_fields": STATE_ROBOT_FIELDS,
             "teams": TEAMS,
+            "buffers": {
+                "team_reward": _buf("float32", [len(TEAMS)], "info"),
+                "terminated": _buf("bool", [], "done"),
+                "truncated": _buf("bool", [], "done"),
+                "episode_step": _buf("uint32", [], "info"),
+                "reset": _buf("bool", [], "info"),
+                "episode_done": _buf("bool", [], "info"),
+                "metrics": _buf("float32", [len(METRICS)], "info"),
+                "global_state": _buf("float32", [self.total * len(STATE_ROBOT_FIELDS) + 1], "info"),
+            },
         }
         self._episode = np.zeros(num_envs, dtype=np.int64)
         self._rng = np.random.default_rng(seed)
@@ -85,6 +99,25 @@ class FakeVecEnv:
             "grid_north_up": kind == "observer",
             "vec_fields": VEC_FIELDS,
             "entities": ents,
+            "buffers": self._buffers(kind),
+        }
+
+    def _buffers(self, kind: str) -> dict[str, Any]:
+        """The kind's buffers as the real spec lists them (the field table's order and roles)."""
+        n, g, r = self.counts[kind], self.grid[kind], self.counts["runner"]
+        cap = self.team_cap if kind == "communication" else 0
+        return {
+            "state": _buf("float32", [n, len(STATE_FIELDS)], "info"),
+            "reward": _buf("float32", [n], "reward"),
+            "reward_terms": _buf("float32", [n, len(REWARD_TERMS)], "info"),
+            "alive": _buf("bool", [n], "info"),
+            "grid": _buf("uint8", [n, g, g], "obs"),
+            "grid_channels": _buf("uint8", [n, 0, 0, 0], "obs"),
+            "vec": _buf("float32", [n, len(VEC_FIELDS)], "obs"),
+            "runners": _buf("float32", [n, r, len(RUNNER_FIELDS)], "obs"),
+            "runners_mask": _buf("bool", [n, r], "obs"),
+            "team": _buf("float32", [n, cap, len(TEAM_FIELDS)], "obs"),
+            "team_mask": _buf("bool", [n, cap], "obs"),
         }
 
     # ------------------------------------------------------------------------------ state

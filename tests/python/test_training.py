@@ -208,6 +208,17 @@ def test_fake_env_spec_has_the_layout_of_the_real_spec(scenarios):
         [(k["kind"], k["team"], k["act_dim"], k["vec_fields"]) for k in real["kinds"]]
     assert [[(e["name"], e["fields"]) for e in k["entities"]] for k in fake["kinds"]] == \
         [[(e["name"], e["fields"]) for e in k["entities"]] for k in real["kinds"]]
+    # The buffers, their roles, dtypes and per-robot shapes (robot counts, grid sides and
+    # list capacities are the fake's own).
+    for f, r in zip(fake["kinds"], real["kinds"]):
+        assert sorted(f["buffers"]) == sorted(r["buffers"]), f["kind"]
+        for name, b in f["buffers"].items():
+            rb = r["buffers"][name]
+            assert (b["dtype"], b["role"], len(b["shape"])) == (rb["dtype"], rb["role"], len(rb["shape"])), (f["kind"], name)
+            if name not in ("grid", "grid_channels", "runners", "runners_mask", "team", "team_mask"):
+                assert b["shape"][1:] == rb["shape"][1:], (f["kind"], name)
+    assert {k: (b["dtype"], b["role"], len(b["shape"])) for k, b in fake["buffers"].items()} == \
+        {k: (b["dtype"], b["role"], len(b["shape"])) for k, b in real["buffers"].items()}
 
 
 def test_init_starts_a_new_run_from_a_checkpoints_weights(scenarios, tmp_path, capsys):

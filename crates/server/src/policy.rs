@@ -9,6 +9,7 @@ use std::path::PathBuf;
 
 use anyhow::Context as _;
 use corral_policy::{samples, Input, KindLayout, OnnxPolicy};
+use corral_sim::fields::{FieldData, Role};
 use corral_sim::{ObsSpec, RobotKind, ScenarioConfig, StepOutput};
 
 use crate::parse_override;
@@ -108,17 +109,21 @@ pub fn fits(policy: &OnnxPolicy, cfg: &ScenarioConfig) -> anyhow::Result<()> {
 pub fn act(policy: &OnnxPolicy, kind: RobotKind, out: &StepOutput) -> anyhow::Result<Vec<f32>> {
     let actor = policy.actor(kind.name()).with_context(|| format!("the policy has no {} actor", kind.name()))?;
     let b = out.kind(kind);
+    // The kind's observation buffers, by the field table's roles (nothing listed here).
+    let fields = b.fields();
     let inputs: Vec<Input> = actor
         .inputs()
         .iter()
-        .map(|s| match s.name.as_str() {
-            "grid" => Ok(Input::U8(&b.grid)),
-            "vec" => Ok(Input::F32(&b.vec)),
-            "runners" => Ok(Input::F32(&b.runners)),
-            "runners_mask" => Ok(Input::Bool(&b.runners_mask)),
-            "team" => Ok(Input::F32(&b.team)),
-            "team_mask" => Ok(Input::Bool(&b.team_mask)),
-            other => Err(anyhow::anyhow!("{} actor input {other:?} is not an observation buffer", kind.name())),
+        .map(|s| {
+            let f = fields.iter().find(|f| f.role == Role::Obs && f.name == s.name).ok_or_else(|| {
+                anyhow::anyhow!("{} actor input {:?} is not an observation buffer", kind.name(), s.name)
+            })?;
+            match f.data {
+                FieldData::U8(d) => Ok(Input::U8(d)),
+                FieldData::F32(d) => Ok(Input::F32(d)),
+                FieldData::Bool(d) => Ok(Input::Bool(d)),
+                FieldData::U32(_) => Err(anyhow::anyhow!("{} observation {:?} is u32, which no actor takes", kind.name(), s.name)),
+            }
         })
         .collect::<anyhow::Result<_>>()?;
     let rows = b.alive.len();

@@ -2,7 +2,8 @@
 //!
 //! [`kind_fields!`](self) below names each per-kind field (`state` … `team_mask`) and each
 //! per-env field (`team_reward` … `global_state`) with its element type, its shape after the
-//! robot axis (per kind) or the env axis (per env) and its initial value. From that one table
+//! robot axis (per kind) or the env axis (per env), its initial value and its [`Role`]
+//! (observation, reward, done flag or info: how the consumers nest it). From that one table
 //! come the buffers ([`StepOutput`], [`KindBuffers`]), their sizes
 //! ([`StepOutput::bytes_for`](crate::output::StepOutput::bytes_for)), the per-env row
 //! views the step writes through ([`EnvRows`], [`KindRows`]), the shapes and dtypes of
@@ -68,6 +69,33 @@ pub fn team_capacity(cfg: &ScenarioConfig, kind: RobotKind) -> usize {
 /// Length of the global state.
 pub fn global_state_dim(cfg: &ScenarioConfig) -> usize {
     cfg.robots.total() * STATE_ROBOT_FIELDS.len() + 1
+}
+
+/// What an output buffer is for, so that every consumer nests the flat `kind/field` views
+/// the same way (Python's `obs, rewards, terminated, truncated, info`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Role {
+    /// A robot's observation (`obs[kind][field]`); a buffer with an empty dimension (a
+    /// kind without teammate entries, a grid without a pool) is not one.
+    Obs,
+    /// The per-robot reward (`rewards[kind]`).
+    Reward,
+    /// Episode end flags (`terminated`, `truncated`).
+    Done,
+    /// Everything else (`info[field][kind]` per kind, `info[field]` per env).
+    Info,
+}
+
+impl Role {
+    /// The name in the spec (`obs`, `reward`, `done`, `info`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Obs => "obs",
+            Role::Reward => "reward",
+            Role::Done => "done",
+            Role::Info => "info",
+        }
+    }
 }
 
 /// Element type of an output buffer.
@@ -234,6 +262,8 @@ pub struct FieldSpec {
     pub dtype: Dtype,
     /// Shape after the env axis (per-kind fields start with the robot axis).
     pub shape: Vec<usize>,
+    /// What the buffer is for.
+    pub role: Role,
 }
 
 impl FieldSpec {
@@ -264,6 +294,8 @@ pub struct Field<'a> {
     pub name: &'static str,
     /// Shape after the env axis.
     pub shape: Vec<usize>,
+    /// What the buffer is for.
+    pub role: Role,
     /// The data, `envs × shape` elements.
     pub data: FieldData<'a>,
 }
@@ -318,11 +350,12 @@ impl<T> Raw<T> {
     }
 }
 
-/// Generates the buffers, row views and specs of the table below.
+/// Generates the buffers, row views and specs of the table below (one line per field:
+/// `name: type = [shape after the robot or env axis], initial value => Role;`).
 macro_rules! field_table {
     (
-        kind($kd:ident) { $( $(#[$kdoc:meta])* $kname:ident : $kty:ty = [$($kdim:expr),*], $kinit:expr; )* }
-        env($ed:ident) { $( $(#[$edoc:meta])* $ename:ident : $ety:ty = [$($edim:expr),*], $einit:expr; )* }
+        kind($kd:ident) { $( $(#[$kdoc:meta])* $kname:ident : $kty:ty = [$($kdim:expr),*], $kinit:expr => $krole:ident; )* }
+        env($ed:ident) { $( $(#[$edoc:meta])* $ename:ident : $ety:ty = [$($edim:expr),*], $einit:expr => $erole:ident; )* }
     ) => {
         /// Outputs of one robot kind for every env, `(envs, robots, …)` each.
         #[derive(Clone, Debug)]
@@ -351,6 +384,7 @@ macro_rules! field_table {
                     kind: Some(self.kind),
                     name: stringify!($kname),
                     shape: vec![$kd.robots $(, $kdim)*],
+                    role: Role::$krole,
                     data: <$kty as Element>::data(&self.$kname),
                 }, )*]
             }
@@ -369,6 +403,7 @@ macro_rules! field_table {
                 name: stringify!($kname),
                 dtype: <$kty as Element>::DTYPE,
                 shape: vec![$kd.robots $(, $kdim)*],
+                role: Role::$krole,
             }, )*]
         }
 
@@ -407,6 +442,7 @@ macro_rules! field_table {
                     kind: None,
                     name: stringify!($ename),
                     shape: vec![$($edim),*],
+                    role: Role::$erole,
                     data: <$ety as Element>::data(&self.$ename),
                 }, )*]);
                 v
@@ -430,6 +466,7 @@ macro_rules! field_table {
                 name: stringify!($ename),
                 dtype: <$ety as Element>::DTYPE,
                 shape: vec![$($edim),*],
+                role: Role::$erole,
             }, )*]
         }
 
@@ -475,47 +512,47 @@ macro_rules! field_table {
 field_table! {
     kind(d) {
         /// True state, `f32 (envs, robots, STATE_DIM)`.
-        state: f32 = [STATE_DIM], 0.0;
+        state: f32 = [STATE_DIM], 0.0 => Info;
         /// Reward this step, `f32 (envs, robots)`.
-        reward: f32 = [], 0.0;
+        reward: f32 = [], 0.0 => Reward;
         /// Reward terms this step, `f32 (envs, robots, RewardTerm::COUNT)`.
-        reward_terms: f32 = [RewardTerm::COUNT], 0.0;
+        reward_terms: f32 = [RewardTerm::COUNT], 0.0 => Info;
         /// Whether each robot is in play, `bool (envs, robots)`.
-        alive: bool = [], false;
+        alive: bool = [], false => Info;
         /// Grid sensor bit masks, `u8 (envs, robots, N, N)`.
-        grid: u8 = [d.grid, d.grid], 0;
+        grid: u8 = [d.grid, d.grid], 0 => Obs;
         /// Network-form grid, `u8 (envs, robots, C, n, n)`: channel c of a block is 1 where
         /// category c touches any of its `pool × pool` cells (`robots.<kind>.grid.pool`; an
         /// empty `(envs, robots, 0, 0, 0)` buffer when the pool is 0).
-        grid_channels: u8 = [d.channels, d.pooled, d.pooled], 0;
+        grid_channels: u8 = [d.channels, d.pooled, d.pooled], 0 => Obs;
         /// Vector observation, `f32 (envs, robots, VEC_DIM)`.
-        vec: f32 = [VEC_DIM], 0.0;
+        vec: f32 = [VEC_DIM], 0.0 => Obs;
         /// Known runners, `f32 (envs, robots, K, RUNNER_DIM)`.
-        runners: f32 = [d.runner_cap, RUNNER_DIM], 0.0;
+        runners: f32 = [d.runner_cap, RUNNER_DIM], 0.0 => Obs;
         /// Valid runner entries, `bool (envs, robots, K)`.
-        runners_mask: bool = [d.runner_cap], false;
+        runners_mask: bool = [d.runner_cap], false => Obs;
         /// Teammates, `f32 (envs, robots, K_team, TEAM_DIM)`.
-        team: f32 = [d.team_cap, TEAM_DIM], 0.0;
+        team: f32 = [d.team_cap, TEAM_DIM], 0.0 => Obs;
         /// Valid team entries, `bool (envs, robots, K_team)`.
-        team_mask: bool = [d.team_cap], false;
+        team_mask: bool = [d.team_cap], false => Obs;
     }
     env(d) {
         /// Group reward per team this step, `f32 (envs, 2)` (catching, runner).
-        team_reward: f32 = [Team::ALL.len()], 0.0;
+        team_reward: f32 = [Team::ALL.len()], 0.0 => Info;
         /// Episode ended by a terminal event, `bool (envs)`.
-        terminated: bool = [], false;
+        terminated: bool = [], false => Done;
         /// Episode cut at `episode.max_steps`, `bool (envs)`.
-        truncated: bool = [], false;
+        truncated: bool = [], false => Done;
         /// Steps since the env's reset, `u32 (envs)`.
-        episode_step: u32 = [], 0;
+        episode_step: u32 = [], 0 => Info;
         /// The env was reset by this call (reset, or next-step auto-reset), `bool (envs)`.
-        reset: bool = [], false;
+        reset: bool = [], false => Info;
         /// An episode finished in this call and its metrics are in `metrics`, `bool (envs)`.
-        episode_done: bool = [], false;
+        episode_done: bool = [], false => Info;
         /// Metrics of the episode that finished, `f32 (envs, Metric::COUNT)`; NaN elsewhere.
-        metrics: f32 = [Metric::COUNT], f32::NAN;
+        metrics: f32 = [Metric::COUNT], f32::NAN => Info;
         /// Global state for centralised critics, `f32 (envs, S)` (see [`crate::obs::ObsSpec`]).
-        global_state: f32 = [d.state_dim], 0.0;
+        global_state: f32 = [d.state_dim], 0.0 => Info;
     }
 }
 

@@ -25,7 +25,8 @@ from corral.spec import KindLayout, kind_layouts
 
 from .policies import PolicySource
 
-_OBS_DTYPES = {"grid": torch.uint8, "grid_channels": torch.uint8}
+#: Torch dtype of each numpy dtype name a spec buffer can have.
+_TORCH_DTYPES = {"uint8": torch.uint8, "bool": torch.bool, "float32": torch.float32, "uint32": torch.int64}
 ObsDict = Mapping[str, np.ndarray]
 
 
@@ -69,20 +70,12 @@ def or_pool_np(grid: np.ndarray, p: int) -> np.ndarray:
 
 
 def _obs_shape(layout: KindLayout, key: str, pool: int = 1) -> tuple[int, ...]:
-    if key == "grid_channels":
+    """Per-robot shape of a stored observation: the spec's buffer shape after the robot axis,
+    except for grids kept OR-pooled by `pool` (`grid (n, n)`, `grid_channels (C, n, n)`)."""
+    if key in ("grid", "grid_channels") and pool > 1:
         side = -(-layout.grid_size // pool)
-        return (layout.num_categories, side, side)
-    if key == "grid":
-        side = -(-layout.grid_size // pool)
-        return (side, side)
-    if key == "vec":
-        return (layout.vec_dim,)
-    for ent in layout.entities:
-        if key == ent.name:
-            return (ent.capacity, ent.fields)
-        if key == f"{ent.name}_mask":
-            return (ent.capacity,)
-    raise KeyError(key)
+        return (layout.num_categories, side, side) if key == "grid_channels" else (side, side)
+    return layout.buffer(key).shape[1:]
 
 
 def _buffer_keys(layout: KindLayout, network_form: bool) -> tuple[str, ...]:
@@ -91,10 +84,9 @@ def _buffer_keys(layout: KindLayout, network_form: bool) -> tuple[str, ...]:
     return tuple("grid_channels" if key == "grid" and network_form else key for key in layout.obs_keys)
 
 
-def _obs_dtype(key: str) -> torch.dtype:
-    if key.endswith("_mask"):
-        return torch.bool
-    return _OBS_DTYPES.get(key, torch.float32)
+def _obs_dtype(layout: KindLayout, key: str) -> torch.dtype:
+    """The stored dtype of an observation: the spec's (u8 grids, bool masks, f32 else)."""
+    return _TORCH_DTYPES[layout.buffer(key).dtype]
 
 
 class RolloutBuffer:
@@ -125,7 +117,7 @@ class RolloutBuffer:
         for name, lay in kinds.items():
             n = lay.count
             self.obs[name] = {
-                key: torch.zeros((t + 1, e, n, *_obs_shape(lay, key, self.grid_pool[name])), dtype=_obs_dtype(key),
+                key: torch.zeros((t + 1, e, n, *_obs_shape(lay, key, self.grid_pool[name])), dtype=_obs_dtype(lay, key),
                                  device=device)
                 for key in _buffer_keys(lay, self.network_form[name])
             }

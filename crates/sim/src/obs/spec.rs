@@ -36,6 +36,8 @@ pub struct BufferSpec {
     pub dtype: &'static str,
     /// Shape after the env axis.
     pub shape: Vec<usize>,
+    /// What the buffer is for (`obs`, `reward`, `done`, `info`; see [`crate::fields::Role`]).
+    pub role: &'static str,
 }
 
 /// Spec of one robot kind's observations and actions.
@@ -102,7 +104,7 @@ pub struct ObsSpec {
 
 /// The spec's `buffers` map of table fields (name to dtype and per-env shape).
 fn buffer_specs(fields: Vec<FieldSpec>) -> std::collections::BTreeMap<&'static str, BufferSpec> {
-    fields.into_iter().map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape })).collect()
+    fields.into_iter().map(|f| (f.name, BufferSpec { dtype: f.dtype.numpy(), shape: f.shape, role: f.role.name() })).collect()
 }
 
 impl ObsSpec {
