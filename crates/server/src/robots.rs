@@ -73,14 +73,6 @@ impl CmdVel {
         }
     }
 
-    /// Whether every component is zero.
-    pub fn is_zero(&self) -> bool {
-        match *self {
-            CmdVel::Twist { v, omega } => v == 0.0 && omega == 0.0,
-            CmdVel::Velocity { vx, vy, vz } => vx == 0.0 && vy == 0.0 && vz == 0.0,
-        }
-    }
-
     /// `geometry_msgs/msg/Twist` as CDR (little-endian encapsulation).
     pub fn to_ros2_cdr(&self) -> Vec<u8> {
         let (linear, angular) = match *self {

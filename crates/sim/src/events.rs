@@ -49,11 +49,6 @@ impl ObserverAssignment {
         }
     }
 
-    /// Whether the assignment is fixed for the episode.
-    pub fn is_fixed(&self) -> bool {
-        self.fixed.is_some()
-    }
-
     /// Observer `o`'s runner this step: its fixed runner while in play, else the nearest
     /// runner in play (`None` when no runner is in play).
     pub fn target(&self, robots: &RobotSet, o: ObserverIdx) -> Option<RunnerIdx> {

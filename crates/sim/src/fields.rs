@@ -271,11 +271,6 @@ impl FieldSpec {
     pub fn key(&self) -> String {
         key(self.kind, self.name)
     }
-
-    /// Bytes per env.
-    pub fn bytes_per_env(&self) -> usize {
-        self.shape.iter().product::<usize>() * self.dtype.size()
-    }
 }
 
 fn key(kind: Option<RobotKind>, name: &str) -> String {

@@ -17,24 +17,13 @@ fn step(v: &mut VecArena, a: &[Vec<f32>; 4]) -> Result<StepOutput, SimError> {
     v.step([&a[0], &a[1], &a[2], &a[3]]).cloned()
 }
 
-/// Every float of a step output as bits, plus the flags.
-fn fingerprint(out: &StepOutput) -> Vec<u32> {
-    let mut bits = Vec::new();
-    for k in &out.kinds {
-        bits.extend(k.state.iter().chain(&k.reward).chain(&k.reward_terms).map(|x| x.to_bits()));
-        bits.extend(k.alive.iter().map(|&a| a as u32));
-        bits.extend(k.grid.iter().map(|&g| u32::from(g)));
-        bits.extend(k.vec.iter().chain(&k.runners).chain(&k.team).map(|x| x.to_bits()));
-        bits.extend(k.runners_mask.iter().chain(&k.team_mask).map(|&m| m as u32));
-    }
-    bits.extend(out.global_state.iter().map(|x| x.to_bits()));
-    bits.extend(out.team_reward.iter().chain(&out.metrics).map(|x| x.to_bits()));
-    bits.extend(out.terminated.iter().chain(&out.truncated).chain(&out.episode_done).map(|&b| b as u32));
-    bits.extend(out.episode_step.iter().copied());
-    bits
+/// Every buffer of a step output as bytes: the field table's whole list (`StepOutput::fields`),
+/// so a new field is in the fingerprint without a line here.
+fn fingerprint(out: &StepOutput) -> Vec<u8> {
+    out.fields().iter().flat_map(|f| f.data.bytes().iter().copied()).collect()
 }
 
-fn run(name: &str, envs: usize, threads: usize, steps: usize, seed: u64) -> Vec<Vec<u32>> {
+fn run(name: &str, envs: usize, threads: usize, steps: usize, seed: u64) -> Vec<Vec<u8>> {
     let mut cfg = scenario(name);
     cfg.episode.max_steps = 60; // exercise auto-reset inside the run
     let opts = VecArenaOptions { threads: Some(threads), ..Default::default() };
