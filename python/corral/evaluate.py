@@ -42,7 +42,7 @@ def evaluate(
     """Runs the evaluation; returns the JSON-ready report."""
     extra = read_checkpoint(checkpoint)["extra"]
     cfg = None if extra.get("config") is None else checkpoint_config(extra["config"], checkpoint)
-    sc = checkpoint_play_scenario(extra, checkpoint, scenario,
+    sc = checkpoint_play_scenario(extra, checkpoint, scenario, cfg,
                                   **({} if steps is None else {"episode.max_steps": int(steps)}))
     env = corral.VecEnv(sc, min(num_envs, episodes), seed=seed)
     spec = env.spec

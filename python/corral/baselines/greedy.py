@@ -236,7 +236,7 @@ class GreedyTeam:
             return np.zeros((num_envs, kg.count, kg.act_dim), np.float32)
         else:
             entries = np.asarray(self._obs["runners"])[:num_envs]  # (E, n, M, F)
-            rxy = aim = np.round(entries[..., 0:2].astype(np.float64) * self.geom.size, 1).reshape(num_envs, -1, 2)
+            rxy = aim = np.round(self.geom.entry_xy(entries), 1).reshape(num_envs, -1, 2)
             seen = np.asarray(self._obs["runners_mask"])[:num_envs].reshape(num_envs, -1)
         dist = np.hypot(*(xy[:, :, None, :] - rxy[:, None, :, :]).transpose(3, 0, 1, 2))  # (E, n, m)
         target = np.argmin(np.where(seen[:, None, :], dist, np.inf), axis=2)

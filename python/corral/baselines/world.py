@@ -116,6 +116,12 @@ class ArenaGeometry:
         vel = st[..., [f["vx"], f["vy"]]] * self.kinds[kind].max_speed
         return xy, theta, vel, st[..., f["alive"]] > 0.5
 
+    def entry_xy(self, entries: np.ndarray) -> np.ndarray:
+        """Positions in m ``f64 (..., 2)`` of runner entries ``(..., F)`` (their ``x``, ``y``
+        fields, by the spec's field names)."""
+        f = self.runner_fields
+        return np.asarray(entries)[..., [f["x"], f["y"]]].astype(np.float64) * self.size
+
     def time(self, state: np.ndarray) -> np.ndarray:
         """The normalised time field ``f64 (E,)`` (step / max_steps)."""
         return np.asarray(state, dtype=np.float64)[:, -1]
@@ -250,8 +256,8 @@ def runner_view(
         return xy[0], vel[0], alive[0]
     if obs is None:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool)
-    entries = np.asarray(obs["runners"])[env][np.asarray(obs["runners_mask"])[env]]  # (m, 6)
-    xy = np.unique(np.round(entries[:, 0:2].astype(np.float64) * geom.size, 1), axis=0).reshape(-1, 2)
+    entries = np.asarray(obs["runners"])[env][np.asarray(obs["runners_mask"])[env]]  # (m, F)
+    xy = np.unique(np.round(geom.entry_xy(entries), 1), axis=0).reshape(-1, 2)
     return xy, np.zeros_like(xy), np.ones(len(xy), bool)
 
 
@@ -278,8 +284,7 @@ def own_runner_entries(geom: ArenaGeometry, obs: Mapping[str, np.ndarray], env: 
     in units of comms.max_age, assigned bool (m,))`` of its valid runner entries."""
     entries = np.asarray(obs["runners"])[env, robot][np.asarray(obs["runners_mask"])[env, robot]]
     f = geom.runner_fields
-    xy = entries[:, [f["x"], f["y"]]].astype(np.float64) * geom.size
-    return xy, entries[:, f["age_s"]].astype(np.float64), entries[:, f["assigned"]] > 0.5
+    return geom.entry_xy(entries), entries[:, f["age_s"]].astype(np.float64), entries[:, f["assigned"]] > 0.5
 
 
 class SweepSearch:

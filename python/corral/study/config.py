@@ -102,6 +102,12 @@ class StudyConfig:
         if not self.live_speed >= 0:
             raise ValueError(f"live_speed must be >= 0, got {self.live_speed}")
 
+    @property
+    def sensing(self) -> str:
+        """What the scripted teams read the runners from: ``obs`` (their own observations)
+        under ``sensors`` observability, ``state`` (the true state) under ``full``."""
+        return "obs" if self.observability == "sensors" else "state"
+
     def scenario_overrides(self) -> dict[str, Any]:
         """The overrides every episode's scenario gets."""
         out = dict(self.overrides)

@@ -23,8 +23,7 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
     if team.startswith("hybrid:"):
         from corral.baselines.checkpoints import hybrid_sources
 
-        sensing = "obs" if cfg.observability == "sensors" else "state"
-        sources = hybrid_sources(team.split(":", 1)[1], env, seed, sensing=sensing)
+        sources = hybrid_sources(team.split(":", 1)[1], env, seed, sensing=cfg.sensing)
     elif team.startswith(CHECKPOINT_TEAMS):
         from corral.baselines.checkpoints import checkpoint_sources
 
@@ -32,8 +31,8 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
         sources = checkpoint_sources(path, env, CATCHING_KINDS, seed, untrained=team.startswith("untrained:"))
     else:
         opts: dict[str, Any] = dict(cfg.s2m2) if team == "s2m2" else {}
-        if team in ("greedy", "pursuit", "s2m2") and cfg.observability == "sensors":
-            opts["sensing"] = "obs"
+        if team in ("greedy", "pursuit", "s2m2"):
+            opts["sensing"] = cfg.sensing
         sources = make_team(team, env, seed, **opts)
         handle = next(iter(sources.values()), None)
     sources.update(make_runners(cfg.runners, env, seed + 7919))

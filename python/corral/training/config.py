@@ -531,12 +531,13 @@ def stage_overrides(cfg: "TrainConfig", extra: Mapping[str, Any] | None = None) 
 
 
 def checkpoint_play_scenario(extra: Mapping[str, Any], checkpoint: str | os.PathLike[str], scenario: str | None = None,
-                             **overrides: Any) -> Any:
+                             cfg: "TrainConfig | None" = None, **overrides: Any) -> Any:
     """The scenario a checkpoint's team plays, the one answer of every command that loads a
     checkpoint (`corral evaluate`, `export`, the frozen-runner export): the scenario file of
     its config (found by `checkpoint_scenario`; `scenario` replaces it) with the overrides of
-    its stage (`stage_overrides`) and `overrides` on top. Raises `ValueError` naming the
-    checkpoint when it holds no config and no `scenario` is given."""
+    its stage (`stage_overrides`) and `overrides` on top; `cfg`: that config when the
+    caller has parsed it already. Raises `ValueError` naming the checkpoint when it holds no
+    config and no `scenario` is given."""
     import corral
 
     values = extra.get("config")
@@ -544,7 +545,7 @@ def checkpoint_play_scenario(extra: Mapping[str, Any], checkpoint: str | os.Path
         if scenario is None:
             raise ValueError(f"{checkpoint}: no training config inside; pass --scenario")
         return corral.load_scenario(scenario, **overrides)
-    cfg = checkpoint_config(values, checkpoint)
+    cfg = cfg or checkpoint_config(values, checkpoint)
     return corral.load_scenario(scenario or checkpoint_scenario(cfg.scenario, checkpoint),
                                 **{**stage_overrides(cfg, extra), **overrides})
 

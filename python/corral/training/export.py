@@ -32,7 +32,7 @@ def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Pat
     weights = torch.load(run / "selfplay" / "runner" / f"{int(snap_id):06d}.pt", map_location="cpu", weights_only=True)
     stage = cfg.stages[int(extra["curriculum"]["index"])]
     learner_cfg: dict[str, Any] = {**PocaConfig.saved(payload["learner"]["config"]), **stage.learner}
-    scenario = checkpoint_play_scenario(extra, run / "checkpoint.pt")
+    scenario = checkpoint_play_scenario(extra, run / "checkpoint.pt", cfg=cfg)
     spec = corral.VecEnv(scenario, 1).spec
     learner = PocaLearner(spec, PocaConfig.from_dict(learner_cfg), seed=cfg.seed, teams=["runner"])
     with torch.no_grad():

@@ -292,11 +292,11 @@ class Trainer:
     def rejoin(self, old: PocaLearner, new: PocaLearner) -> None:
         """Parks the critics and value normalisers of the teams `new` drops; gives the teams
         it takes up again theirs back."""
-        for team in old.teams:
-            if team not in new.teams:
-                st = old.state_dict()
-                self.parked[team] = {"critics": {k: v for k, v in st["critics"].items() if k.startswith(f"{team}.")},
-                                     "value_norm": {k: v for k, v in st["value_norm"].items() if k == team}}
+        dropped = [team for team in old.teams if team not in new.teams]
+        st = old.state_dict() if dropped else {}
+        for team in dropped:
+            self.parked[team] = {"critics": {k: v for k, v in st["critics"].items() if k.startswith(f"{team}.")},
+                                 "value_norm": {k: v for k, v in st["value_norm"].items() if k == team}}
         for team in new.teams:
             if team not in old.teams and team in self.parked:
                 got = self.parked.pop(team)
