@@ -21,7 +21,8 @@ from typing import Any
 import corral
 from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
 from corral.learner.evaluation import json_safe, run_episodes, summarize
-from corral.training.config import FleeConfig, checkpoint_config, checkpoint_play_scenario, policy_config
+from corral.training.config import checkpoint_config, checkpoint_play_scenario
+from corral.training.policy_config import FleeConfig, policy_config
 from corral.training.sources import build_sources
 
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import corral
-import corral.learner.networks as networks
+import corral.learner.critic as critic
 from corral.learner import Collector, PocaConfig, PocaLearner, ResidualSelfAttention
 from corral.learner.networks import GridEncoder, build, expand_bits, grid_pool, or_pool, with_network_grids
 from conftest import SCENARIOS
@@ -35,7 +35,7 @@ def test_explicit_small_set_attention_equals_sdpa(m, monkeypatch):
     mask[:, 0] = True
     out = {}
     for name, upto in (("explicit", 10**6), ("sdpa", 0)):
-        monkeypatch.setattr(networks, "EXPLICIT_ATTENTION_UPTO", upto)
+        monkeypatch.setattr(critic, "EXPLICIT_ATTENTION_UPTO", upto)
         block.zero_grad()
         xi = x.clone().requires_grad_(True)
         y = block(xi, mask)

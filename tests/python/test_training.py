@@ -16,7 +16,7 @@ import corral
 from corral.learner import PocaLearner, read_checkpoint
 from corral.train import main
 from corral.training import TrainConfig, load_train_config, train
-from corral.training.config import FleeConfig
+from corral.training.policy_config import FleeConfig
 from corral.training.summary import SCHEMA
 from fake_env import FakeVecEnv
 
@@ -326,7 +326,8 @@ def test_a_checkpoints_scenario_is_found_from_any_folder(tmp_path, monkeypatch):
     assert report["episodes"] == 1 and report["scenario"] == "paper-sim_v1"
     # Its config's checkpoint policies (the frozen runners) are found the same way.
     from corral.learner.checkpoint import read_checkpoint
-    from corral.training.config import CheckpointPolicyConfig, checkpoint_config
+    from corral.training.config import checkpoint_config
+    from corral.training.policy_config import CheckpointPolicyConfig
 
     ckpt = root / "models" / "paper-sim" / "stage6" / "checkpoint.pt"  # warm-started: π_r^T is a checkpoint policy
     cfg = checkpoint_config(read_checkpoint(ckpt)["extra"]["config"], ckpt)

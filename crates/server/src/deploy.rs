@@ -28,7 +28,7 @@ use corral_sim::{AutoReset, Measured, RobotKind, ScenarioConfig, VecArena, VecAr
 use zenoh::Wait;
 
 use crate::robots::{robot_key, CmdVel, Pose};
-use crate::serve::ZenohArgs;
+use crate::net::{self, ZenohArgs};
 
 /// Arguments of `deploy`.
 #[derive(clap::Args, Debug, Clone)]
@@ -244,7 +244,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         robots.lock().unwrap().iter().enumerate().map(|(i, t)| (t.name.clone(), i)).collect();
 
     let session = zenoh::open(args.zenoh.config()?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let prefix = format!("corral/v1/{}/robot/", args.id);
+    let prefix = net::key(&args.id, "robot/");
     let sub_robots = robots.clone();
     let warned = Arc::new(Mutex::new(std::collections::BTreeSet::<String>::new()));
     let _poses = session
@@ -285,7 +285,7 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
         Vec::new()
     };
     let status = session
-        .declare_publisher(format!("corral/v1/{}/deploy/status", args.id))
+        .declare_publisher(net::key(&args.id, "deploy/status"))
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
     let publish = |cmds: &[CmdVel]| {
@@ -301,14 +301,14 @@ pub fn run(args: &DeployArgs) -> anyhow::Result<()> {
     let flag = stop.clone();
     ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)).context("installing the Ctrl-C / SIGTERM handler")?;
     eprintln!(
-        "deploy: {} on {} ({}), driving {} robots ({}) at {} Hz; poses on corral/v1/{}/robot/<name>/pose",
+        "deploy: {} on {} ({}), driving {} robots ({}) at {} Hz; poses on {}",
         args.policy.display(),
         cfg.id,
         args.scenario.scenario.display(),
         driven.len(),
         drive.iter().map(|k| k.name()).collect::<Vec<_>>().join(", "),
         args.rate,
-        args.id
+        robot_key(&args.id, "<name>", "pose")
     );
 
     let mut trajectory = match &args.trajectory {

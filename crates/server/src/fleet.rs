@@ -22,7 +22,7 @@ use rand::SeedableRng;
 use zenoh::Wait;
 
 use crate::robots::{robot_key, CmdVel, Pose};
-use crate::serve::ZenohArgs;
+use crate::net::{self, ZenohArgs};
 
 /// Scripted runners of the fleet.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,7 +117,7 @@ pub fn run(args: &FleetArgs) -> anyhow::Result<()> {
     let commands: Arc<Mutex<Vec<Option<(CmdVel, Instant)>>>> = Arc::new(Mutex::new(vec![None; robots.len()]));
 
     let session = zenoh::open(args.zenoh.config()?).wait().map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let prefix = format!("corral/v1/{}/robot/", args.id);
+    let prefix = net::key(&args.id, "robot/");
     let sink = commands.clone();
     let _cmds = session
         .declare_subscriber(format!("{prefix}*/cmd_vel"))
@@ -138,7 +138,7 @@ pub fn run(args: &FleetArgs) -> anyhow::Result<()> {
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
     let status = session
-        .declare_publisher(format!("corral/v1/{}/fleet/status", args.id))
+        .declare_publisher(net::key(&args.id, "fleet/status"))
         .wait()
         .map_err(|e| anyhow::anyhow!("zenoh publisher: {e}"))?;
 

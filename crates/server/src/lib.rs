@@ -4,6 +4,7 @@ pub mod bench;
 pub mod deploy;
 pub mod fleet;
 pub mod lease;
+pub mod net;
 mod outputs;
 pub mod policy;
 pub mod record;

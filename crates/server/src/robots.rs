@@ -17,9 +17,9 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Prefix of every deployment key.
+/// The key of robot `name`'s `topic` under deployment `id`: `corral/v1/<id>/robot/<name>/<topic>`.
 pub fn robot_key(id: &str, name: &str, topic: &str) -> String {
-    format!("corral/v1/{id}/robot/{name}/{topic}")
+    crate::net::key(id, &format!("robot/{name}/{topic}"))
 }
 
 /// A measured pose.

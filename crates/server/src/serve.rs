@@ -40,7 +40,6 @@
 //! replies and `…/obs` publications are allocated in a zenoh shared-memory pool, which zenoh
 //! hands to same-host peers in place and sends to others as bytes.
 
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
@@ -53,6 +52,7 @@ use zenoh::query::{Parameters, Query};
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
 
+use crate::net::{self, ZenohArgs};
 use crate::lease::{Claim, ClientId, Grant, Lease, LeaseError, Now};
 use crate::outputs::Outputs;
 use crate::request::{client_of, takeover_of, Out, Refusal};
@@ -61,59 +61,8 @@ use crate::wire::{self, WireError};
 
 /// Largest request payload accepted, in bytes.
 pub const MAX_REQUEST_BYTES: usize = 64 << 20;
-/// Zenoh endpoint the server listens on by default (loopback only).
-pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:7450";
-/// Receive buffer per zenoh link in the default config, in bytes.
-pub const RX_BUFFER_BYTES: usize = 16 << 20;
 /// Seconds between two `…/stats` messages.
 const STATS_PERIOD: Duration = Duration::from_secs(2);
-
-/// Network settings shared by the serving subcommands.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ZenohArgs {
-    /// Zenoh JSON5 config file; replaces the safe defaults (loopback only, no multicast scouting).
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
-    /// Endpoint(s) to listen on when no config file is given.
-    #[arg(long, default_value = DEFAULT_LISTEN)]
-    pub listen: Vec<String>,
-    /// Endpoint(s) to connect to (e.g. a zenohd router) when no config file is given.
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Send every byte over the links, never through shared memory or output slots (also
-    /// over a config file's `transport/shared_memory/enabled`).
-    #[arg(long)]
-    pub no_shm: bool,
-}
-
-impl ZenohArgs {
-    /// The zenoh config: the file if given, else peer mode on the listen endpoints,
-    /// multicast scouting off.
-    pub fn config(&self) -> anyhow::Result<zenoh::Config> {
-        let set = |c: &mut zenoh::Config, k: &str, v: String| {
-            c.insert_json5(k, &v).map_err(|e| anyhow::anyhow!("zenoh config `{k}` = {v}: {e}"))
-        };
-        if let Some(path) = &self.zenoh_config {
-            let mut c = zenoh::Config::from_file(path)
-                .map_err(|e| anyhow::anyhow!("zenoh config {}: {e}", path.display()))?;
-            if self.no_shm {
-                set(&mut c, "transport/shared_memory/enabled", "false".into())?;
-            }
-            return Ok(c);
-        }
-        let mut c = zenoh::Config::default();
-        set(&mut c, "mode", "\"peer\"".into())?;
-        set(&mut c, "listen/endpoints", serde_json::to_string(&self.listen)?)?;
-        set(&mut c, "connect/endpoints", serde_json::to_string(&self.connect)?)?;
-        set(&mut c, "scouting/multicast/enabled", "false".into())?;
-        set(&mut c, "scouting/gossip/enabled", "true".into())?;
-        // PERF: step outputs are megabytes; a large receive buffer cuts the syscalls per message.
-        set(&mut c, "transport/link/rx/buffer_size", RX_BUFFER_BYTES.to_string())?;
-        // NOTE: zenoh only uses shared memory with peers on the same host; others get bytes.
-        set(&mut c, "transport/shared_memory/enabled", (!self.no_shm).to_string())?;
-        Ok(c)
-    }
-}
 
 /// Arguments of `serve`.
 #[derive(clap::Args, Debug, Clone)]
@@ -441,7 +390,7 @@ impl Server {
             let sent = match &client {
                 Ok(c) => self
                     .session
-                    .put(format!("corral/v1/{}/errors/{}", self.id, c.as_str()), e.to_json())
+                    .put(net::key(&self.id, &format!("errors/{}", c.as_str())), e.to_json())
                     .congestion_control(CongestionControl::Block)
                     .wait(),
                 Err(_) => self.errors.put(e.to_json()).wait(),
@@ -506,7 +455,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         None
     };
     let session = zenoh::open(config).wait().map_err(|e| anyhow::anyhow!("opening zenoh: {e}"))?;
-    let base = format!("corral/v1/{}", args.id);
+    let base = net::server_key(&args.id);
     let (tx, rx) = mpsc::channel::<Msg>();
     let tx_q = tx.clone();
     let _queryable = session

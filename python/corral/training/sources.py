@@ -20,7 +20,7 @@ from corral.learner.policies import FleePolicy, PolicySource, RandomPolicy
 from corral.learner.poca import PocaLearner
 from corral.spec import Spec
 
-from .config import CheckpointPolicyConfig, FleeConfig, LearnPolicy, PolicyConfig, RandomConfig, WalkConfig
+from .policy_config import CheckpointPolicyConfig, FleeConfig, LearnPolicy, PolicyConfig, RandomConfig, WalkConfig
 
 
 def trained_teams(spec: "Mapping[str, Any] | Spec", policies: Mapping[str, PolicyConfig]) -> list[str]:
