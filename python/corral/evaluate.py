@@ -19,9 +19,10 @@ from dataclasses import asdict
 from typing import Any
 
 import corral
-from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
+from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint
 from corral.learner.evaluation import json_safe, run_episodes, summarize
 from corral.training.config import checkpoint_config, checkpoint_play_scenario
+from corral.training.run_state import RunState
 from corral.training.policy_config import FleeConfig, policy_config
 from corral.training.sources import build_sources
 
@@ -41,9 +42,9 @@ def evaluate(
     record_grids: str = "all",
 ) -> dict[str, Any]:
     """Runs the evaluation; returns the JSON-ready report."""
-    extra = read_checkpoint(checkpoint)["extra"]
-    cfg = None if extra.get("config") is None else checkpoint_config(extra["config"], checkpoint)
-    sc = checkpoint_play_scenario(extra, checkpoint, scenario, cfg,
+    state = RunState.read(checkpoint)
+    cfg = None if state.config is None else checkpoint_config(state.config, checkpoint)
+    sc = checkpoint_play_scenario(state, checkpoint, scenario, cfg,
                                   **({} if steps is None else {"episode.max_steps": int(steps)}))
     env = corral.VecEnv(sc, min(num_envs, episodes), seed=seed)
     spec = env.spec

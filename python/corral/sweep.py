@@ -185,12 +185,12 @@ def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
     plt = _pyplot()
     if plt is None:
         return False
-    from corral.learner.checkpoint import read_checkpoint
+    from corral.training.run_state import RunState
 
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     drawn = 0
     for r in rows:
-        curve = read_checkpoint(Path(r["run"]) / "checkpoint.pt")["extra"]["record"]["curves"].get("catch_steps", [])
+        curve = (RunState.read(Path(r["run"]) / "checkpoint.pt").record or {}).get("curves", {}).get("catch_steps", [])
         if not curve:
             continue
         steps, values = np.asarray(curve, float).T

@@ -335,3 +335,26 @@ def test_a_checkpoints_scenario_is_found_from_any_folder(tmp_path, monkeypatch):
              if isinstance(p, CheckpointPolicyConfig)]
     paths += [p.path for p in cfg.policies.values() if isinstance(p, CheckpointPolicyConfig)]
     assert paths and all(Path(p).is_file() for p in paths)
+
+
+
+def test_run_state_is_one_versioned_record(scenarios, tmp_path):
+    """A run's checkpoint carries `RunState` (schema and every field); a checkpoint written
+    before the schema key (the shipped `models/paper-sim`) reads as this version; another
+    schema or an unknown key is refused naming the file."""
+    from corral.training.run_state import SCHEMA, RunState
+
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "run"), tmp_path / "run", progress=False)
+    ckpt = tmp_path / "run" / "checkpoint.pt"
+    extra = read_checkpoint(ckpt)["extra"]
+    assert extra["schema"] == SCHEMA and set(extra) == set(RunState().to_dict())
+    state = RunState.read(ckpt)
+    assert state.env_steps == 128 and state.stage_index == 0 and state.config["seed"] == 3
+    assert RunState.from_dict(state.to_dict()).to_dict() == state.to_dict()
+    old = RunState.read(Path(__file__).resolve().parents[2] / "models" / "paper-sim" / "checkpoint.pt")
+    assert old.schema == SCHEMA and old.env_steps > 0 and old.config is not None
+    with pytest.raises(ValueError, match=r"x\.pt: run state schema 'corral-run-state/v9'"):
+        RunState.from_dict({**extra, "schema": "corral-run-state/v9"}, "x.pt")
+    with pytest.raises(ValueError, match=r"x\.pt: unknown run state key\(s\) \['teleport'\]"):
+        RunState.from_dict({**extra, "teleport": 1}, "x.pt")

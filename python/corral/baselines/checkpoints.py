@@ -18,16 +18,17 @@ def checkpoint_sources(
     With ``untrained`` the networks keep the weights the checkpoint's run started from
     (same config and run seed, nothing loaded): the untrained team of that run."""
     from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
+    from corral.training.run_state import RunState
 
     if not os.path.isfile(path):
         raise ValueError(f"checkpoint {path!r} not found")
     try:
-        extra = read_checkpoint(path)["extra"]
+        state = RunState.from_dict(read_checkpoint(path).get("extra") or {}, str(path))
     except ValueError:
         raise
     except Exception as e:  # noqa: BLE001 - torch raises many kinds on a non-checkpoint file
         raise ValueError(f"{path}: cannot be read as a checkpoint ({type(e).__name__})") from None
-    trained_on = (extra.get("config") or {}).get("scenario", "an unknown scenario")
+    trained_on = (state.config or {}).get("scenario", "an unknown scenario")
     try:
         # Policies only: a team plays on scenarios with fewer of its kinds too.
         learner = learner_from_checkpoint(path, env.spec, device, load=not untrained, actors_only=True)

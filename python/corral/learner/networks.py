@@ -1,14 +1,7 @@
 """Networks of the MA-POCA learner: per-kind actors and the per-team centralised critic.
 
 Inputs are the env's observation arrays as torch tensors with one leading batch axis B
-(envs × robots flattened by the caller):
-
-| key            | dtype | shape          | meaning                                  |
-|----------------|-------|----------------|------------------------------------------|
-| `grid`         | u8    | (B, N, N)      | bit c = category c touches the cell      |
-| `vec`          | f32   | (B, D)         | own pose, velocity, time                 |
-| `<ent>`        | f32   | (B, K, F)      | entity list (`runners`, `team`)          |
-| `<ent>_mask`   | bool  | (B, K)         | valid entries                            |
+(envs × robots flattened by the caller), keyed as the table in `encoders` lists them.
 
 The observation encoders live in `encoders` and the critic in `critic`; this module holds
 the actors, the parameter initialisation and re-exports both for `corral.learner.networks`

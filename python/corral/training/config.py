@@ -56,6 +56,7 @@ from typing import Any, Callable, Mapping
 from corral._config import check_keys, from_mapping
 from corral.learner.poca_config import PocaConfig
 
+from .run_state import RunState
 from .policy_config import CheckpointPolicyConfig, LearnPolicy, PolicyConfig, policy_config, stage_policy
 
 # ----------------------------------------------------------------------------- teacher
@@ -434,16 +435,16 @@ def checkpoint_scenario(stored: str, checkpoint: str | os.PathLike[str]) -> str:
     return found
 
 
-def stage_overrides(cfg: "TrainConfig", extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def stage_overrides(cfg: "TrainConfig", state: "RunState | None" = None) -> dict[str, Any]:
     """The scenario overrides of the team a run holds: those of the stage its checkpoint's
-    `extra["curriculum"]` is at (the last stage, the one a finished run ends with, when there
-    is no such entry), the run's own `overrides` on top (as `Curriculum.overrides`)."""
-    cur = (extra or {}).get("curriculum")
-    index = len(cfg.stages) - 1 if cur is None else int(cur["index"])
+    run state is at (the last stage, the one a finished run ends with, when it has no
+    curriculum state), the run's own `overrides` on top (as `Curriculum.overrides`)."""
+    at = None if state is None else state.stage_index
+    index = len(cfg.stages) - 1 if at is None else at
     return {**cfg.stages[index].overrides, **cfg.overrides}
 
 
-def checkpoint_play_scenario(extra: Mapping[str, Any], checkpoint: str | os.PathLike[str], scenario: str | None = None,
+def checkpoint_play_scenario(state: "RunState", checkpoint: str | os.PathLike[str], scenario: str | None = None,
                              cfg: "TrainConfig | None" = None, **overrides: Any) -> Any:
     """The scenario a checkpoint's team plays, the one answer of every command that loads a
     checkpoint (`corral evaluate`, `export`, the frozen-runner export): the scenario file of
@@ -453,14 +454,14 @@ def checkpoint_play_scenario(extra: Mapping[str, Any], checkpoint: str | os.Path
     config and no `scenario` is given."""
     import corral
 
-    values = extra.get("config")
+    values = state.config
     if values is None:
         if scenario is None:
             raise ValueError(f"{checkpoint}: no training config inside; pass --scenario")
         return corral.load_scenario(scenario, **overrides)
     cfg = cfg or checkpoint_config(values, checkpoint)
     return corral.load_scenario(scenario or checkpoint_scenario(cfg.scenario, checkpoint),
-                                **{**stage_overrides(cfg, extra), **overrides})
+                                **{**stage_overrides(cfg, state), **overrides})
 
 
 def checkpoint_config(values: Mapping[str, Any], checkpoint: str | os.PathLike[str]) -> "TrainConfig":

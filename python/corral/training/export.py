@@ -16,6 +16,7 @@ from corral.learner.checkpoint import read_checkpoint, save_checkpoint
 from corral.learner.poca import PocaConfig, PocaLearner
 
 from .config import TrainConfig, checkpoint_play_scenario
+from .run_state import RunState
 
 
 def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Path:
@@ -23,16 +24,16 @@ def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Pat
     `<run>/runners_frozen.pt`); raises `ValueError` when the run never froze its runners."""
     run = Path(run)
     payload = read_checkpoint(run / "checkpoint.pt")
-    extra = payload["extra"]
-    sp = extra.get("selfplay") or {}
+    state = RunState.from_dict(payload["extra"], str(run / "checkpoint.pt"))
+    sp = state.selfplay or {}
     snap_id = sp.get("frozen_runner")
     if snap_id is None:
         raise ValueError(f"{run}: the run has not frozen its runners (no time-constrained freeze yet)")
-    cfg = TrainConfig.from_dict(extra["config"])
+    cfg = TrainConfig.from_dict(state.config or {})
     weights = torch.load(run / "selfplay" / "runner" / f"{int(snap_id):06d}.pt", map_location="cpu", weights_only=True)
-    stage = cfg.stages[int(extra["curriculum"]["index"])]
+    stage = cfg.stages[state.stage_index or 0]
     learner_cfg: dict[str, Any] = {**PocaConfig.saved(payload["learner"]["config"]), **stage.learner}
-    scenario = checkpoint_play_scenario(extra, run / "checkpoint.pt", cfg=cfg)
+    scenario = checkpoint_play_scenario(state, run / "checkpoint.pt", cfg=cfg)
     spec = corral.VecEnv(scenario, 1).spec
     learner = PocaLearner(spec, PocaConfig.from_dict(learner_cfg), seed=cfg.seed, teams=["runner"])
     with torch.no_grad():

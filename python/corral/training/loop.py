@@ -52,6 +52,7 @@ from corral.spec import Spec, team_layouts
 from corral.remote import RemoteVecEnv
 
 from .config import LearnPolicy, TrainConfig
+from .run_state import RunState
 from .curriculum import Curriculum
 from .log import Progress, RunRecord, ScalarLog, Throughput
 from .replay import ActionLog, LoggedEnv
@@ -130,21 +131,21 @@ class Trainer:
         out.mkdir(parents=True, exist_ok=True)
         self.ckpt = out / "checkpoint.pt"
         payload = read_checkpoint(self.ckpt) if resume else None
-        extra: dict[str, Any] = {} if payload is None else payload["extra"]
+        state = RunState() if payload is None else RunState.from_dict(payload["extra"], str(self.ckpt))
         #: Every session that wrote into the run (a resumed run lists each), newest last.
-        self.sessions = list(extra.get("provenance", [])) + [provenance()]
+        self.sessions = list(state.provenance) + [provenance()]
         if payload is None:
             (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         self.cur = Curriculum(cfg.stages)
         self.record = RunRecord()
-        self.update, self.env_steps = int(extra.get("update", 0)), int(extra.get("env_steps", 0))
-        self.wall_before, self.stage_wall = float(extra.get("wall_time_s", 0.0)), float(extra.get("stage_wall_s", 0.0))
-        self.stages_done: list[dict[str, Any]] = list(extra.get("stages", []))
-        self.stage_rows: deque[np.ndarray] = deque((np.asarray(r, np.float32) for r in extra.get("stage_rows", [])),
+        self.update, self.env_steps = int(state.update), int(state.env_steps)
+        self.wall_before, self.stage_wall = float(state.wall_time_s), float(state.stage_wall_s)
+        self.stages_done: list[dict[str, Any]] = list(state.stages)
+        self.stage_rows: deque[np.ndarray] = deque((np.asarray(r, np.float32) for r in state.stage_rows),
                                                    maxlen=STAGE_WINDOW)
         if payload is not None:
-            self.cur.load_state_dict(extra["curriculum"])
-            self.record.load_state_dict(extra["record"])
+            self.cur.load_state_dict(state.curriculum)
+            self.record.load_state_dict(state.record)
         self.envs = Envs(cfg, remote, connect)
         self.scenario = corral.load_scenario(cfg.scenario, **self.cur.overrides(cfg.overrides))
         self.env = self.envs.build(self.scenario, self.cur.index)
@@ -160,17 +161,17 @@ class Trainer:
         if self.sp is not None:
             self.sp.metric_names = list(self.spec.metrics)
             if payload is not None:
-                self.sp.load_state_dict(extra["selfplay"])
+                self.sp.load_state_dict(state.selfplay)
         #: The critic and value normaliser of a team the learner drops (the runners at a
         #: freeze), kept for the stage in which it learns again (`per-level` self-play).
-        self.parked: dict[str, Any] = dict(extra.get("parked", {}))
+        self.parked: dict[str, Any] = dict(state.parked)
         self.actions = ActionLog(out / "actions.bin")
         self.enc = dict(cfg.learner.encoder_kwargs())
         self.begin_level()
         if payload is None:
             self._start()
         else:
-            self._resume(payload)
+            self._resume(payload, state)
         self.key = self.opponents()
         self.log = ScalarLog(out, purge_step=self.env_steps if payload is not None else None)
         self.bar = Progress(cfg.total_steps, self.env_steps, cfg.print_every_s, progress)
@@ -199,17 +200,16 @@ class Trainer:
         self.collector = self.make_collector(self.env, self.learner, self.spec, self.collector_seed)
         self.collector.reset(seed=env_seed(cfg.seed, self.update))
 
-    def _resume(self, payload: Mapping[str, Any]) -> None:
+    def _resume(self, payload: Mapping[str, Any], state: RunState) -> None:
         """A resumed run: the learner and collector of the checkpoint, the envs brought back
         by replaying the logged actions."""
-        extra = payload["extra"]
         self.learner = PocaLearner(self.spec, self.learner_cfg(), seed=self.cfg.seed, device=self.device,
                                    teams=payload["learner"]["teams"])
         self.learner.load_state_dict(payload["learner"])
-        self.collector_seed = int(extra["collector_seed"])
+        self.collector_seed = int(state.collector_seed)
         self.collector = self.make_collector(self.env, self.learner, self.spec, self.collector_seed)
         self.collector.load_state_dict(payload["collector"])
-        obs, info = self.actions.replay(self.env, extra["actions"])
+        obs, info = self.actions.replay(self.env, state.actions)
         self.collector.adopt(obs, info["alive"], info.get("global_state"))
 
     # ------------------------------------------------------------------ the current stage
@@ -335,12 +335,13 @@ class Trainer:
         resuming)."""
         sp = self.sp
         now = time.monotonic()
-        state = {"update": self.update, "env_steps": self.env_steps,
-                 "wall_time_s": self.wall_before + now - self.t_start, "stage_wall_s": self.stage_wall + now - self.stage_t0,
-                 "config": self.cfg.to_dict(), "curriculum": self.cur.state_dict(), "stages": self.stages_done,
-                 "record": self.record.state_dict(), "stage_rows": [r.tolist() for r in self.stage_rows],
-                 "collector_seed": self.collector_seed, "actions": self.actions.state_dict(),
-                 "selfplay": None if sp is None else sp.state_dict(), "parked": self.parked, "provenance": self.sessions}
+        state = RunState(update=self.update, env_steps=self.env_steps,
+                         wall_time_s=self.wall_before + now - self.t_start, stage_wall_s=self.stage_wall + now - self.stage_t0,
+                         config=self.cfg.to_dict(), curriculum=self.cur.state_dict(), stages=self.stages_done,
+                         record=self.record.state_dict(), stage_rows=[r.tolist() for r in self.stage_rows],
+                         collector_seed=self.collector_seed, actions=self.actions.state_dict(),
+                         selfplay=None if sp is None else sp.state_dict(), parked=self.parked,
+                         provenance=self.sessions).to_dict()
         if path is not None and path != self.ckpt:
             save_checkpoint(path, self.learner, None, state)
             return
