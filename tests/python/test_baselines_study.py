@@ -349,3 +349,28 @@ def test_the_hybrid_team_plays_learned_observers_with_pursuit_catchers(tmp_path,
                           pursuit["catcher"].act("catcher", obs["catcher"], state))
     r = run_episode(cfg, f"h=hybrid:{path}", 0)
     assert 0 <= r["catch_steps"]["30"] <= 30
+
+
+def test_every_row_carries_the_catching_teams_reward_by_term(tmp_path):
+    """A row's `rewards` is the catching team's scenario reward summed over the episode, per
+    term (the spec's names) and in total; the batched and the per-episode modes give the
+    same sums; the report keeps each term's values and the table shows them."""
+    from corral.study import markdown
+
+    base = dict(scenario=str(SCENARIOS / "smoke-all.toml"), episodes=3, horizons=[150], teams=["pursuit", "greedy"])
+    batched = run_study(StudyConfig(**base, batched=True), progress=False)
+    alone = run_study(StudyConfig(**base), progress=False)
+    terms = corral.VecEnv(SCENARIOS / "smoke-all.toml", 1).spec["reward_terms"]
+    for team in ("pursuit", "greedy"):
+        rb, ra = batched["teams"][team]["rewards"], alone["teams"][team]["rewards"]
+        assert set(rb) == {*terms, "total"}
+        for k in rb:
+            assert rb[k]["values"] == pytest.approx(ra[k]["values"], abs=1e-9), (team, k)
+        total = np.sum([rb[k]["values"] for k in terms], axis=0)
+        assert rb["total"]["values"] == pytest.approx(total.tolist())
+        assert rb["evade"]["values"] == [0.0] * 3, "the runners' own term is not the catching team's"
+        # w_catch = 1 per (catcher, runner) pair in the radius: at least one per catch step.
+        steps = batched["teams"][team]["horizons"]["150"]["values"]
+        assert all(c >= s and (c > 0) == (s > 0) for c, s in zip(rb["catch"]["values"], steps))
+    assert any(batched["teams"]["pursuit"]["horizons"]["150"]["values"]), "no catch: the check above cannot fail"
+    assert "The catching team's reward per episode by term" in markdown(batched)

@@ -42,6 +42,12 @@ def _sources(cfg: StudyConfig, team: str, env: Any, seed: int) -> tuple[dict[str
     return sources, handle
 
 
+def _named(terms: list[str], reward: Any) -> dict[str, float]:
+    """Per-term rewards ``(T,)`` by the spec's term names, with their sum as ``total``."""
+    r = np.broadcast_to(np.asarray(reward, np.float64), (len(terms),))
+    return {**{n: float(v) for n, v in zip(terms, r)}, "total": float(r.sum())}
+
+
 def write_trajectory(path: Path, dt: float, steps: list[Mapping[str, np.ndarray]], env: int = 0) -> None:
     """Writes env ``env``'s trajectory from ``info["state"]`` of every step (``{kind: (E, n,
     7)}``: x, y, z, θ, vx, vy, vz) as CSV ``t_s,robot,x,y,z,theta`` (robots by agent name)."""
@@ -100,6 +106,7 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
     seed = cfg.seed
     sc = corral.load_scenario(cfg.scenario, **cfg.scenario_overrides())
     env = corral.VecEnv(sc, 1, seed=seed, threads=1, first_env=index)
+    terms = list(env.spec["reward_terms"])
     try:
         radius = float(sc.to_dict()["episode"]["catch_radius"])
         sources, handle = _sources(cfg, team, env, seed)
@@ -109,6 +116,7 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
         horizon = max(cfg.horizons)
         flags = np.zeros(horizon, bool)
         metrics = None
+        reward = 0.0
         track = [{k: np.array(v) for k, v in info["state"].items()}] if cfg.trajectories else None
         t0 = time.perf_counter()
         for t in range(horizon):
@@ -116,6 +124,7 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
             obs, _, _, _, info = env.step(actions)
             state = np.array(info["global_state"])
             flags[t] = catch_flags(info["state"], info["alive"], radius)[0]
+            reward = reward + catching_reward(info)[0]
             if track is not None:
                 track.append({k: np.array(v) for k, v in info["state"].items()})
             if info["episode_done"][0]:
@@ -128,22 +137,32 @@ def run_episode(cfg: StudyConfig, team: str, index: int) -> dict[str, Any]:
         env.close()
     if track is not None:
         write_trajectory(_trajectory_path(cfg, team, seed, env=index), float(sc.to_dict()["arena"]["dt"]), track)
-    out = _row(cfg, team, index, np.cumsum(flags), metrics, seconds, seed=seed, env=index)
+    out = _row(cfg, team, index, np.cumsum(flags), metrics, seconds, _named(terms, reward), seed=seed, env=index)
     stats = getattr(getattr(handle, "team", None), "stats", None)
     if stats is not None:
         out["replans"] = [asdict(s) for s in stats]
     return out
 
 
+def catching_reward(info: Mapping[str, Any]) -> np.ndarray:
+    """This step's reward of the catching team per term, ``f64 (E, T)``: the scenario's
+    reward (the paper's terms at the scenario's weights) summed over the team's robots."""
+    from corral.env import CATCHING_KINDS
+
+    terms = info["reward_terms"]
+    return sum(np.asarray(terms[k], np.float64).sum(1) for k in CATCHING_KINDS if k in terms)
+
+
 def _row(cfg: StudyConfig, team: str, index: int, cum: np.ndarray, metrics: Mapping[str, float] | None,
-         seconds: float, **where: Any) -> dict[str, Any]:
+         seconds: float, rewards: Mapping[str, float] | None = None, **where: Any) -> dict[str, Any]:
     """One episode's result row from its cumulative catch flags `cum (horizon,)`, checked
-    against the simulator's `catch_steps` metric."""
+    against the simulator's `catch_steps` metric; `rewards`: the catching team's reward per
+    term over the episode (`catching_reward`)."""
     if metrics is not None and int(metrics["catch_steps"]) != int(cum[-1]):
         raise RuntimeError(f"catch steps counted per step ({int(cum[-1])}) differ from the simulator's "
                            f"metric ({int(metrics['catch_steps'])}) in episode {index} of {team}")
     return {"team": team, "index": index, **where, "catch_steps": {str(h): int(cum[h - 1]) for h in cfg.horizons},
-            "metrics": metrics, "seconds": seconds}
+            "metrics": metrics, "rewards": None if rewards is None else dict(rewards), "seconds": seconds}
 
 
 def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
@@ -154,6 +173,7 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
 
     sc = corral.load_scenario(cfg.scenario, **cfg.scenario_overrides())
     env = corral.VecEnv(sc, cfg.episodes, seed=cfg.seed)
+    terms = list(env.spec["reward_terms"])
     try:
         radius = float(sc.to_dict()["episode"]["catch_radius"])
         sources, handle = _sources(cfg, team, env, cfg.seed)
@@ -164,6 +184,7 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
         flags = np.zeros((cfg.episodes, horizon), bool)
         live = np.ones(cfg.episodes, bool)  # still in its first episode
         metrics: list[dict[str, float] | None] = [None] * cfg.episodes
+        reward = np.zeros((cfg.episodes, len(terms)))
         track = [{k: np.array(v) for k, v in info["state"].items()}] if cfg.trajectories else None
         ends = np.full(cfg.episodes, horizon)
         t0 = time.perf_counter()
@@ -172,6 +193,7 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
             obs, _, _, _, info = env.step(actions)
             state = np.array(info["global_state"])
             flags[:, t] = catch_flags(info["state"], info["alive"], radius) & live
+            reward[live] += catching_reward(info)[live]
             if track is not None:
                 track.append({k: np.array(v) for k, v in info["state"].items()})
                 ends[np.asarray(info["episode_done"]) & live] = t + 1
@@ -195,8 +217,8 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
         for i in range(cfg.episodes):
             write_trajectory(_trajectory_path(cfg, team, cfg.seed, env=i), dt, track[: ends[i] + 1], env=i)
     cum = np.cumsum(flags, axis=1)
-    rows = [_row(cfg, team, i, cum[i], metrics[i], seconds / cfg.episodes, seed=cfg.seed, env=i)
-            for i in range(cfg.episodes)]
+    rows = [_row(cfg, team, i, cum[i], metrics[i], seconds / cfg.episodes, _named(terms, reward[i]), seed=cfg.seed,
+                 env=i) for i in range(cfg.episodes)]
     stats = getattr(getattr(handle, "team", None), "stats", None)
     if stats is not None and rows:
         rows[0]["replans"] = [asdict(x) for x in stats]

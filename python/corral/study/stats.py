@@ -56,6 +56,10 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
         if metrics:
             entry["metrics_mean"] = {k: _finite_mean([m[k] for m in metrics]) for k in metrics[0]}
             entry["metrics"] = {k: _finite_stats([m[k] for m in metrics]) for k in metrics[0]}
+        rewards = [r["rewards"] for r in rows if r.get("rewards")]
+        if rewards:
+            entry["rewards"] = {k: {**_finite_stats([x[k] for x in rewards]), "values": [x[k] for x in rewards]}
+                                for k in rewards[0]}
         teams[t] = entry
     tests = {}
     for a, b in itertools.combinations(list(teams), 2):
@@ -108,6 +112,7 @@ def markdown(report: Mapping[str, Any]) -> str:
             cells = [f"{ms[m]['mean']:.3f} ({ms[m]['sd']:.3f})" if m in ms and ms[m]["mean"] is not None
                      and ms[m]["sd"] is not None else "n/a" for m in shown]
             lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    lines += _reward_table(report)
     for t, entry in report["teams"].items():
         for kind, s in entry.get("replans", {}).items():
             lines.append("")
@@ -115,6 +120,25 @@ def markdown(report: Mapping[str, Any]) -> str:
                          f"p90 {s['p90_s'] * 1000:.0f} ms, max {s['max_s'] * 1000:.0f} ms, fallback rate "
                          f"{s['fallback_rate']:.3f} {s['fallbacks']}")
     return "\n".join(lines) + "\n"
+
+
+def _reward_table(report: Mapping[str, Any]) -> list[str]:
+    """The catching team's reward per episode by term (the scenario's, i.e. the paper's
+    reward at its weights; the terms no team gets left out), what the learner maximises
+    where catch steps are what the table above counts."""
+    teams = {t: e["rewards"] for t, e in report["teams"].items() if e.get("rewards")}
+    if not teams:
+        return []
+    terms = [k for k in next(iter(teams.values())) if k == "total"
+             or any(abs(r[k]["mean"] or 0.0) > 0.0 for r in teams.values() if k in r)]
+    terms = [k for k in terms if k != "total"] + ["total"]
+    lines = ["", "The catching team's reward per episode by term (mean (SD); the scenario's weights):", "",
+             "| team | " + " | ".join(terms) + " |", "|---|" + "---:|" * len(terms)]
+    for t, r in teams.items():
+        cells = [f"{r[k]['mean']:.1f} ({r[k]['sd']:.1f})" if k in r and r[k]["mean"] is not None
+                 and r[k]["sd"] is not None else "n/a" for k in terms]
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def _p(p: float) -> str:
