@@ -416,3 +416,19 @@ def test_blind_scripted_teams_search_until_their_observer_finds_the_runner(team)
         env.close()
     assert not found[False].all(), "every env saw the runner without searching: the test shows nothing"
     assert found[True].all(), f"envs never told of the runner: {np.flatnonzero(~found[True])}"
+
+
+def test_wall_gaps_and_normals_are_the_simulators_walls():
+    """`ArenaGeometry.wall_gaps`: the simulator's wall order (−x, +x, −y, +y); stepping a gap
+    back against its inward normal lands on that wall's inner face; a point at the centre is
+    half the arena from each pair."""
+    env = corral.VecEnv(SCENARIOS / "smoke-all.toml", 1)
+    geom = ArenaGeometry.from_env(env)
+    pos = np.array([[1.0, 2.0], [0.5 * geom.width, 0.5 * geom.height]])
+    gaps, normals = geom.wall_gaps(pos)
+    assert gaps.shape == (2, 4) and normals.shape == (2, 4, 2)
+    faces = pos[:, None, :] - gaps[..., None] * normals  # (2, 4, 2) foot on each face
+    assert np.allclose(faces[:, 0, 0], 0.0) and np.allclose(faces[:, 1, 0], geom.width)
+    assert np.allclose(faces[:, 2, 1], 0.0) and np.allclose(faces[:, 3, 1], geom.height)
+    assert np.allclose(gaps[1], [0.5 * geom.width] * 2 + [0.5 * geom.height] * 2)
+    env.close()

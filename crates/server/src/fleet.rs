@@ -16,7 +16,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context as _;
-use corral_sim::geometry::{wall_gaps, wrap_angle};
+use corral_sim::geometry::{wall_gaps, wrap_angle, WALL_NORMALS};
 use corral_sim::{AutoReset, RobotKind, ScenarioConfig, Team, VecArena, VecArenaOptions};
 use rand::SeedableRng;
 use zenoh::Wait;
@@ -27,7 +27,8 @@ use crate::net::{self, ZenohArgs};
 /// Scripted runners of the fleet.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FleetRunner {
-    /// Away from the nearest catcher and the walls.
+    /// Away from the nearest catcher and the walls ([`away_from_threat`]; the fleet's own
+    /// rule, simpler than the training's `flee` runners, `corral.learner.policies.FleePolicy`).
     Flee,
     /// Standing still.
     Still,
@@ -69,9 +70,12 @@ pub struct FleetArgs {
     pub zenoh: ZenohArgs,
 }
 
-/// The flee action `[v, ω]` of a runner at `pos` heading `theta`, away from `threat` and the
-/// walls of a `width` × `height` arena, at `speed` of its top speed.
-pub fn flee(pos: [f32; 2], theta: f32, threat: Option<[f32; 2]>, width: f32, height: f32, speed: f32) -> [f32; 2] {
+/// The fleet's runner rule: the action `[v, ω]` of a runner at `pos` heading `theta`, away
+/// from `threat` (its nearest catcher) and the walls of a `width` × `height` arena within
+/// 2 m, at `speed` of its top speed. Not the training's `flee` runners
+/// (`corral.learner.policies.FleePolicy`: every catcher weighted by 1/d², obstacles from
+/// the runner's own grid, noise): the fleet stands in for robots and has no grids.
+pub fn away_from_threat(pos: [f32; 2], theta: f32, threat: Option<[f32; 2]>, width: f32, height: f32, speed: f32) -> [f32; 2] {
     let mut d = [0.0f32, 0.0];
     if let Some(c) = threat {
         let (dx, dy) = (pos[0] - c[0], pos[1] - c[1]);
@@ -80,7 +84,7 @@ pub fn flee(pos: [f32; 2], theta: f32, threat: Option<[f32; 2]>, width: f32, hei
     }
     // Walls push within 2 m: west, east, south, north.
     let gaps = wall_gaps(pos, width, height);
-    for (gap, dir) in gaps.iter().zip([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]) {
+    for (gap, dir) in gaps.iter().zip(WALL_NORMALS) {
         let push = ((2.0 - gap) / 2.0).max(0.0);
         d = [d[0] + push * dir[0], d[1] + push * dir[1]];
     }
@@ -191,7 +195,8 @@ pub fn run(args: &FleetArgs) -> anyhow::Result<()> {
                     });
                     match args.runner {
                         FleetRunner::Flee => {
-                            let [v, w] = flee([s[0], s[1]], s[3], threat, cfg.arena.width, cfg.arena.height, args.runner_speed);
+                            let (aw, ah) = (cfg.arena.width, cfg.arena.height);
+                            let [v, w] = away_from_threat([s[0], s[1]], s[3], threat, aw, ah, args.runner_speed);
                             [v, w, 0.0]
                         }
                         FleetRunner::Still => [0.0; 3],
@@ -262,11 +267,11 @@ mod tests {
     #[test]
     fn a_fleeing_runner_turns_away_from_the_catcher_and_the_walls() {
         // Catcher to the west, runner heading north: turn right (east), i.e. clockwise.
-        let [v, w] = flee([10.0, 10.0], std::f32::consts::FRAC_PI_2, Some([8.0, 10.0]), 20.0, 20.0, 0.5);
+        let [v, w] = away_from_threat([10.0, 10.0], std::f32::consts::FRAC_PI_2, Some([8.0, 10.0]), 20.0, 20.0, 0.5);
         assert_eq!(v, 0.5);
         assert!(w < 0.0);
         // Cornered in the north-east with the catcher south-west: the walls push it back.
-        let [_, w] = flee([19.5, 19.5], 0.0, Some([10.0, 10.0]), 20.0, 20.0, 0.5);
+        let [_, w] = away_from_threat([19.5, 19.5], 0.0, Some([10.0, 10.0]), 20.0, 20.0, 0.5);
         assert!(w != 0.0);
     }
 

@@ -96,6 +96,9 @@ pub fn walls(arena: &ArenaConfig) -> [Wall; 4] {
     ]
 }
 
+/// Unit normals of the walls' inner faces, pointing into the arena, in [`walls`] order.
+pub const WALL_NORMALS: [P2; 4] = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]];
+
 /// Distances in m from the point `p` to each wall's inner face, in [`walls`] order.
 #[inline]
 pub fn wall_gaps(p: P2, width: f32, height: f32) -> [f32; 4] {

@@ -103,9 +103,7 @@ class PotentialField:
             d, n = obstacle_distance(pos, shapes)  # (n, O), (n, O, 2)
             normals.append(n)
             mags.append(self._push(d - radius))
-        w, h = self.geom.width, self.geom.height
-        walls = np.stack([pos[:, 0], w - pos[:, 0], pos[:, 1], h - pos[:, 1]], axis=1)
-        wall_n = np.broadcast_to(np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]), (len(pos), 4, 2))
+        walls, wall_n = self.geom.wall_gaps(pos)
         normals.append(wall_n)
         mags.append(self._push(walls - radius))
         if len(others):

@@ -38,6 +38,10 @@ class KindGeometry:
     window: float = 0.0
 
 
+#: The walls' inner-face normals, into the arena, in the simulator's order (−x, +x, −y, +y).
+_WALL_NORMALS = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+
+
 @dataclass(frozen=True)
 class ArenaGeometry:
     """The scenario numbers a scripted team needs, read once from ``scenario.to_dict()``."""
@@ -121,6 +125,14 @@ class ArenaGeometry:
         fields, by the spec's field names)."""
         f = self.runner_fields
         return np.asarray(entries)[..., [f["x"], f["y"]]].astype(np.float64) * self.size
+
+    def wall_gaps(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distances ``(n, 4)`` in m from points ``pos (n, 2)`` to each wall's inner face and
+        the faces' unit normals into the arena ``(n, 4, 2)``, in the simulator's wall order
+        (−x, +x, −y, +y: `corral_sim::geometry::{wall_gaps, WALL_NORMALS}`)."""
+        pos = np.asarray(pos, dtype=np.float64)
+        gaps = np.stack([pos[:, 0], self.width - pos[:, 0], pos[:, 1], self.height - pos[:, 1]], axis=1)
+        return gaps, np.broadcast_to(_WALL_NORMALS, (len(pos), 4, 2))
 
     def time(self, state: np.ndarray) -> np.ndarray:
         """The normalised time field ``f64 (E,)`` (step / max_steps)."""
