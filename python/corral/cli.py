@@ -1,4 +1,4 @@
-"""The ``corral`` command line: ``train``, ``eval``, ``export``, ``replay``, ``sweep``, ``repro``, ``bench``, ``bench-remote``, ``bench-learner``, ``bench-record``."""
+"""The ``corral`` command line: ``train``, ``eval``, ``export``, ``replay``, ``sweep``, ``ablate``, ``repro``, ``bench``, ``bench-remote``, ``bench-learner``, ``bench-record``."""
 
 from __future__ import annotations
 
@@ -103,6 +103,8 @@ DELEGATED = {
                                 "and an animated GIF"),
     "sweep": ("corral.sweep", "train one run per config and plot the final teams' catch steps against a "
                               "scenario value (team size, Fig. 14(a))"),
+    "ablate": ("corral.ablate", "train every config with every seed, evaluate the final teams on the same "
+                                "validation episodes and compare the variants over the seeds (Figs. 10, 12, 13)"),
     "repro": ("corral.repro", "re-play a stored study's episodes for one team and compare them with its "
                               "per-episode values (eval.json)"),
 }

@@ -1,0 +1,296 @@
+"""`corral ablate CONFIG... --seeds 0,1,2`: several configs (the variants of one mechanism,
+the reference first) × several training seeds, each final team evaluated on the same
+validation episodes against the same opponents, with run-level statistics over the seeds
+(paper §IV-C: Figs. 10, 12, 13; an A/B of two configs is the two-variant case).
+
+    corral ablate configs/paper.toml configs/ablation-no-curriculum.toml --seeds 0,1,2 \\
+        --runners flee --runners frozen:models/paper-sim/runners_frozen.pt --out runs/ablate
+
+Each run goes to `OUT/<config stem>/seed-<s>/` (the config with `seed = s`; `--total-steps`
+overrides every config's budget). A run folder with its `summary.json` is taken as it is and
+one with only a `checkpoint.pt` is resumed, so an interrupted ablation continues where it
+stopped (the runs go one after another; start one `corral ablate` per core with disjoint
+`--seeds` and the same `--out` to use more cores). Every final team
+(`learned:<run>/checkpoint.pt`, deterministic) plays the same `--episodes` episodes of
+`--seed` (batched; the validation episodes, disjoint from training) against each `--runners`
+opponent on its run's last-stage scenario with the scenario's sensing, to `--horizon` steps
+(default: that scenario's episode length).
+
+A run's figure is its mean catch steps over the episodes; a variant's is the mean, SD and n
+of its runs' figures. Each variant after the first is compared with the first on the seeds
+both have: the difference of the run figures with its 95 % t interval and the paired t-test
+over seeds (seed s of both: the same initial weights and env streams where the configs
+allow), and Welch's test over the runs.
+
+Outputs in OUT: `ablation.json` (per variant: its config, every run's seed, folder, env
+steps, wall time, per-opponent evaluation (mean, SD, n, per-episode values) and training
+curve; per variant and opponent the run-level mean, SD, n and figures; the comparisons),
+`table.md` (printed too), `ablation.png` (per opponent, each variant's run figures and their
+mean ± SD) and `ablation_curves.png` (training catch steps per episode against env steps:
+each variant's mean over its seeds with the band of their min and max, Figs. 10 and 12).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from corral.sweep import _pyplot, train_or_resume
+
+#: Points of the common env-step grid the training curves are averaged on.
+CURVE_POINTS = 50
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="corral ablate", description=(
+        "Train every config with every seed, evaluate each final team on the same validation episodes against the "
+        "same opponents, and compare the variants over the seeds (the first config is the reference)."))
+    p.add_argument("configs", nargs="+", help="training configs (TOML): the reference first, then its variants")
+    p.add_argument("--seeds", default="0,1,2", help="training seeds, comma-separated (default: %(default)s)")
+    p.add_argument("--out", default="runs/ablate", help="ablation folder (default: %(default)s)")
+    p.add_argument("--total-steps", type=int, help="override every config's total_steps (env steps)")
+    p.add_argument("--episodes", type=int, default=64, help="validation episodes per team (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=500000, help="seed of validation episode 0 (default: %(default)s)")
+    p.add_argument("--runners", action="append", metavar="RUNNERS",
+                   help="evaluation opponent (repeatable): flee | walk | frozen:PATH (default: flee)")
+    p.add_argument("--horizon", type=int, help="evaluation episode length (default: the run's last-stage scenario's)")
+    p.add_argument("--observability", default="sensors", choices=("sensors", "full"),
+                   help="what the evaluated teams observe (default: %(default)s, the scenario's sensing)")
+    p.add_argument("--quiet", action="store_true", help="no training progress output")
+    return p
+
+
+def parse_seeds(text: str) -> list[int]:
+    """`--seeds 0,1,2`; a `ValueError` naming a bad or repeated entry."""
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise ValueError(f"--seeds {text!r}: comma-separated integers, e.g. 0,1,2") from None
+    if not seeds:
+        raise ValueError("--seeds names no seed")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds {text!r} names a seed twice")
+    return seeds
+
+
+def check_runners(values: Sequence[str] | None) -> list[str]:
+    """The `--runners` opponents (default flee); a `ValueError` naming a bad one."""
+    runners = list(values or ["flee"])
+    for r in runners:
+        if r.startswith("frozen:"):
+            if not Path(r[len("frozen:"):]).is_file():
+                raise ValueError(f"--runners {r}: no checkpoint at {r[len('frozen:'):]}")
+        elif r not in ("flee", "walk"):
+            raise ValueError(f"--runners {r}: choose flee, walk or frozen:PATH")
+    if len(set(runners)) != len(runners):
+        raise ValueError(f"--runners names an opponent twice ({runners})")
+    return runners
+
+
+def evaluate_run(cfg: Any, checkpoint: Path, runners: str, args: argparse.Namespace) -> dict[str, Any]:
+    """Catch steps of a run's final team against `runners` on the validation episodes."""
+    import corral
+    from corral.study import StudyConfig, run_study
+    from corral.training.config import stage_overrides
+
+    overrides = stage_overrides(cfg)
+    sc = corral.load_scenario(cfg.scenario, **overrides)
+    horizon = int(args.horizon or sc.to_dict()["episode"]["max_steps"])
+    team = f"learned:{checkpoint}"
+    study = StudyConfig(scenario=cfg.scenario, overrides={**overrides, "episode.max_steps": horizon}, teams=[team],
+                        runners=runners, episodes=args.episodes, horizons=[horizon],
+                        observability=args.observability, batched=True, seed=args.seed)
+    entry = run_study(study, progress=False)["teams"][team]
+    return {"horizon": horizon, **entry["horizons"][str(horizon)]}
+
+
+def run_curve(run: Path) -> list[list[float]]:
+    """The run's training catch steps per episode against env steps (its learning curve)."""
+    from corral.training.run_state import RunState
+
+    record = RunState.read(run / "checkpoint.pt").record or {}
+    return [list(map(float, p)) for p in record.get("curves", {}).get("catch_steps", [])]
+
+
+def run_level(values: Sequence[float]) -> dict[str, Any]:
+    """Mean, SD (ddof 1; None for one run) and n of run figures."""
+    v = np.asarray(values, float)
+    return {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else None, "n": int(v.size),
+            "runs": [float(x) for x in v]}
+
+
+def compare_variants(ref: Mapping[int, float], other: Mapping[int, float]) -> dict[str, Any]:
+    """`other` − `ref` over the seeds both ran: the difference with its 95 % t interval and the
+    paired t-test over seeds, and Welch's test over all runs of each (None where too few)."""
+    from scipy import stats
+
+    seeds = sorted(set(ref) & set(other))
+    d = np.asarray([other[s] - ref[s] for s in seeds], float)
+    out: dict[str, Any] = {"seeds": seeds, "diff": float(d.mean()) if d.size else None,
+                           "ci95": None, "paired": None, "welch": None}
+    if d.size > 1:
+        sd = float(d.std(ddof=1))
+        half = float(stats.t.ppf(0.975, d.size - 1)) * sd / np.sqrt(d.size)
+        out["ci95"] = [float(d.mean() - half), float(d.mean() + half)]
+        if sd > 0:  # equal differences on every seed leave no t-test
+            t = stats.ttest_rel(np.asarray([other[s] for s in seeds]), np.asarray([ref[s] for s in seeds]))
+            out["paired"] = {"t": float(t.statistic), "df": int(d.size - 1), "p": float(t.pvalue)}
+    a, b = np.asarray(list(other.values()), float), np.asarray(list(ref.values()), float)
+    if a.size > 1 and b.size > 1 and (a.std() > 0 or b.std() > 0):
+        with np.errstate(all="ignore"):
+            w = stats.ttest_ind(a, b, equal_var=False)
+        out["welch"] = {"t": float(w.statistic), "p": float(w.pvalue)}
+    return out
+
+
+def _fmt(x: float | None, digits: int = 1) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def markdown(report: Mapping[str, Any]) -> str:
+    """The ablation table: run-level figures per variant and opponent, then the comparisons."""
+    variants = report["variants"]
+    ref = next(iter(variants))
+    lines = [f"Catch steps of the final teams (mean over {report['episodes']} validation episodes of seed "
+             f"{report['seed']} per run; mean (SD) over the runs, n runs), {report['observability']} observability:", "",
+             "| variant | " + " | ".join(f"vs {r}" for r in report["runners"]) + " |",
+             "|---|" + "---:|" * len(report["runners"])]
+    for name, v in variants.items():
+        cells = [f"{_fmt(v['summary'][r]['mean'])} ({_fmt(v['summary'][r]['sd'])}), n = {v['summary'][r]['n']}"
+                 for r in report["runners"]]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if len(variants) > 1:
+        lines += ["", f"Against the reference `{ref}` (the same seeds; 95 % t interval of the difference, paired t "
+                      "over seeds, Welch over runs):", "",
+                  "| comparison | opponent | difference | 95 % CI | paired t (df) | p | Welch p |",
+                  "|---|---|---:|---|---:|---:|---:|"]
+        for name, per in report["comparisons"].items():
+            for r, c in per.items():
+                ci = "n/a" if c["ci95"] is None else f"[{c['ci95'][0]:.1f}, {c['ci95'][1]:.1f}]"
+                paired = "n/a" if c["paired"] is None else f"{c['paired']['t']:.2f} ({c['paired']['df']})"
+                p = "n/a" if c["paired"] is None else f"{c['paired']['p']:.3g}"
+                wp = "n/a" if c["welch"] is None else f"{c['welch']['p']:.3g}"
+                lines.append(f"| {name} | {r} | {_fmt(c['diff'])} | {ci} | {paired} | {p} | {wp} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot(report: Mapping[str, Any], path: Path) -> bool:
+    """`ablation.png`: per opponent, each variant's run figures (dots) and mean ± SD."""
+    plt = _pyplot()
+    if plt is None:
+        return False
+    runners = report["runners"]
+    fig, axes = plt.subplots(1, len(runners), figsize=(4.5 * len(runners), 3.6), squeeze=False)
+    names = list(report["variants"])
+    for ax, r in zip(axes[0], runners):
+        for i, name in enumerate(names):
+            s = report["variants"][name]["summary"][r]
+            ax.plot(np.full(len(s["runs"]), i, float), s["runs"], "o", alpha=0.5, color=f"C{i}")
+            ax.errorbar([i + 0.15], [s["mean"]], yerr=[s["sd"] or 0.0], fmt="s", capsize=4, color=f"C{i}")
+        ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
+        ax.set_ylabel("catch steps / episode (run mean)")
+        ax.set_title(f"vs {r}", fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def plot_curves(report: Mapping[str, Any], path: Path) -> bool:
+    """`ablation_curves.png`: per variant the mean training curve over its seeds on a common
+    env-step grid (each run's curve interpolated, up to the shortest run) and the band of
+    their min and max."""
+    plt = _pyplot()
+    if plt is None:
+        return False
+    fig, ax = plt.subplots(figsize=(5.8, 3.8))
+    drawn = 0
+    for i, (name, v) in enumerate(report["variants"].items()):
+        curves = [np.asarray(r["curve"], float) for r in v["runs"] if len(r["curve"]) > 1]
+        if not curves:
+            continue
+        lo, hi = max(c[0, 0] for c in curves), min(c[-1, 0] for c in curves)
+        if hi <= lo:
+            continue
+        grid = np.linspace(lo, hi, CURVE_POINTS)
+        ys = np.stack([np.interp(grid, c[:, 0], c[:, 1]) for c in curves])
+        ax.plot(grid, ys.mean(0), color=f"C{i}", label=f"{name} (n = {len(curves)})")
+        ax.fill_between(grid, ys.min(0), ys.max(0), color=f"C{i}", alpha=0.2)
+        drawn += 1
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("training catch steps / episode")
+    ax.set_title("training processes: mean over seeds, band min–max", fontsize=10)
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `corral ablate`."""
+    args = parser().parse_args(argv)
+    from corral.provenance import provenance
+    from corral.training.config import load_train_config
+
+    seeds = parse_seeds(args.seeds)
+    runners = check_runners(args.runners)
+    if args.episodes < 2:
+        raise ValueError(f"--episodes must be >= 2 (for an SD), got {args.episodes}")
+    if args.total_steps is not None and args.total_steps < 1:
+        raise ValueError(f"--total-steps must be >= 1, got {args.total_steps}")
+    if args.horizon is not None and args.horizon < 1:
+        raise ValueError(f"--horizon must be >= 1, got {args.horizon}")
+    stems = [Path(c).stem for c in args.configs]
+    if len(set(stems)) != len(stems):
+        raise ValueError(f"two configs share a file name ({stems}): their runs would share a folder")
+    out = Path(args.out)
+    configs = []
+    for path in args.configs:  # every config is read before the first run starts
+        cfg = load_train_config(path)
+        if args.total_steps is not None:
+            cfg = replace(cfg, total_steps=args.total_steps)
+        configs.append((Path(path).stem, str(path), cfg))
+    variants: dict[str, Any] = {}
+    for name, path, cfg in configs:
+        runs = []
+        for seed in seeds:
+            run = out / name / f"seed-{seed}"
+            summary = train_or_resume(replace(cfg, seed=seed, output=str(run)), run, args.quiet)
+            ev = {r: evaluate_run(cfg, run / "checkpoint.pt", r, args) for r in runners}
+            runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
+                         "wall_time_s": summary.get("wall_time_s"), "eval": ev, "curve": run_curve(run)})
+            print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.1f} (SD {e['sd']:.1f}, n = {e['n']})"
+                                                              for r, e in ev.items()), file=sys.stderr)
+        variants[name] = {"config": path, "runs": runs,
+                          "summary": {r: run_level([x["eval"][r]["mean"] for x in runs]) for r in runners}}
+    ref = next(iter(variants))
+    figure = {name: {r: {x["seed"]: x["eval"][r]["mean"] for x in v["runs"]} for r in runners}
+              for name, v in variants.items()}
+    comparisons = {f"{name} vs {ref}": {r: compare_variants(figure[ref][r], figure[name][r]) for r in runners}
+                   for name in list(variants)[1:]}
+    report = {"seeds": seeds, "runners": runners, "episodes": args.episodes, "seed": args.seed,
+              "observability": args.observability, "variants": variants, "comparisons": comparisons,
+              "provenance": provenance()}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "ablation.json").write_text(json.dumps(report, indent=2) + "\n")
+    table = markdown(report)
+    (out / "table.md").write_text(table)
+    print(table)
+    wrote = [f for f, ok in (("ablation.png", plot(report, out / "ablation.png")),
+                             ("ablation_curves.png", plot_curves(report, out / "ablation_curves.png"))) if ok]
+    print(f"wrote {out / 'ablation.json'}, table.md" + "".join(f", {f}" for f in wrote))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""`corral ablate`: configs × seeds, every final team on the same validation episodes,
+run-level statistics over the seeds, `ablation.json`, the table and the plots; a finished
+run is not trained again; bad input is one line before any run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from corral.cli import main as cli
+
+TINY = '{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2 }'
+
+
+def write_config(folder: Path, scenarios: Path, name: str, lr: float) -> Path:
+    path = folder / f"{name}.toml"
+    path.write_text(f'''scenario = "{scenarios / 'smoke-learn.toml'}"
+seed = 1
+num_envs = 2
+num_steps = 8
+total_steps = 128
+eval_episodes = 2
+threads = 1
+env_threads = 1
+learner = {{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2, lr = {lr} }}
+
+[overrides]
+"episode.max_steps" = 25
+
+[policies.runner]
+policy = "flee"
+speed = 0.5
+''')
+    return path
+
+
+def test_an_ablation_trains_configs_by_seeds_and_compares_them_over_the_seeds(scenarios, tmp_path, capsys):
+    torch.set_num_threads(1)
+    configs = [str(write_config(tmp_path, scenarios, name, lr)) for name, lr in (("ref", 3e-4), ("fast", 3e-2))]
+    out = tmp_path / "ablate"
+    args = ["ablate", *configs, "--seeds", "0,1", "--episodes", "3", "--runners", "flee", "--runners", "walk",
+            "--horizon", "100", "--out", str(out), "--quiet"]
+    assert cli(args) == 0
+    report = json.loads((out / "ablation.json").read_text())
+    assert list(report["variants"]) == ["ref", "fast"] and report["runners"] == ["flee", "walk"]
+    figures = {}
+    for name, v in report["variants"].items():
+        assert [r["seed"] for r in v["runs"]] == [0, 1]
+        weights = []
+        for r in v["runs"]:
+            assert r["env_steps"] == 128 and Path(r["run"]) == out / name / f"seed-{r['seed']}"
+            assert r["curve"], "the run's training curve"
+            weights.append(torch.load(Path(r["run"]) / "checkpoint.pt", weights_only=False)["learner"]["actors"])
+            for e in r["eval"].values():
+                assert e["n"] == 3 and e["horizon"] == 100 and all(0 <= x <= 100 for x in e["values"])
+                assert e["mean"] == pytest.approx(np.mean(e["values"]))
+        assert any(not torch.equal(weights[0][k], weights[1][k]) for k in weights[0]), "seed changes the run"
+        for runner, s in v["summary"].items():  # the run-level figures are the runs' means
+            assert s["runs"] == [r["eval"][runner]["mean"] for r in v["runs"]] and s["n"] == 2
+        figures[name] = v["summary"]
+    for runner in ("flee", "walk"):
+        c = report["comparisons"]["fast vs ref"][runner]
+        ref, fast = np.asarray(figures["ref"][runner]["runs"]), np.asarray(figures["fast"][runner]["runs"])
+        assert c["seeds"] == [0, 1] and c["diff"] == pytest.approx((fast - ref).mean())
+        if np.ptp(fast - ref) > 0:  # a paired test over seeds, with its interval around the difference
+            assert c["paired"]["p"] == pytest.approx(stats.ttest_rel(fast, ref).pvalue)
+            assert c["ci95"][0] < c["diff"] < c["ci95"][1]
+    assert any(x for v in report["variants"].values() for r in v["runs"] for e in r["eval"].values()
+               for x in e["values"]), "no catch anywhere: the figures above cannot differ"
+    assert (out / "ablation.png").stat().st_size > 0 and (out / "ablation_curves.png").stat().st_size > 0
+    table = (out / "table.md").read_text()
+    assert "| fast vs ref | flee |" in table and table in capsys.readouterr().out
+    # A finished ablation is read back, not trained again.
+    mtime = (out / "ref" / "seed-0" / "checkpoint.pt").stat().st_mtime_ns
+    assert cli(args) == 0
+    assert (out / "ref" / "seed-0" / "checkpoint.pt").stat().st_mtime_ns == mtime
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--seeds", "0,x"], "--seeds '0,x': comma-separated integers"),
+    (["--seeds", "1,1"], "names a seed twice"),
+    (["--runners", "frozen:nowhere.pt"], "--runners frozen:nowhere.pt: no checkpoint"),
+    (["--runners", "teleport"], "--runners teleport: choose flee, walk or frozen:PATH"),
+    (["--episodes", "1"], "--episodes must be >= 2"),
+])
+def test_bad_ablation_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
+    config = str(write_config(tmp_path, scenarios, "ref", 3e-4))
+    assert cli(["ablate", config, "--out", str(tmp_path / "a"), *extra]) != 0
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
