@@ -265,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = []
         for seed in seeds:
             run = out / name / f"seed-{seed}"
-            summary = train_or_resume(replace(cfg, seed=seed, output=str(run)), run, args.quiet)
+            summary = train_or_resume(replace(cfg, seed=seed, output=str(run)), run, args.quiet, tag="ablate")
             ev = {r: evaluate_run(cfg, run / "checkpoint.pt", r, args) for r in runners}
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
                          "wall_time_s": summary.get("wall_time_s"), "eval": ev, "curve": run_curve(run)})

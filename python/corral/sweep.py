@@ -72,16 +72,17 @@ def dotted(table: Mapping[str, Any], key: str) -> Any:
     return node
 
 
-def train_or_resume(cfg: Any, out: Path, quiet: bool) -> dict[str, Any]:
-    """The run's summary: read when the run has finished, else trained (or resumed)."""
+def train_or_resume(cfg: Any, out: Path, quiet: bool, tag: str = "sweep") -> dict[str, Any]:
+    """The run's summary: read when the run has finished, else trained (or resumed); `tag`
+    prefixes the lines it prints."""
     from corral.training.loop import train
 
     summary = out / "summary.json"
     if summary.exists():
-        print(f"[sweep] {out}: finished before, taken as it is", file=sys.stderr)
+        print(f"[{tag}] {out}: finished before, taken as it is", file=sys.stderr)
         return json.loads(summary.read_text())
     resume = (out / "checkpoint.pt").exists()
-    print(f"[sweep] {out}: {'resuming' if resume else 'training'} ({cfg.total_steps} env steps)", file=sys.stderr)
+    print(f"[{tag}] {out}: {'resuming' if resume else 'training'} ({cfg.total_steps} env steps)", file=sys.stderr)
     return train(cfg, out, resume=resume, progress=not quiet)
 
 
