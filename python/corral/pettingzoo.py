@@ -30,6 +30,18 @@ from corral import _core
 from corral.env import VecEnv, load_scenario, metrics_dict
 
 
+def _space(dtype: str, shape: tuple[int, ...]) -> spaces.Space:
+    """The gymnasium space of one robot's slice of an observation buffer (the spec's dtype
+    and shape past the robot axis): u8 bit masks and counts, f32 reals, bool masks."""
+    if dtype == "bool":
+        return spaces.MultiBinary(shape)
+    if dtype == "uint8":
+        return spaces.Box(0, 255, shape, np.uint8)
+    if dtype == "float32":
+        return spaces.Box(-np.inf, np.inf, shape, np.float32)
+    raise ValueError(f"observation buffer of dtype {dtype!r}: no gymnasium space for it")
+
+
 class ParallelEnv(_ParallelEnv):
     """One arena of ``scenario`` (a path or a :class:`corral.Scenario`) as a PettingZoo env."""
 
@@ -58,16 +70,8 @@ class ParallelEnv(_ParallelEnv):
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: str) -> spaces.Space:
         kind, _ = self._lookup(agent)
-        s = self._spec[kind]
-        n = s.grid_size
-        parts: dict[str, spaces.Space] = {
-            "grid": spaces.Box(0, 255, (n, n), np.uint8),
-            "vec": spaces.Box(-np.inf, np.inf, (s.vec_dim,), np.float32),
-        }
-        for e in s.entities:
-            parts[e.name] = spaces.Box(-np.inf, np.inf, (e.capacity, e.fields), np.float32)
-            parts[e.name + "_mask"] = spaces.MultiBinary(e.capacity)
-        return spaces.Dict(parts)
+        return spaces.Dict({b.name: _space(b.dtype, b.shape[1:]) for b in self._spec[kind].buffers
+                            if b.role == "obs" and b.written})
 
     @functools.lru_cache(maxsize=None)
     def action_space(self, agent: str) -> spaces.Space:
@@ -140,7 +144,7 @@ class ParallelEnv(_ParallelEnv):
             kind, i = self._slot[agent]
             o = {key: value[0, i] for key, value in obs[kind].items()}
             for key in list(o):
-                if key.endswith("_mask"):
+                if o[key].dtype == np.bool_:  # a MultiBinary space's samples are int8
                     o[key] = o[key].astype(np.int8)
             out[agent] = o
         return out

@@ -81,3 +81,17 @@ def test_wrong_action_shape_is_an_error():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="catcher_0"):
         env.step({"catcher_0": np.zeros(3, np.float32)})
+
+
+def test_observation_spaces_are_the_specs_observation_buffers():
+    """The spaces are derived from the spec's written `obs` buffers: with a grid pool the
+    network-form `grid_channels` appear in the space and in the observations, and every
+    observation lies in its space."""
+    sc = corral.Scenario.from_file(SCENARIOS / "smoke-all.toml", **{"robots.catcher.grid.pool": 2})
+    env = corral.ParallelEnv(sc)
+    obs, _ = env.reset(seed=1)
+    space = env.observation_space("catcher_0")
+    assert "grid_channels" in space.spaces and "grid_channels" not in env.observation_space("runner_0").spaces
+    for agent, o in obs.items():
+        assert set(o) == set(env.observation_space(agent).spaces), agent
+        assert env.observation_space(agent).contains(o), agent
