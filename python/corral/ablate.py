@@ -14,7 +14,8 @@ stopped (the runs go one after another; start one `corral ablate` per core with 
 (`learned:<run>/checkpoint.pt`, deterministic) plays the same `--episodes` episodes of
 `--seed` (batched; the validation episodes, disjoint from training) against each `--runners`
 opponent on its run's last-stage scenario with the scenario's sensing, to `--horizon` steps
-(default: that scenario's episode length).
+(default: that scenario's episode length); each evaluation is kept in the run's
+`ablate-eval.json` and played once.
 
 A run's figure is its mean catch steps over the episodes; a variant's is the mean, SD and n
 of its runs' figures. Each variant after the first is compared with the first on the seeds
@@ -94,20 +95,33 @@ def check_runners(values: Sequence[str] | None) -> list[str]:
 
 
 def evaluate_run(cfg: Any, checkpoint: Path, runners: str, args: argparse.Namespace) -> dict[str, Any]:
-    """Catch steps of a run's final team against `runners` on the validation episodes."""
+    """Catch steps of a run's final team against `runners` on the validation episodes. A
+    finished run keeps its evaluations in `<run>/ablate-eval.json`, keyed by what decides
+    them (opponent, episodes, seed, horizon, observability, the checkpoint's env steps), so
+    a repeated ablation plays each one once."""
     import corral
     from corral.study import StudyConfig, run_study
     from corral.training.config import stage_overrides
+    from corral.training.run_state import RunState
 
     overrides = stage_overrides(cfg)
     sc = corral.load_scenario(cfg.scenario, **overrides)
     horizon = int(args.horizon or sc.to_dict()["episode"]["max_steps"])
+    key = json.dumps({"runners": runners, "episodes": args.episodes, "seed": args.seed, "horizon": horizon,
+                      "observability": args.observability, "env_steps": RunState.read(checkpoint).env_steps},
+                     sort_keys=True)
+    cache_path = checkpoint.parent / "ablate-eval.json"
+    cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+    if key in cache:
+        return cache[key]
     team = f"learned:{checkpoint}"
     study = StudyConfig(scenario=cfg.scenario, overrides={**overrides, "episode.max_steps": horizon}, teams=[team],
                         runners=runners, episodes=args.episodes, horizons=[horizon],
                         observability=args.observability, batched=True, seed=args.seed)
     entry = run_study(study, progress=False)["teams"][team]
-    return {"horizon": horizon, **entry["horizons"][str(horizon)]}
+    cache[key] = {"horizon": horizon, **entry["horizons"][str(horizon)]}
+    cache_path.write_text(json.dumps(cache, indent=1) + "\n")
+    return cache[key]
 
 
 def run_curve(run: Path) -> list[list[float]]:

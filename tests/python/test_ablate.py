@@ -75,10 +75,13 @@ def test_an_ablation_trains_configs_by_seeds_and_compares_them_over_the_seeds(sc
     assert (out / "ablation.png").stat().st_size > 0 and (out / "ablation_curves.png").stat().st_size > 0
     table = (out / "table.md").read_text()
     assert "| fast vs ref | flee |" in table and table in capsys.readouterr().out
-    # A finished ablation is read back, not trained again.
+    # A finished ablation is read back, not trained or played again: the same report.
     mtime = (out / "ref" / "seed-0" / "checkpoint.pt").stat().st_mtime_ns
+    assert len(json.loads((out / "ref" / "seed-0" / "ablate-eval.json").read_text())) == 2  # one per opponent
     assert cli(args) == 0
     assert (out / "ref" / "seed-0" / "checkpoint.pt").stat().st_mtime_ns == mtime
+    again = json.loads((out / "ablation.json").read_text())
+    assert again["variants"] == report["variants"] and again["comparisons"] == report["comparisons"]
 
 
 @pytest.mark.parametrize("extra, message", [
