@@ -87,9 +87,9 @@ def _need_onnx() -> Any:
 def scenario_of(checkpoint: Mapping[str, Any], path: Path) -> Any:
     """The scenario of a checkpoint's current stage (`training.config.checkpoint_play_scenario`)."""
     from corral.training.config import checkpoint_play_scenario
-    from corral.training.run_state import RunState
+    from corral.training.run_state import checkpoint_record
 
-    state = RunState.from_dict(checkpoint.get("extra") or {}, str(path))
+    state = checkpoint_record(checkpoint.get("extra") or {}, str(path))
     if state.config is None:
         raise ValueError(f"{path}: no training config in the checkpoint; give --scenario")
     return checkpoint_play_scenario(state, path)

@@ -9,6 +9,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -358,3 +359,26 @@ def test_run_state_is_one_versioned_record(scenarios, tmp_path):
         RunState.from_dict({**extra, "schema": "corral-run-state/v9"}, "x.pt")
     with pytest.raises(ValueError, match=r"x\.pt: unknown run state key\(s\) \['teleport'\]"):
         RunState.from_dict({**extra, "teleport": 1}, "x.pt")
+
+
+def test_frozen_runner_exports_are_their_own_record_and_play_as_runners(scenarios):
+    """`checkpoint_record` tells a frozen-runner export (`FrozenRunners`; the shipped
+    `runners_frozen.pt`, written before the schema key) from a run's `RunState`, and the
+    shipped π_r^T plays as `frozen:` runners on the scenario it was trained for."""
+    from corral.baselines.checkpoints import checkpoint_sources
+    from corral.training.run_state import FROZEN_SCHEMA, FrozenRunners, RunState, checkpoint_record
+
+    models = Path(__file__).resolve().parents[2] / "models"
+    frozen = models / "paper-selfplay" / "runners_frozen.pt"
+    record = checkpoint_record(read_checkpoint(frozen)["extra"], str(frozen))
+    assert isinstance(record, FrozenRunners) and record.schema == FROZEN_SCHEMA and record.config is not None
+    run = models / "paper-selfplay" / "checkpoint.pt"
+    assert isinstance(checkpoint_record(read_checkpoint(run)["extra"], str(run)), RunState)
+    with pytest.raises(ValueError, match=r"f\.pt: unknown frozen-runner key\(s\) \['teleport'\]"):
+        checkpoint_record({"frozen_runner": 3, "teleport": 1}, "f.pt")
+    env = corral.VecEnv(scenarios / "paper-sim.toml", 2, seed=0)
+    runner = checkpoint_sources(str(frozen), env, ["runner"], 0)["runner"]
+    obs, info = env.reset()
+    act = runner.act("runner", obs["runner"], info["global_state"])
+    assert np.asarray(act).shape == (2, 2, 2) and np.isfinite(act).all()
+    env.close()

@@ -18,12 +18,12 @@ def checkpoint_sources(
     With ``untrained`` the networks keep the weights the checkpoint's run started from
     (same config and run seed, nothing loaded): the untrained team of that run."""
     from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
-    from corral.training.run_state import RunState
+    from corral.training.run_state import checkpoint_record
 
     if not os.path.isfile(path):
         raise ValueError(f"checkpoint {path!r} not found")
     try:
-        state = RunState.from_dict(read_checkpoint(path).get("extra") or {}, str(path))
+        state = checkpoint_record(read_checkpoint(path).get("extra") or {}, str(path))
     except ValueError:
         raise
     except Exception as e:  # noqa: BLE001 - torch raises many kinds on a non-checkpoint file

@@ -56,7 +56,7 @@ from typing import Any, Callable, Mapping
 from corral._config import check_keys, from_mapping
 from corral.learner.poca_config import PocaConfig
 
-from .run_state import RunState
+from .run_state import FrozenRunners, RunState  # noqa: F401  (the records' types in signatures)
 from .policy_config import CheckpointPolicyConfig, LearnPolicy, PolicyConfig, policy_config, stage_policy
 
 # ----------------------------------------------------------------------------- teacher
@@ -435,7 +435,7 @@ def checkpoint_scenario(stored: str, checkpoint: str | os.PathLike[str]) -> str:
     return found
 
 
-def stage_overrides(cfg: "TrainConfig", state: "RunState | None" = None) -> dict[str, Any]:
+def stage_overrides(cfg: "TrainConfig", state: "RunState | FrozenRunners | None" = None) -> dict[str, Any]:
     """The scenario overrides of the team a run holds: those of the stage its checkpoint's
     run state is at (the last stage, the one a finished run ends with, when it has no
     curriculum state), the run's own `overrides` on top (as `Curriculum.overrides`)."""
@@ -444,7 +444,7 @@ def stage_overrides(cfg: "TrainConfig", state: "RunState | None" = None) -> dict
     return {**cfg.stages[index].overrides, **cfg.overrides}
 
 
-def checkpoint_play_scenario(state: "RunState", checkpoint: str | os.PathLike[str], scenario: str | None = None,
+def checkpoint_play_scenario(state: "RunState | FrozenRunners", checkpoint: str | os.PathLike[str], scenario: str | None = None,
                              cfg: "TrainConfig | None" = None, **overrides: Any) -> Any:
     """The scenario a checkpoint's team plays, the one answer of every command that loads a
     checkpoint (`corral evaluate`, `export`, the frozen-runner export): the scenario file of

@@ -16,7 +16,7 @@ from corral.learner.checkpoint import read_checkpoint, save_checkpoint
 from corral.learner.poca import PocaConfig, PocaLearner
 
 from .config import TrainConfig, checkpoint_play_scenario
-from .run_state import RunState
+from .run_state import FrozenRunners, RunState
 
 
 def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Path:
@@ -41,6 +41,7 @@ def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Pat
             actor.load_state_dict(weights[kind])
     meta = next((s for s in sp.get("pools", {}).get("runner", {}).get("snapshots", []) if s.get("id") == snap_id), {})
     path = Path(out) if out is not None else run / "runners_frozen.pt"
-    save_checkpoint(path, learner, None, {"config": cfg.to_dict(), "frozen_runner": int(snap_id),
-                                          "snapshot": meta, "source": "self-play pool of the run"})
+    record = FrozenRunners(config=cfg.to_dict(), frozen_runner=int(snap_id), snapshot=meta,
+                           source="self-play pool of the run")
+    save_checkpoint(path, learner, None, record.to_dict())
     return path

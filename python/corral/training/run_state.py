@@ -2,10 +2,13 @@
 stage end's, `stages/stage-<i>.pt`) `extra`, one typed and versioned record.
 
 `Trainer.checkpoint` writes it (`RunState.to_dict`); everything that opens a run's
-checkpoint reads it through `RunState.from_dict` / `RunState.read`: `--resume`, `corral
-eval --team learned:...` and `hybrid:...`, `corral export`, the frozen-runner export and
-the sweep. Checkpoints written before the schema key existed (the models shipped until
-2026-12-21) hold the same keys without it and read as this version.
+checkpoint reads it through `RunState.from_dict` / `RunState.read`: `--resume`, the
+frozen-runner export, the sweep and the ablation. A frozen-runner export
+(`runners_frozen.pt`, `training.export.export_frozen_runners`) carries the other record of
+this module, `FrozenRunners`; what opens either kind of file (`corral eval --team
+learned:...`, `--runners frozen:...`, `hybrid:...`, `corral export`) reads it with
+`checkpoint_record`. Files written before the schema keys existed (the models shipped until
+2026-12-21) hold the same keys without them and read as these versions.
 
 | field            | what                                                                  |
 |------------------|-----------------------------------------------------------------------|
@@ -34,6 +37,8 @@ from typing import Any, Mapping
 
 #: Version of the record; a reader refuses another.
 SCHEMA = "corral-run-state/v1"
+#: Version of a frozen-runner export's record.
+FROZEN_SCHEMA = "corral-frozen-runners/v1"
 
 
 @dataclass
@@ -84,3 +89,41 @@ class RunState:
     def stage_index(self) -> int | None:
         """The curriculum stage the checkpoint is in (None when it has no curriculum state)."""
         return None if self.curriculum is None else int(self.curriculum["index"])
+
+
+@dataclass
+class FrozenRunners:
+    """The `extra` of a frozen-runner export: the run's π_r^T as a checkpoint of the runner
+    team alone (`training.export.export_frozen_runners`)."""
+
+    #: The run's resolved `TrainConfig.to_dict()`.
+    config: dict[str, Any] | None = None
+    #: Id of π_r^T in the run's self-play pool.
+    frozen_runner: int = 0
+    #: The pool's entry of that snapshot (step, Elo, ...).
+    snapshot: dict[str, Any] = field(default_factory=dict)
+    #: Where the weights came from.
+    source: str = ""
+    schema: str = FROZEN_SCHEMA
+
+    #: The stage the runners play: none named, so the run's last (`stage_overrides`).
+    stage_index = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record as the checkpoint stores it."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+def checkpoint_record(extra: Mapping[str, Any], source: str = "checkpoint") -> "RunState | FrozenRunners":
+    """The record of a checkpoint's `extra`, whichever kind of file it is: a frozen-runner
+    export (schema `FROZEN_SCHEMA`, or its keys without a schema) or a training run's
+    `RunState`. Another schema, or a key the record does not know, is an error naming it."""
+    schema = extra.get("schema")
+    if schema == FROZEN_SCHEMA or (schema is None and "frozen_runner" in extra):
+        known = {f.name for f in fields(FrozenRunners)}
+        unknown = sorted(set(extra) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown frozen-runner key(s) {unknown} (a newer corral wrote it?)")
+        return FrozenRunners(**extra)
+    return RunState.from_dict(extra, source)
+
