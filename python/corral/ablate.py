@@ -42,7 +42,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.sweep import _pyplot, train_or_resume
+from corral.sweep import optional_pyplot, train_or_resume
 
 #: Points of the common env-step grid the training curves are averaged on.
 CURVE_POINTS = 50
@@ -196,7 +196,7 @@ def markdown(report: Mapping[str, Any]) -> str:
 
 def plot(report: Mapping[str, Any], path: Path) -> bool:
     """`ablation.png`: per opponent, each variant's run figures (dots) and mean ± SD."""
-    plt = _pyplot()
+    plt = optional_pyplot()
     if plt is None:
         return False
     runners = report["runners"]
@@ -221,7 +221,7 @@ def plot_curves(report: Mapping[str, Any], path: Path) -> bool:
     """`ablation_curves.png`: per variant the mean training curve over its seeds on a common
     env-step grid (each run's curve interpolated, up to the shortest run) and the band of
     their min and max."""
-    plt = _pyplot()
+    plt = optional_pyplot()
     if plt is None:
         return False
     fig, ax = plt.subplots(figsize=(5.8, 3.8))

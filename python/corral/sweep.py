@@ -142,7 +142,7 @@ def team_label(team: str) -> str:
     return team
 
 
-def _pyplot() -> Any:
+def optional_pyplot() -> Any:
     """`matplotlib.pyplot` (Agg backend), or None without matplotlib."""
     try:
         from corral.learner.plots import pyplot as agg_pyplot
@@ -154,7 +154,7 @@ def _pyplot() -> Any:
 
 def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool:
     """`sweep.png`: evaluation catch steps (mean ± SD) against x; False without matplotlib."""
-    plt = _pyplot()
+    plt = optional_pyplot()
     if plt is None:
         print("[sweep] matplotlib is not installed: no sweep.png", file=sys.stderr)
         return False
@@ -183,7 +183,7 @@ def plot(rows: list[dict[str, Any]], key: str, runners: str, path: Path) -> bool
 def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
     """`sweep_curves.png`: each run's training catch steps per episode against env steps
     (from its checkpoint's learning curves; a moving mean over 5 points)."""
-    plt = _pyplot()
+    plt = optional_pyplot()
     if plt is None:
         return False
     from corral.training.run_state import RunState
