@@ -42,7 +42,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.sweep import optional_pyplot, train_or_resume
+from corral.sweep import load_run_configs, optional_pyplot, train_or_resume
 
 #: Points of the common env-step grid the training curves are averaged on.
 CURVE_POINTS = 50
@@ -94,28 +94,35 @@ def check_runners(values: Sequence[str] | None) -> list[str]:
     return runners
 
 
-def evaluate_run(cfg: Any, checkpoint: Path, runners: str, args: argparse.Namespace) -> dict[str, Any]:
-    """Catch steps of a run's final team against `runners` on the validation episodes. A
-    finished run keeps its evaluations in `<run>/ablate-eval.json`, keyed by what decides
-    them (opponent, episodes, seed, horizon, observability, the checkpoint's env steps), so
-    a repeated ablation plays each one once."""
+def evaluation_overrides(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario overrides the variant's final teams play under: its last stage's, the
+    episode cut at `--horizon` (default: that stage's episode length)."""
     import corral
-    from corral.study import StudyConfig, run_study
     from corral.training.config import stage_overrides
-    from corral.training.run_state import RunState
 
     overrides = stage_overrides(cfg)
-    sc = corral.load_scenario(cfg.scenario, **overrides)
-    horizon = int(args.horizon or sc.to_dict()["episode"]["max_steps"])
+    horizon = args.horizon or corral.load_scenario(cfg.scenario, **overrides).to_dict()["episode"]["max_steps"]
+    return {**overrides, "episode.max_steps": int(horizon)}
+
+
+def evaluate_run(cfg: Any, overrides: Mapping[str, Any], checkpoint: Path, env_steps: int, runners: str,
+                 args: argparse.Namespace) -> dict[str, Any]:
+    """Catch steps of a run's final team (`checkpoint`, `env_steps` collected) against
+    `runners` on the validation episodes, under `evaluation_overrides`. A finished run keeps
+    its evaluations in `<run>/ablate-eval.json`, keyed by what decides them (opponent,
+    episodes, seed, horizon, observability, the checkpoint's env steps), so a repeated
+    ablation plays each one once."""
+    from corral.study import StudyConfig, run_study
+
+    horizon = int(overrides["episode.max_steps"])
     key = json.dumps({"runners": runners, "episodes": args.episodes, "seed": args.seed, "horizon": horizon,
-                      "observability": args.observability, "env_steps": RunState.read(checkpoint).env_steps},
-                     sort_keys=True)
+                      "observability": args.observability, "env_steps": int(env_steps)}, sort_keys=True)
     cache_path = checkpoint.parent / "ablate-eval.json"
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     if key in cache:
         return cache[key]
     team = f"learned:{checkpoint}"
-    study = StudyConfig(scenario=cfg.scenario, overrides={**overrides, "episode.max_steps": horizon}, teams=[team],
+    study = StudyConfig(scenario=cfg.scenario, overrides=dict(overrides), teams=[team],
                         runners=runners, episodes=args.episodes, horizons=[horizon],
                         observability=args.observability, batched=True, seed=args.seed)
     entry = run_study(study, progress=False)["teams"][team]
@@ -124,12 +131,10 @@ def evaluate_run(cfg: Any, checkpoint: Path, runners: str, args: argparse.Namesp
     return cache[key]
 
 
-def run_curve(run: Path) -> list[list[float]]:
-    """The run's training catch steps per episode against env steps (its learning curve)."""
-    from corral.training.run_state import RunState
-
-    record = RunState.read(run / "checkpoint.pt").record or {}
-    return [list(map(float, p)) for p in record.get("curves", {}).get("catch_steps", [])]
+def run_curve(state: Any) -> list[list[float]]:
+    """A run's training catch steps per episode against env steps (the learning curve of
+    its checkpoint's `RunState`)."""
+    return [list(map(float, p)) for p in (state.record or {}).get("curves", {}).get("catch_steps", [])]
 
 
 def run_level(values: Sequence[float]) -> dict[str, Any]:
@@ -254,35 +259,27 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral ablate`."""
     args = parser().parse_args(argv)
     from corral.provenance import provenance
-    from corral.training.config import load_train_config
+    from corral.training.run_state import RunState
 
     seeds = parse_seeds(args.seeds)
     runners = check_runners(args.runners)
     if args.episodes < 2:
         raise ValueError(f"--episodes must be >= 2 (for an SD), got {args.episodes}")
-    if args.total_steps is not None and args.total_steps < 1:
-        raise ValueError(f"--total-steps must be >= 1, got {args.total_steps}")
     if args.horizon is not None and args.horizon < 1:
         raise ValueError(f"--horizon must be >= 1, got {args.horizon}")
-    stems = [Path(c).stem for c in args.configs]
-    if len(set(stems)) != len(stems):
-        raise ValueError(f"two configs share a file name ({stems}): their runs would share a folder")
     out = Path(args.out)
-    configs = []
-    for path in args.configs:  # every config is read before the first run starts
-        cfg = load_train_config(path)
-        if args.total_steps is not None:
-            cfg = replace(cfg, total_steps=args.total_steps)
-        configs.append((Path(path).stem, str(path), cfg))
+    configs = load_run_configs(args.configs, args.total_steps)
     variants: dict[str, Any] = {}
     for name, path, cfg in configs:
+        overrides = evaluation_overrides(cfg, args)
         runs = []
         for seed in seeds:
             run = out / name / f"seed-{seed}"
             summary = train_or_resume(replace(cfg, seed=seed, output=str(run)), run, args.quiet, tag="ablate")
-            ev = {r: evaluate_run(cfg, run / "checkpoint.pt", r, args) for r in runners}
+            state = RunState.read(run / "checkpoint.pt")
+            ev = {r: evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps, r, args) for r in runners}
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
-                         "wall_time_s": summary.get("wall_time_s"), "eval": ev, "curve": run_curve(run)})
+                         "wall_time_s": summary.get("wall_time_s"), "eval": ev, "curve": run_curve(state)})
             print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.1f} (SD {e['sd']:.1f}, n = {e['n']})"
                                                               for r, e in ev.items()), file=sys.stderr)
         variants[name] = {"config": path, "runs": runs,

@@ -19,10 +19,10 @@ from dataclasses import asdict
 from typing import Any
 
 import corral
-from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint, read_checkpoint
+from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint
 from corral.learner.evaluation import json_safe, run_episodes, summarize
 from corral.training.config import checkpoint_config, checkpoint_play_scenario
-from corral.training.run_state import checkpoint_record
+from corral.training.run_state import read_record
 from corral.training.policy_config import FleeConfig, policy_config
 from corral.training.sources import build_sources
 
@@ -42,7 +42,7 @@ def evaluate(
     record_grids: str = "all",
 ) -> dict[str, Any]:
     """Runs the evaluation; returns the JSON-ready report."""
-    state = checkpoint_record(read_checkpoint(checkpoint).get("extra") or {}, str(checkpoint))
+    state = read_record(checkpoint)
     cfg = None if state.config is None else checkpoint_config(state.config, checkpoint)
     sc = checkpoint_play_scenario(state, checkpoint, scenario, cfg,
                                   **({} if steps is None else {"episode.max_steps": int(steps)}))

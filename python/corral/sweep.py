@@ -86,6 +86,24 @@ def train_or_resume(cfg: Any, out: Path, quiet: bool, tag: str = "sweep") -> dic
     return train(cfg, out, resume=resume, progress=not quiet)
 
 
+def load_run_configs(paths: list[str], total_steps: int | None) -> list[tuple[str, str, Any]]:
+    """`(stem, path, TrainConfig)` of every config, each run's folder named by its stem, all
+    read before the first run starts; `total_steps` overrides each budget. A `ValueError`
+    for two configs of one file name or a budget below 1."""
+    from corral.training.config import load_train_config
+
+    stems = [Path(c).stem for c in paths]
+    if len(set(stems)) != len(stems):
+        raise ValueError(f"two configs share a file name ({stems}): their runs would share a folder")
+    if total_steps is not None and total_steps < 1:
+        raise ValueError(f"--total-steps must be >= 1, got {total_steps}")
+    out = []
+    for stem, path in zip(stems, paths):
+        cfg = load_train_config(path)
+        out.append((stem, str(path), cfg if total_steps is None else replace(cfg, total_steps=total_steps)))
+    return out
+
+
 def compare_teams(names: list[str] | None) -> list[str]:
     """`--compare` values checked: the default pair, none for `none`; a `ValueError` naming a bad one."""
     if names is None:
@@ -214,28 +232,18 @@ def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral sweep`."""
     args = parser().parse_args(argv)
-    from corral.training.config import load_train_config, stage_overrides
+    from corral.training.config import stage_overrides
     import corral
 
     if args.episodes < 2:
         raise ValueError(f"--episodes must be >= 2 (for an SD), got {args.episodes}")
     compare = compare_teams(args.compare)
     out = Path(args.out)
-    stems = [Path(c).stem for c in args.configs]
-    if len(set(stems)) != len(stems):
-        raise ValueError(f"two configs share a file name ({stems}): their runs would share a folder")
-    configs = []
-    for path in args.configs:
-        cfg = load_train_config(path)
-        if args.total_steps is not None:
-            if args.total_steps < 1:
-                raise ValueError(f"--total-steps must be >= 1, got {args.total_steps}")
-            cfg = replace(cfg, total_steps=args.total_steps)
-        x = dotted(corral.load_scenario(cfg.scenario, **stage_overrides(cfg)).to_dict(), args.key)
-        configs.append((path, cfg, x))  # every config is checked before the first run starts
+    configs = [(stem, path, cfg, dotted(corral.load_scenario(cfg.scenario, **stage_overrides(cfg)).to_dict(), args.key))
+               for stem, path, cfg in load_run_configs(args.configs, args.total_steps)]
     rows = []
-    for path, cfg, x in configs:
-        run = out / Path(path).stem
+    for stem, path, cfg, x in configs:
+        run = out / stem
         summary = train_or_resume(cfg, run, args.quiet)
         ev, others = evaluate(cfg, run / "checkpoint.pt", args, compare)
         final = summary.get("final_metrics", {}).get("catch_steps", {})

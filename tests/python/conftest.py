@@ -38,6 +38,33 @@ def server_bin() -> str:
         pytest.fail(str(e))
 
 
+def write_tiny_config(folder: Path, name: str, total_steps: int, learner: str = "", overrides: str = "") -> Path:
+    """`folder/<name>.toml`: a training config of seconds (2 catchers of `smoke-learn` against
+    a half-speed flee runner, 25-step episodes, a 16-wide learner on one thread); `learner`
+    adds `key = value, ...` to its learner table, `overrides` lines to its scenario overrides."""
+    path = folder / f"{name}.toml"
+    extra = f", {learner}" if learner else ""
+    path.write_text(f'''scenario = "{SCENARIOS / 'smoke-learn.toml'}"
+seed = 1
+num_envs = 2
+num_steps = 8
+total_steps = {total_steps}
+eval_episodes = 2
+threads = 1
+env_threads = 1
+learner = {{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2{extra} }}
+
+[overrides]
+"episode.max_steps" = 25
+{overrides}
+
+[policies.runner]
+policy = "flee"
+speed = 0.5
+''')
+    return path
+
+
 def free_port() -> int:
     """A TCP port on loopback that nothing listens on (now)."""
     with socket.socket() as s:

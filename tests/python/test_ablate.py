@@ -12,36 +12,17 @@ import pytest
 import torch
 from scipy import stats
 
+from conftest import write_tiny_config
 from corral.cli import main as cli
 
-TINY = '{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2 }'
 
-
-def write_config(folder: Path, scenarios: Path, name: str, lr: float) -> Path:
-    path = folder / f"{name}.toml"
-    path.write_text(f'''scenario = "{scenarios / 'smoke-learn.toml'}"
-seed = 1
-num_envs = 2
-num_steps = 8
-total_steps = 128
-eval_episodes = 2
-threads = 1
-env_threads = 1
-learner = {{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2, lr = {lr} }}
-
-[overrides]
-"episode.max_steps" = 25
-
-[policies.runner]
-policy = "flee"
-speed = 0.5
-''')
-    return path
+def write_config(folder: Path, name: str, lr: float) -> Path:
+    return write_tiny_config(folder, name, 128, learner=f"lr = {lr}")
 
 
 def test_an_ablation_trains_configs_by_seeds_and_compares_them_over_the_seeds(scenarios, tmp_path, capsys):
     torch.set_num_threads(1)
-    configs = [str(write_config(tmp_path, scenarios, name, lr)) for name, lr in (("ref", 3e-4), ("fast", 3e-2))]
+    configs = [str(write_config(tmp_path, name, lr)) for name, lr in (("ref", 3e-4), ("fast", 3e-2))]
     out = tmp_path / "ablate"
     args = ["ablate", *configs, "--seeds", "0,1", "--episodes", "3", "--runners", "flee", "--runners", "walk",
             "--horizon", "100", "--out", str(out), "--quiet"]
@@ -92,7 +73,7 @@ def test_an_ablation_trains_configs_by_seeds_and_compares_them_over_the_seeds(sc
     (["--episodes", "1"], "--episodes must be >= 2"),
 ])
 def test_bad_ablation_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
-    config = str(write_config(tmp_path, scenarios, "ref", 3e-4))
+    config = str(write_config(tmp_path, "ref", 3e-4))
     assert cli(["ablate", config, "--out", str(tmp_path / "a"), *extra]) != 0
     assert message in capsys.readouterr().err
     assert not (tmp_path / "a").exists()

@@ -9,37 +9,17 @@ from pathlib import Path
 import pytest
 import torch
 
+from conftest import write_tiny_config
 from corral.cli import main as cli
 
-TINY = '{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 2 }'
 
-
-def write_config(folder: Path, scenarios: Path, name: str, catchers: int) -> Path:
-    path = folder / f"{name}.toml"
-    path.write_text(f'''scenario = "{scenarios / 'smoke-learn.toml'}"
-seed = 1
-num_envs = 2
-num_steps = 8
-total_steps = 64
-eval_episodes = 2
-threads = 1
-env_threads = 1
-learner = {TINY}
-
-[overrides]
-"robots.catcher.count" = {catchers}
-"episode.max_steps" = 25
-
-[policies.runner]
-policy = "flee"
-speed = 0.5
-''')
-    return path
+def write_config(folder: Path, name: str, catchers: int) -> Path:
+    return write_tiny_config(folder, name, 64, overrides=f'"robots.catcher.count" = {catchers}')
 
 
 def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(scenarios, tmp_path, capsys):
     torch.set_num_threads(1)
-    configs = [str(write_config(tmp_path, scenarios, f"size-{n}", n)) for n in (1, 3)]
+    configs = [str(write_config(tmp_path, f"size-{n}", n)) for n in (1, 3)]
     out = tmp_path / "sweep"
     assert cli(["sweep", *configs, "--out", str(out), "--episodes", "3", "--total-steps", "32", "--quiet"]) == 0
     report = json.loads((out / "sweep.json").read_text())
@@ -76,7 +56,7 @@ def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(sce
     (["--compare", "greedy", "--compare", "greedy"], "--compare names a team twice"),
 ])
 def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
-    config = str(write_config(tmp_path, scenarios, "size-2", 2))
+    config = str(write_config(tmp_path, "size-2", 2))
     out = tmp_path / "sweep"
     assert cli(["sweep", config, "--out", str(out), *extra]) == 2
     assert message in capsys.readouterr().err
@@ -85,7 +65,7 @@ def test_bad_sweep_input_is_one_line_before_any_run(scenarios, tmp_path, capsys,
 
 def test_compare_none_evaluates_the_final_teams_alone_and_a_checkpoint_team_plays_every_size(scenarios, tmp_path):
     torch.set_num_threads(1)
-    configs = [str(write_config(tmp_path, scenarios, f"size-{n}", n)) for n in (2, 3)]
+    configs = [str(write_config(tmp_path, f"size-{n}", n)) for n in (2, 3)]
     out = tmp_path / "sweep"
     assert cli(["sweep", *configs, "--out", str(out), "--episodes", "2", "--total-steps", "16", "--quiet",
                 "--compare", "none"]) == 0

@@ -17,13 +17,13 @@ def checkpoint_sources(
     checkpoint at ``path``; raises ``ValueError`` with one line saying what is wrong.
     With ``untrained`` the networks keep the weights the checkpoint's run started from
     (same config and run seed, nothing loaded): the untrained team of that run."""
-    from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
-    from corral.training.run_state import checkpoint_record
+    from corral.learner.checkpoint import learner_from_checkpoint
+    from corral.training.run_state import read_record
 
     if not os.path.isfile(path):
         raise ValueError(f"checkpoint {path!r} not found")
     try:
-        state = checkpoint_record(read_checkpoint(path).get("extra") or {}, str(path))
+        state = read_record(path)
     except ValueError:
         raise
     except Exception as e:  # noqa: BLE001 - torch raises many kinds on a non-checkpoint file

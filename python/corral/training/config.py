@@ -435,13 +435,17 @@ def checkpoint_scenario(stored: str, checkpoint: str | os.PathLike[str]) -> str:
     return found
 
 
-def stage_overrides(cfg: "TrainConfig", state: "RunState | FrozenRunners | None" = None) -> dict[str, Any]:
-    """The scenario overrides of the team a run holds: those of the stage its checkpoint's
-    run state is at (the last stage, the one a finished run ends with, when it has no
-    curriculum state), the run's own `overrides` on top (as `Curriculum.overrides`)."""
+def checkpoint_stage(cfg: "TrainConfig", state: "RunState | FrozenRunners | None" = None) -> "Stage":
+    """The stage of `cfg` a checkpoint's team is at: its run state's, or the last stage (the
+    one a finished run ends with) when it has no curriculum state."""
     at = None if state is None else state.stage_index
-    index = len(cfg.stages) - 1 if at is None else at
-    return {**cfg.stages[index].overrides, **cfg.overrides}
+    return cfg.stages[len(cfg.stages) - 1 if at is None else at]
+
+
+def stage_overrides(cfg: "TrainConfig", state: "RunState | FrozenRunners | None" = None) -> dict[str, Any]:
+    """The scenario overrides of the team a run holds: those of its `checkpoint_stage`, the
+    run's own `overrides` on top (as `Curriculum.overrides`)."""
+    return {**checkpoint_stage(cfg, state).overrides, **cfg.overrides}
 
 
 def checkpoint_play_scenario(state: "RunState | FrozenRunners", checkpoint: str | os.PathLike[str], scenario: str | None = None,

@@ -15,7 +15,7 @@ import corral
 from corral.learner.checkpoint import read_checkpoint, save_checkpoint
 from corral.learner.poca import PocaConfig, PocaLearner
 
-from .config import TrainConfig, checkpoint_play_scenario
+from .config import TrainConfig, checkpoint_play_scenario, checkpoint_stage
 from .run_state import FrozenRunners, RunState
 
 
@@ -31,7 +31,7 @@ def export_frozen_runners(run: str | Path, out: str | Path | None = None) -> Pat
         raise ValueError(f"{run}: the run has not frozen its runners (no time-constrained freeze yet)")
     cfg = TrainConfig.from_dict(state.config or {})
     weights = torch.load(run / "selfplay" / "runner" / f"{int(snap_id):06d}.pt", map_location="cpu", weights_only=True)
-    stage = cfg.stages[state.stage_index or 0]
+    stage = checkpoint_stage(cfg, state)
     learner_cfg: dict[str, Any] = {**PocaConfig.saved(payload["learner"]["config"]), **stage.learner}
     scenario = checkpoint_play_scenario(state, run / "checkpoint.pt", cfg=cfg)
     spec = corral.VecEnv(scenario, 1).spec

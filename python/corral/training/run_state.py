@@ -114,6 +114,13 @@ class FrozenRunners:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+def read_record(path: str | os.PathLike[str]) -> "RunState | FrozenRunners":
+    """The record of the checkpoint file at `path`, whichever kind it is (`checkpoint_record`)."""
+    from corral.learner.checkpoint import read_checkpoint
+
+    return checkpoint_record(read_checkpoint(path).get("extra") or {}, str(path))
+
+
 def checkpoint_record(extra: Mapping[str, Any], source: str = "checkpoint") -> "RunState | FrozenRunners":
     """The record of a checkpoint's `extra`, whichever kind of file it is: a frozen-runner
     export (schema `FROZEN_SCHEMA`, or its keys without a schema) or a training run's
