@@ -102,7 +102,7 @@ def run_episodes(
         r.close()
         os.remove(tmp.format(e, starts[e]))
     result: dict[str, Any] = {
-        "metrics": np.stack(rows[:episodes]).astype(np.float32),
+        "metrics": np.stack(rows[:episodes]),
         "metric_names": list(env.spec["metrics"]),
     }
     if mcap_dir is not None:
