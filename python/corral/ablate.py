@@ -42,7 +42,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.sweep import load_run_configs, optional_pyplot, train_or_resume
+from corral.sweep import load_run_configs, optional_pyplot, save_curve_figure, train_or_resume
 
 #: Points of the common env-step grid the training curves are averaged on.
 CURVE_POINTS = 50
@@ -243,15 +243,7 @@ def plot_curves(report: Mapping[str, Any], path: Path) -> bool:
         ax.plot(grid, ys.mean(0), color=f"C{i}", label=f"{name} (n = {len(curves)})")
         ax.fill_between(grid, ys.min(0), ys.max(0), color=f"C{i}", alpha=0.2)
         drawn += 1
-    ax.set_xlabel("env steps")
-    ax.set_ylabel("training catch steps / episode")
-    ax.set_title("training processes: mean over seeds, band min–max", fontsize=10)
-    ax.grid(alpha=0.3)
-    if drawn:
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    save_curve_figure(plt, fig, ax, path, "training processes: mean over seeds, band min–max", drawn, fontsize=8)
     return True
 
 

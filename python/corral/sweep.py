@@ -217,16 +217,24 @@ def plot_curves(rows: list[dict[str, Any]], key: str, path: Path) -> bool:
         smooth = np.convolve(values, np.ones(k) / k, mode="valid")
         ax.plot(steps[k - 1:], smooth, "o-", markersize=3, label=f"{r['x']}")  # markers: a short run may log one episode
         drawn += 1
+    save_curve_figure(plt, fig, ax, path, "training processes (moving mean of 5)", drawn,
+                      title=key, fontsize=8, title_fontsize=8)
+    return True
+
+
+def save_curve_figure(plt: Any, fig: Any, ax: Any, path: Path, heading: str, drawn: int, **legend: Any) -> None:
+    """Labels a training-curve axes (env steps against training catch steps per episode),
+    adds the legend when `drawn` lines were drawn, and writes and closes the figure (the
+    sweep's and the ablation's curve plots)."""
     ax.set_xlabel("env steps")
     ax.set_ylabel("training catch steps / episode")
-    ax.set_title("training processes (moving mean of 5)", fontsize=10)
+    ax.set_title(heading, fontsize=10)
     ax.grid(alpha=0.3)
     if drawn:
-        ax.legend(title=key, fontsize=8, title_fontsize=8)
+        ax.legend(**legend)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-    return True
 
 
 def main(argv: list[str] | None = None) -> int:
