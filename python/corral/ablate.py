@@ -94,13 +94,14 @@ def check_runners(values: Sequence[str] | None) -> list[str]:
     return runners
 
 
-def evaluation_overrides(cfg: Any, args: argparse.Namespace) -> dict[str, Any]:
-    """The scenario overrides the variant's final teams play under: its last stage's, the
+def evaluation_overrides(cfg: Any, args: argparse.Namespace, state: Any) -> dict[str, Any]:
+    """The scenario overrides a run's final team plays under: those of the stage its run
+    ended in (`state`, its `RunState`; a budget cut short of the curriculum ends early), the
     episode cut at `--horizon` (default: that stage's episode length)."""
     import corral
     from corral.training.config import stage_overrides
 
-    overrides = stage_overrides(cfg)
+    overrides = stage_overrides(cfg, state)
     horizon = args.horizon or corral.load_scenario(cfg.scenario, **overrides).to_dict()["episode"]["max_steps"]
     return {**overrides, "episode.max_steps": int(horizon)}
 
@@ -263,12 +264,12 @@ def main(argv: list[str] | None = None) -> int:
     configs = load_run_configs(args.configs, args.total_steps)
     variants: dict[str, Any] = {}
     for name, path, cfg in configs:
-        overrides = evaluation_overrides(cfg, args)
         runs = []
         for seed in seeds:
             run = out / name / f"seed-{seed}"
             summary = train_or_resume(replace(cfg, seed=seed, output=str(run)), run, args.quiet, tag="ablate")
             state = RunState.read(run / "checkpoint.pt")
+            overrides = evaluation_overrides(cfg, args, state)
             ev = {r: evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps, r, args) for r in runners}
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
                          "wall_time_s": summary.get("wall_time_s"), "eval": ev, "curve": run_curve(state)})

@@ -12,7 +12,7 @@ import pytest
 import torch
 from scipy import stats
 
-from conftest import write_tiny_config
+from conftest import ROOT, write_tiny_config
 from corral.cli import main as cli
 
 
@@ -77,3 +77,21 @@ def test_bad_ablation_input_is_one_line_before_any_run(scenarios, tmp_path, caps
     assert cli(["ablate", config, "--out", str(tmp_path / "a"), *extra]) != 0
     assert message in capsys.readouterr().err
     assert not (tmp_path / "a").exists()
+
+
+def test_a_run_cut_short_of_its_curriculum_is_evaluated_on_the_stage_it_ended_in():
+    """Fig. 13's reduced-budget arms end in stage 0c of the paper pipeline (catchers only,
+    positions given or not): their teams are evaluated there, not on the last stage's full
+    team (whose observers and relay their networks never saw)."""
+    from corral.ablate import evaluation_overrides, parser
+    from corral.training.config import load_train_config
+    from corral.training.run_state import RunState
+
+    args = parser().parse_args(["x.toml", "--horizon", "1000"])
+    for name, positions in (("fig13-location", "given"), ("fig13-no-location", "none")):
+        cfg = load_train_config(ROOT / "configs" / f"{name}.toml")
+        ended = evaluation_overrides(cfg, args, RunState(curriculum={"index": 2}))
+        assert ended["robots.observer.count"] == 0 and ended["robots.communication.count"] == 0
+        assert ended["comms.runner_positions"] == positions and ended["episode.max_steps"] == 1000
+        last = evaluation_overrides(cfg, args, RunState(curriculum={"index": len(cfg.stages) - 1}))
+        assert "robots.observer.count" not in last
