@@ -105,6 +105,7 @@ DELEGATED = {
                               "scenario value (team size, Fig. 14(a))"),
     "ablate": ("corral.ablate", "train every config with every seed, evaluate the final teams on the same "
                                 "validation episodes and compare the variants over the seeds (Figs. 10, 12, 13)"),
+    "router": ("corral.router", "a zenoh router that env servers and learners on several hosts join"),
     "repro": ("corral.repro", "re-play a stored study's episodes for one team and compare them with its "
                               "per-episode values (eval.json)"),
 }

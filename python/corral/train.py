@@ -5,12 +5,18 @@ its curriculum stages and self-play pool, if any); `corral train --resume DIR` c
 the run in DIR from its last checkpoint bit-for-bit (the stored `config.json`, through the
 same typed loader). `--remote ID...` takes the rollouts from `corral-server` instances for
 every kind of run. See `corral.training` for the outputs.
+
+Data-parallel: `torchrun --nproc-per-node N -m corral train CONFIG` (or `corral train
+--nproc N CONFIG`, which starts that torchrun on this host) splits `num_envs` over N
+ranks, sums their gradients (gloo on CPU, NCCL on GPU) and writes the run folder from
+rank 0 (`corral.training.parallel`); `--resume` needs the same N.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 from pathlib import Path
 
@@ -31,7 +37,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--remote", nargs="+", metavar="ID",
                    help="train on corral-server instances with these ids (each stage on those serving its scenario)")
     p.add_argument("--connect", nargs="+", metavar="ENDPOINT", help="zenoh endpoints of the servers (default tcp/127.0.0.1:7450)")
+    p.add_argument("--nproc", type=int, metavar="N",
+                   help="data-parallel ranks on this host: runs `torchrun --standalone --nproc-per-node N -m corral "
+                        "train ...` (num_envs splits over them; gloo on CPU, NCCL on GPU)")
     return p
+
+
+def launch(nproc: int, argv: list[str]) -> int:
+    """`corral train --nproc N ...`: the same command under torchrun, N ranks on this host."""
+    if nproc < 1:
+        raise ValueError(f"--nproc must be >= 1, got {nproc}")
+    rest, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--nproc":
+            skip = True
+        elif not a.startswith("--nproc="):
+            rest.append(a)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc-per-node={nproc}",
+           "-m", "corral", "train", *rest]
+    return subprocess.call(cmd)
 
 
 def _num(x: float | None, digits: int) -> str:
@@ -42,6 +68,8 @@ def _num(x: float | None, digits: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral train`."""
     args = parser().parse_args(argv)
+    if args.nproc is not None:
+        return launch(args.nproc, list(sys.argv[2:] if argv is None else argv))
     if args.resume:
         out = Path(args.resume)
         saved = out / "config.json"
@@ -68,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg.device = args.device
     cfg.output = str(out)
     summary = train(cfg, out, resume=bool(args.resume), progress=not args.quiet, remote=args.remote, connect=args.connect)
+    if not summary:  # a data-parallel rank other than 0: rank 0 reports
+        return 0
     catch = summary["final_metrics"]["catch_steps"]
     print(
         f"trained {summary['env_steps']} env steps in {summary['wall_time_s']:.0f} s ({_num(summary['sps'], 0)} "

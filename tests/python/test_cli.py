@@ -29,8 +29,8 @@ def test_bad_scenario_is_a_clear_error():
 def test_help_lists_the_subcommands():
     out = subprocess.run([sys.executable, "-m", "corral.cli", "--help"], capture_output=True, text=True, check=True)
     listed = set(out.stdout.split("{", 1)[1].split("}", 1)[0].split(","))
-    assert listed == {"train", "eval", "export", "replay", "sweep", "ablate", "repro", "bench", "bench-remote", "bench-learner",
-                      "bench-record"}
+    assert listed == {"train", "eval", "export", "replay", "sweep", "ablate", "router", "repro", "bench", "bench-remote",
+                      "bench-learner", "bench-record"}
 
 
 def test_bench_learner_times_the_config_scenario_with_its_overrides(tmp_path, monkeypatch):

@@ -236,3 +236,56 @@ def test_curriculum_selfplay_run_on_remote_servers_equals_the_in_process_run(sta
         for key in a[group]:
             assert torch.equal(a[group][key], b[group][key]), key
     assert remote["final_metrics"] == local["final_metrics"]
+
+
+@pytest.mark.parametrize("shm", [True, False], ids=["shm", "no-shm"])
+def test_two_servers_and_a_learner_through_a_zenoh_router(server_bin, tmp_path, shm):
+    """The multi-host recipe on loopback (docs/serving.md): `corral router`'s router, two
+    servers in client mode with the shipped `deploy/zenoh/server-router.json5` (its
+    ROUTER_HOST set), nothing listening on them, a learner connected only to the router; the
+    envs are those of in-process ones, bit for bit."""
+    from conftest import ROOT
+
+    from corral.router import open_router
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = open_router([endpoint])
+    config = tmp_path / "server-router.json5"
+    shipped = (ROOT / "deploy" / "zenoh" / "server-router.json5").read_text()
+    assert "tcp/ROUTER_HOST:7447" in shipped
+    config.write_text(shipped.replace("tcp/ROUTER_HOST:7447", endpoint))
+    procs = []
+    try:
+        for sid, envs in (("alpha", 2), ("beta", 3)):
+            cmd = [server_bin, "serve", "--scenario", str(SCENARIOS / "smoke-all.toml"), "--envs", str(envs), "--id", sid,
+                   "--seed", "1", "--threads", "1", "--zenoh-config", str(config), *([] if shm else ["--no-shm"])]
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        remote = RemoteVecEnv(["alpha", "beta"], connect=[endpoint], timeout=20)
+        assert remote.num_envs == 5
+        sc = corral.Scenario.from_toml(remote.scenario_toml)
+        local = [corral.VecEnv(sc, 2, seed=10), corral.VecEnv(sc, 3, seed=11)]  # server k is reset with seed + k
+        remote.reset(seed=10)
+        rng = np.random.default_rng(0)
+        for t in range(8):
+            act = random_actions(remote, rng)
+            r = flat(*remote.step(act))
+            la = flat(*local[0].step({k: v[:2] for k, v in act.items()}))
+            lb = flat(*local[1].step({k: v[2:] for k, v in act.items()}))
+            for key in la:
+                assert same_bits(r[key], np.concatenate([la[key], lb[key]])), f"step {t}: {key}"
+        remote.close()
+    finally:
+        for p in procs:
+            p.terminate()
+            p.wait(timeout=10)
+        router.close()
+
+
+def test_corral_router_refuses_an_endpoint_it_cannot_listen_on_in_one_line():
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "corral", "router", "--listen", "tcp/256.1.1.1:7447"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    assert done.stderr.startswith("corral router: error: cannot open a zenoh router on ['tcp/256.1.1.1:7447']")
+    assert len(done.stderr.strip().splitlines()) == 1

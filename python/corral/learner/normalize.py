@@ -4,7 +4,7 @@ mean and variance per value column of a team."""
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -17,12 +17,28 @@ class RunningNorm:
         self.enabled = enabled
         self.mean, self.var, self.count = 0.0, 1.0, 1e-4
 
-    def update(self, x: Tensor) -> None:
-        if not self.enabled or x.numel() == 0:
+    def update(self, x: Tensor, reducer: Any = None) -> None:
+        """Feeds a batch `x`; with a data-parallel `reducer`, the batch is every rank's `x`
+        together (two-pass moments summed over the ranks; every rank must call)."""
+        if not self.enabled:
             return
         x = x.detach().double()
-        n = float(x.numel())
-        mean, var = float(x.mean()), float(x.var(unbiased=False))
+        if reducer is None:
+            if x.numel() == 0:
+                return
+            n = float(x.numel())
+            mean, var = float(x.mean()), float(x.var(unbiased=False))
+        else:
+            s = reducer.sum(torch.stack([x.new_tensor(float(x.numel())), x.sum()]))
+            n = float(s[0])
+            if n == 0.0:
+                return
+            mean = float(s[1]) / n
+            var = float(reducer.sum(((x - mean) ** 2).sum().reshape(1))[0]) / n
+        self._merge(n, mean, var)
+
+    def _merge(self, n: float, mean: float, var: float) -> None:
+        """Chan et al.'s merge of a batch of `n` values with moments `mean`, `var`."""
         delta, total = mean - self.mean, self.count + n
         self.mean += delta * n / total
         self.var = (self.var * self.count + var * n + delta * delta * self.count * n / total) / total
@@ -65,11 +81,12 @@ class GroupNorms:
         mean, std = self._stats(cols, x)
         return x * std + mean
 
-    def update(self, returns: Tensor, valid: Tensor, cols: Sequence[str]) -> None:
-        """Feeds the valid entries of `returns (..., G)` to the norms of their columns."""
+    def update(self, returns: Tensor, valid: Tensor, cols: Sequence[str], reducer: Any = None) -> None:
+        """Feeds the valid entries of `returns (..., G)` to the norms of their columns (of
+        every rank's, with a data-parallel `reducer`)."""
         for name in dict.fromkeys(cols):
             pick = [j for j, c in enumerate(cols) if c == name]
-            self.norms[name].update(returns[..., pick][valid[..., pick]])
+            self.norms[name].update(returns[..., pick][valid[..., pick]], reducer)
 
     def state_dict(self) -> dict[str, dict[str, float]]:
         return {n: v.state_dict() for n, v in self.norms.items()}

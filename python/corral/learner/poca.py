@@ -56,7 +56,7 @@ from torch import Tensor, nn
 
 from corral.spec import TeamLayout, kind_layouts, team_layouts
 
-from .losses import clipped_value_loss, imitation_loss, masked_mean, policy_loss
+from .losses import clipped_value_loss, imitation_loss, imitation_mask, masked_mean, policy_loss
 from .networks import Actor, TeamCritic, build
 from .normalize import GroupNorms
 from .poca_config import PocaConfig
@@ -146,6 +146,9 @@ class PocaLearner:
         #: teacher actions for; set by the training loop per update (a curriculum stage's
         #: `teacher` schedule), 0 otherwise.
         self.imitation_weight = 0.0
+        #: The data-parallel collectives (`corral.learner.distributed.Reducer`) when this is
+        #: one rank of several, each updating on its own envs' rollout; None in one process.
+        self.reducer: Any = None
 
     @property
     def kind_groups(self) -> bool:
@@ -237,7 +240,9 @@ class PocaLearner:
                 for k, (s, stop) in team.offsets().items():
                     m = acted[..., s:stop]
                     a = adv[..., s:stop]
-                    if m.any():
+                    if self.reducer is not None:
+                        adv[..., s:stop] = self._normalized_over_ranks(a, m)
+                    elif m.any():
                         mean, std = a[m].mean(), a[m].std(unbiased=False)
                         adv[..., s:stop] = (a - mean) / (std + 1e-8)
             valid_ret = returns[flags.valid]
@@ -251,7 +256,7 @@ class PocaLearner:
                     r, m = returns[..., j], flags.valid[..., j]
                     stats[f"return_mean/{kind}"] = float(r[m].mean()) if m.any() else 0.0
                     stats[f"explained_variance/{kind}"] = _explained_variance(v_all[:-1, ..., j][m], r[m])
-            norm.update(returns, flags.valid, cols)
+            norm.update(returns, flags.valid, cols, self.reducer)
             out[name] = TeamBatch(
                 returns=norm.normalize(returns, cols).flatten(0, 1),
                 old_values=norm.normalize(v_all[:-1], cols).flatten(0, 1),
@@ -264,22 +269,54 @@ class PocaLearner:
             )
         return out
 
+    def _normalized_over_ranks(self, a: Tensor, m: Tensor) -> Tensor:
+        """`a` standardised by the mean and SD of its `m` entries over every rank (two
+        passes, each summed over the ranks; unchanged when no rank has an entry)."""
+        x = a[m]
+        s = self.reducer.sum(torch.stack([x.new_tensor(float(x.numel())), x.sum()]))
+        if float(s[0]) == 0.0:
+            return a
+        mean = s[1] / s[0]
+        var = self.reducer.sum(((x - mean) ** 2).sum().reshape(1))[0] / s[0]
+        return (a - mean) / (var.sqrt() + 1e-8)
+
     # ----------------------------------------------------------------------------- losses
 
+    def term_counts(self, buffer: RolloutBuffer, batch: Mapping[str, TeamBatch], idx: Tensor) -> dict[str, Tensor]:
+        """The entries behind each masked mean of `loss` on env-steps `idx`: `<team>/value`,
+        `<team>/baseline`, `<kind>/policy` (and entropy), `<kind>/imitation`."""
+        out: dict[str, Tensor] = {}
+        for name, team in self.teams.items():
+            tb = batch[name]
+            valid = tb.agent_valid[idx]
+            out[f"{name}/value"] = tb.group_valid[idx].sum()
+            out[f"{name}/baseline"] = valid.sum()
+            for kind, (s, stop) in team.offsets().items():
+                out[f"{kind}/policy"] = valid[:, s:stop].sum()
+                if kind in buffer.teacher and self.imitation_weight > 0.0:
+                    out[f"{kind}/imitation"] = imitation_mask(buffer, kind, idx, valid[:, s:stop]).sum()
+        return out
+
     def loss(
-        self, buffer: RolloutBuffer, batch: Mapping[str, TeamBatch], idx: Tensor
+        self, buffer: RolloutBuffer, batch: Mapping[str, TeamBatch], idx: Tensor,
+        counts: Mapping[str, Tensor] | None = None,
     ) -> tuple[Tensor, dict[str, Tensor]]:
-        """Total loss of the env-steps `idx (M,)` and its named terms (detached)."""
+        """Total loss of the env-steps `idx (M,)` and its named terms (detached). `counts`
+        (`term_counts` summed over the data-parallel ranks) divides each masked mean, so
+        that the ranks' losses add up to the loss of all their env-steps together."""
         cfg = self.config
+        c = counts or {}
         total = torch.zeros((), device=self.device)
         terms: dict[str, Tensor] = {}
         for name, team in self.teams.items():
             tb = batch[name]
             obs, actions, alive = self._team_obs(team, buffer, idx)
             v, b = self.critics[name].value_and_baselines(obs, actions, alive)  # (M, G), (M, N)
-            l_v = clipped_value_loss(v, tb.old_values[idx], tb.returns[idx], tb.group_valid[idx], cfg.epsilon)
+            l_v = clipped_value_loss(v, tb.old_values[idx], tb.returns[idx], tb.group_valid[idx], cfg.epsilon,
+                                     c.get(f"{name}/value"))
             l_b = clipped_value_loss(
-                b, tb.old_baselines[idx], tb.agent_returns[idx], tb.agent_valid[idx], cfg.epsilon
+                b, tb.old_baselines[idx], tb.agent_returns[idx], tb.agent_valid[idx], cfg.epsilon,
+                c.get(f"{name}/baseline"),
             )
             total = total + cfg.value_coef * (l_v + cfg.baseline_coef * l_b)
             terms[f"{name}/value_loss"] = l_v.detach()
@@ -291,11 +328,13 @@ class PocaLearner:
                 logp, entropy, mean = self.actors[kind].evaluate(flat, u)
                 old = buffer.logp[kind].flatten(0, 1)[idx]  # (M, n)
                 mask = tb.agent_valid[idx][:, s:stop]
-                l_pi, info = policy_loss(logp.view(m, n), old, tb.advantages[idx][:, s:stop], mask, cfg.epsilon)
-                h = masked_mean(entropy.view(m, n), mask)
+                l_pi, info = policy_loss(logp.view(m, n), old, tb.advantages[idx][:, s:stop], mask, cfg.epsilon,
+                                         c.get(f"{kind}/policy"))
+                h = masked_mean(entropy.view(m, n), mask, c.get(f"{kind}/policy"))
                 total = total + l_pi - cfg.beta * h
                 if kind in buffer.teacher and self.imitation_weight > 0.0:
-                    l_im, labelled = imitation_loss(mean.view(m, n, -1), buffer, kind, idx, mask)
+                    l_im, labelled = imitation_loss(mean.view(m, n, -1), buffer, kind, idx, mask,
+                                                    c.get(f"{kind}/imitation"))
                     total = total + self.imitation_weight * l_im
                     terms[f"{kind}/imitation_loss"] = l_im.detach()
                     terms[f"{kind}/imitation_share"] = labelled
@@ -326,6 +365,9 @@ class PocaLearner:
         any_valid = torch.zeros(buffer.num_steps * buffer.num_envs, dtype=torch.bool, device=self.device)
         for tb in batch.values():
             any_valid |= tb.agent_valid.any(-1)
+        if self.reducer is not None:
+            # Every rank draws the order of all ranks' env-steps and takes its own rows.
+            any_valid = self.reducer.gather_envs(any_valid.view(buffer.num_steps, buffer.num_envs)).flatten()
         rows = any_valid.nonzero().squeeze(-1).cpu()
         sums: dict[str, float] = {}
         count = 0
@@ -335,9 +377,12 @@ class PocaLearner:
             for mb in order.tensor_split(splits):
                 if mb.numel() == 0:
                     continue
-                loss, terms = self.loss(buffer, batch, mb.to(self.device))
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                if self.reducer is not None:
+                    mb, terms = self._rank_step(buffer, batch, mb)
+                else:
+                    loss, terms = self.loss(buffer, batch, mb.to(self.device))
+                    self.optimizer.zero_grad(set_to_none=True)
+                    loss.backward()
                 for name, params in self.param_groups.items():
                     if cfg.max_grad_norm is not None:
                         gn = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm, foreach=True)
@@ -345,6 +390,8 @@ class PocaLearner:
                         gn = _grad_norm(params)
                     terms[f"{name}/grad_norm"] = gn.detach()
                 self.optimizer.step()
+                if mb.numel() == 0:
+                    continue
                 for key, val in terms.items():
                     sums[key] = sums.get(key, 0.0) + float(val)
                 count += 1
@@ -353,6 +400,37 @@ class PocaLearner:
         for name, tb in batch.items():
             out.update({f"{name}/{k}": v for k, v in tb.stats.items()})
         return out
+
+    def _rank_step(self, buffer: RolloutBuffer, batch: Mapping[str, TeamBatch],
+                   global_rows: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+        """One data-parallel minibatch: this rank's rows of the global minibatch (env-steps
+        numbered over every rank's envs, rank order), its share of the global loss, and the
+        gradients summed over the ranks. Returns its local rows and loss terms."""
+        e_local = buffer.num_envs
+        e_all = e_local * self.reducer.world
+        t, e = global_rows // e_all, global_rows % e_all
+        lo = self.reducer.rank * e_local
+        mine = (e >= lo) & (e < lo + e_local)
+        mb = (t[mine] * e_local + (e[mine] - lo)).to(self.device)
+        local = self.term_counts(buffer, batch, mb)
+        total = self.reducer.sum(torch.stack([v.to(torch.float64) for v in local.values()]))
+        counts = dict(zip(local, total))
+        self.optimizer.zero_grad(set_to_none=True)
+        terms: dict[str, Tensor] = {}
+        if mb.numel():
+            loss, terms = self.loss(buffer, batch, mb, counts)
+            loss.backward()
+        self.reducer.sum_grads(self.parameters())
+        return mb, terms
+
+    def attach(self, reducer: Any) -> None:
+        """Makes this learner one data-parallel rank of `reducer`'s group: rank 0's weights
+        on every rank (they start alike; Adam's state then stays alike, the summed
+        gradients being the same everywhere)."""
+        self.reducer = reducer
+        if reducer is not None:
+            reducer.broadcast_module(self.actors)
+            reducer.broadcast_module(self.critics)
 
     # ----------------------------------------------------------------------------- state
 

@@ -55,6 +55,7 @@ from .config import LearnPolicy, TrainConfig
 from .run_state import RunState
 from .curriculum import Curriculum
 from .log import Progress, RunRecord, ScalarLog, Throughput
+from .parallel import NullLog, Ranks
 from .replay import ActionLog, LoggedEnv
 from .selfplay import EpisodeHooks, SelfPlay
 from .teacher import ScriptedTeacher
@@ -80,16 +81,22 @@ def choose_device(name: str) -> torch.device:
 class Envs:
     """Builds the env of a stage: in process, or from the `remote` servers serving it."""
 
-    def __init__(self, cfg: TrainConfig, remote: Sequence[str] | None, connect: Sequence[str] | None) -> None:
+    def __init__(self, cfg: TrainConfig, remote: Sequence[str] | None, connect: Sequence[str] | None,
+                 ranks: Ranks | None = None) -> None:
         self.cfg, self.remote, self.connect = cfg, list(remote or []), connect
+        self.ranks = ranks or Ranks()
+        if self.remote and self.ranks.world > 1:
+            raise ValueError("--remote with several ranks (torchrun) is not supported yet: train on in-process envs")
+        self.share = self.ranks.share(cfg.num_envs)
         self._served: dict[str, Any] = {}  # server id -> the Scenario it serves
 
     def build(self, scenario: Any, stage: int) -> Any:
         if not self.remote:
             # PERF: the env writes the grids in the form the encoders take (`grid_channels`).
             scenario = with_network_grids(scenario, self.cfg.learner.grid_target)
-            return corral.VecEnv(scenario, self.cfg.num_envs, seed=self.cfg.seed + 101 * stage,
-                                 threads=self.cfg.env_threads or None)
+            envs, first = self.share
+            return corral.VecEnv(scenario, envs, seed=self.cfg.seed + 101 * stage,
+                                 threads=self.cfg.env_threads or None, first_env=first)
         if not self._served:
             for sid in self.remote:
                 probe = RemoteVecEnv([sid], connect=self.connect)
@@ -126,15 +133,19 @@ class Trainer:
                  remote: Sequence[str] | None = None, connect: Sequence[str] | None = None) -> None:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
-        self.cfg, self.out, self.progress = cfg, out, progress
+        self.cfg, self.out = cfg, out
         self.device = choose_device(cfg.device)
-        out.mkdir(parents=True, exist_ok=True)
+        #: This process's data-parallel rank (rank 0 of 1 without torchrun).
+        self.ranks = Ranks.join(self.device)
+        self.progress = progress and self.ranks.lead
+        self.mine = self.ranks.folder(out)
+        self.mine.mkdir(parents=True, exist_ok=True)
         self.ckpt = out / "checkpoint.pt"
         payload = read_checkpoint(self.ckpt) if resume else None
         state = RunState() if payload is None else RunState.from_dict(payload["extra"], str(self.ckpt))
         #: Every session that wrote into the run (a resumed run lists each), newest last.
         self.sessions = list(state.provenance) + [provenance()]
-        if payload is None:
+        if payload is None and self.ranks.lead:
             (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
         self.cur = Curriculum(cfg.stages)
         self.record = RunRecord()
@@ -146,26 +157,27 @@ class Trainer:
         if payload is not None:
             self.cur.load_state_dict(state.curriculum)
             self.record.load_state_dict(state.record)
-        self.envs = Envs(cfg, remote, connect)
+        self.envs = Envs(cfg, remote, connect, self.ranks)
         self.scenario = corral.load_scenario(cfg.scenario, **self.cur.overrides(cfg.overrides))
         self.env = self.envs.build(self.scenario, self.cur.index)
         self.spec = Spec.parse(self.env.spec)
         # A run whose `[policies]` script a kind has no self-play pool, whatever `[selfplay]`
         # it inherits: the scripted kinds play as configured in every stage.
         scripted_run = any(not isinstance(p, LearnPolicy) for p in cfg.policies.values())
-        if cfg.selfplay is not None and scripted_run and progress:
+        if cfg.selfplay is not None and scripted_run and self.progress:
             print(f"[train] [policies] script {sorted(cfg.policies)}: no self-play pool ([selfplay] ignored)",
                   file=sys.stderr)
         self.sp = None if cfg.selfplay is None or scripted_run else SelfPlay(cfg.selfplay, self.spec.kind_team,
-                                                                            out / "selfplay", cfg.seed)
+                                                                            self.mine / "selfplay", cfg.seed)
         if self.sp is not None:
             self.sp.metric_names = list(self.spec.metrics)
+            self.sp.defer = self.ranks.world > 1
             if payload is not None:
                 self.sp.load_state_dict(state.selfplay)
         #: The critic and value normaliser of a team the learner drops (the runners at a
         #: freeze), kept for the stage in which it learns again (`per-level` self-play).
         self.parked: dict[str, Any] = dict(state.parked)
-        self.actions = ActionLog(out / "actions.bin")
+        self.actions = ActionLog(self.mine / "actions.bin")
         self.enc = dict(cfg.learner.encoder_kwargs())
         self.begin_level()
         if payload is None:
@@ -173,8 +185,9 @@ class Trainer:
         else:
             self._resume(payload, state)
         self.key = self.opponents()
-        self.log = ScalarLog(out, purge_step=self.env_steps if payload is not None else None)
-        self.bar = Progress(cfg.total_steps, self.env_steps, cfg.print_every_s, progress)
+        self.log = ScalarLog(out, purge_step=self.env_steps if payload is not None else None) if self.ranks.lead \
+            else NullLog()
+        self.bar = Progress(cfg.total_steps, self.env_steps, cfg.print_every_s, self.progress)
         self.perf = Throughput(epochs=self.learner_cfg().epochs)
         self.t_start = self.stage_t0 = time.monotonic()
         self.checkpoints = 0
@@ -196,6 +209,7 @@ class Trainer:
             carry_over(init, self.learner)
         elif warm is not None:
             _warm_start(self.learner, warm, cfg.init, quiet=not self.progress)
+        self.own(self.learner, cfg.seed)
         self.collector_seed = cfg.seed
         self.collector = self.make_collector(self.env, self.learner, self.spec, self.collector_seed)
         self.collector.reset(seed=env_seed(cfg.seed, self.update))
@@ -206,11 +220,24 @@ class Trainer:
         self.learner = PocaLearner(self.spec, self.learner_cfg(), seed=self.cfg.seed, device=self.device,
                                    teams=payload["learner"]["teams"])
         self.learner.load_state_dict(payload["learner"])
+        self.learner.attach(self.ranks.reducer)
         self.collector_seed = int(state.collector_seed)
         self.collector = self.make_collector(self.env, self.learner, self.spec, self.collector_seed)
-        self.collector.load_state_dict(payload["collector"])
-        obs, info = self.actions.replay(self.env, state.actions)
+        collector, actions = payload["collector"], state.actions
+        if not self.ranks.lead:
+            mine = self.ranks.load_state(self.out, self.update)
+            self.learner.sample_generator.set_state(mine["sample_generator"])
+            collector, actions = mine["collector"], mine["actions"]
+        self.collector.load_state_dict(collector)
+        obs, info = self.actions.replay(self.env, actions)
         self.collector.adopt(obs, info["alive"], info.get("global_state"))
+
+    def own(self, learner: PocaLearner, seed: int) -> None:
+        """Makes a new learner this rank's: the data-parallel collectives, and on ranks
+        other than 0 an action-sampling stream of their own."""
+        learner.attach(self.ranks.reducer)
+        if not self.ranks.lead:
+            learner.sample_generator.manual_seed(self.ranks.seed(seed + 1))
 
     # ------------------------------------------------------------------ the current stage
 
@@ -239,6 +266,7 @@ class Trainer:
         """The collector of this stage: the learner's kinds, the configured and pool opponents
         (with the stage's `mix`), the stage's teacher, the action log and the episode hooks."""
         cfg, stage = self.cfg, self.cur.stage
+        seed = self.ranks.seed(seed)
         sources = build_sources(spec, self.policies(), seed, self.device)
         hooks: list[Any] = []
         if self.pooled():
@@ -343,9 +371,19 @@ class Trainer:
                          selfplay=None if sp is None else sp.state_dict(), parked=self.parked,
                          provenance=self.sessions).to_dict()
         if path is not None and path != self.ckpt:
-            save_checkpoint(path, self.learner, None, state)
+            if self.ranks.lead:
+                save_checkpoint(path, self.learner, None, state)
             return
-        save_checkpoint(self.ckpt, self.learner, self.collector, state)
+        if not self.ranks.lead:
+            self.ranks.save_state(self.out, self.update, {
+                "collector": self.collector.state_dict(), "actions": self.actions.state_dict(),
+                "sample_generator": self.learner.sample_generator.get_state()})
+        self.ranks.barrier()
+        if self.ranks.lead:
+            save_checkpoint(self.ckpt, self.learner, self.collector, state)
+        self.ranks.barrier()
+        if not self.ranks.lead:
+            self.ranks.prune_states(self.out, self.update)
         if sp is not None:
             sp.prune_files()
         self.log.flush()
@@ -381,6 +419,7 @@ class Trainer:
             old = self.learner
             self.learner = PocaLearner(self.spec, self.learner_cfg(), seed=cfg.seed + self.update, device=self.device,
                                        teams=teams)
+            self.own(self.learner, cfg.seed + self.update)
             copied = carry_over(old, self.learner)
             if cfg.init:
                 # Kinds new to the learner (observers joining, …) start from the init
@@ -412,7 +451,13 @@ class Trainer:
             stats["imitation_weight"] = learner.imitation_weight
         t2 = time.monotonic()
         roll = self.collector.pop_stats()
-        batch = self.env.num_envs * cfg.num_steps
+        batch = self.env.num_envs * cfg.num_steps * self.ranks.world
+        if self.ranks.world > 1:
+            # Every rank decides from every rank's episodes (curriculum, self-play, logs).
+            roll.episode_metrics = self.ranks.gather_rows(roll.episode_metrics)
+            if sp is not None:
+                sp.settle(self.ranks.gather_rows(sp.pending))
+                sp.pending.clear()
         self.update += 1
         self.env_steps += batch
         self.perf.add(batch, t1 - t0, t2 - t1)
@@ -435,14 +480,14 @@ class Trainer:
                 self.collector.reset(seed=env_seed(cfg.seed, self.update))
             self.checkpoint()
             self.checkpoints += 1
-            if cfg.record_every and self.checkpoints % cfg.record_every == 0:
+            if cfg.record_every and self.checkpoints % cfg.record_every == 0 and self.ranks.lead:
                 path = self.out / "recordings" / f"step-{self.env_steps:09d}.mcap"
                 record_episode(replace(cfg, policies=self.policies()), self.scenario, self.eval_sources(), self.device, path)
                 self.bar.note(f"step {self.env_steps}: recorded an evaluation episode to {path}")
 
     def run(self) -> dict[str, Any]:
         """Trains to `total_steps` (advance → collect → update → log → checkpoint), then
-        `finish`; returns the summary."""
+        `finish`; returns the summary (rank 0's; an empty dict on the other ranks)."""
         self.log.add("curriculum/stage", float(self.cur.index), self.env_steps)
         try:
             while self.env_steps < self.cfg.total_steps:
@@ -454,7 +499,10 @@ class Trainer:
             self.bar.close()
             self.log.close()
             self.actions.close()
-        return self.finish()
+        try:
+            return self.finish() if self.ranks.lead else {}
+        finally:
+            self.ranks.close()
 
     def finish(self) -> dict[str, Any]:
         """The final evaluation, the PNGs, π_r^T's export and `summary.json`."""

@@ -318,6 +318,9 @@ class SelfPlay:
         self.levels: list[dict[str, Any]] = []
         #: Outcomes of the current level's episodes while the runners learn.
         self.level_record = {"win": 0, "draw": 0, "loss": 0}
+        #: Data-parallel ranks: games wait in `pending` for `settle` (see there).
+        self.defer = False
+        self.pending: list[tuple[float, str | None, int | None]] = []
 
     def _pool_folder(self, side: str) -> Path | None:
         return None if self.folder is None else self.folder / side
@@ -448,35 +451,48 @@ class SelfPlay:
     # --- outcomes
 
     def observe(self, info: Mapping[str, Any]) -> None:
-        """Episode hook: Elo and records from finished episodes, then opponent redraws."""
+        """Episode hook: Elo and records from finished episodes (or, while `defer` holds,
+        their outcomes kept in `pending` for `settle`), then opponent redraws."""
         done = np.asarray(info["episode_done"])
         if done.any():
             scores = outcome(np.asarray(info["metrics"])[done], self.metric_names)
             frozen = self.pool_sources[0] if self.pool_sources else None
-            opp = None if frozen is None else frozen.opponent_ids()[done]
-            frozen_side = None if frozen is None else frozen.side
-            for i, s in enumerate(scores.tolist()):
-                self.record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
-                if frozen_side is None and self.level is not None:
-                    self.level_record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
-                if frozen_side is None:
-                    a, b = elo_update(self.live_elo["catching"], self.live_elo["runner"], s, self.cfg.k_factor)
-                    self.live_elo["catching"], self.live_elo["runner"] = a, b
-                    continue
-                snap = self.pools[frozen_side].get(int(opp[i]))
-                learner_side = other(frozen_side)
-                my = s if learner_side == "catching" else 1.0 - s
-                self.live_elo[learner_side], snap.elo = elo_update(self.live_elo[learner_side], snap.elo, my, self.cfg.k_factor)
-                opp_score = 1.0 - my
-                if opp_score == 1.0:
-                    snap.wins += 1
-                elif opp_score == 0.5:
-                    snap.draws += 1
-                else:
-                    snap.losses += 1
+            opp = [None] * len(scores) if frozen is None else frozen.opponent_ids()[done].tolist()
+            games = [(float(s), None if frozen is None else frozen.side, None if o is None else int(o))
+                     for s, o in zip(scores.tolist(), opp)]
+            if self.defer:
+                self.pending.extend(games)
+            else:
+                self.settle(games)
         reset = np.asarray(info["reset"])
         for src in self.pool_sources:
             src.on_reset(reset)
+
+    def settle(self, games: Sequence[tuple[float, str | None, int | None]]) -> None:
+        """Elo and records from finished games `(catching team's score, the frozen side or
+        None, the frozen snapshot's id or None)`, in order. Data-parallel ranks `defer` and
+        settle every rank's games after each rollout, in rank order, so that every rank
+        keeps the same pool; Elo is read only between rollouts, so deferring changes no
+        decision."""
+        for s, frozen_side, opp in games:
+            self.record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
+            if frozen_side is None and self.level is not None:
+                self.level_record["win" if s == 1.0 else "draw" if s == 0.5 else "loss"] += 1
+            if frozen_side is None:
+                a, b = elo_update(self.live_elo["catching"], self.live_elo["runner"], s, self.cfg.k_factor)
+                self.live_elo["catching"], self.live_elo["runner"] = a, b
+                continue
+            snap = self.pools[frozen_side].get(int(opp))
+            learner_side = other(frozen_side)
+            my = s if learner_side == "catching" else 1.0 - s
+            self.live_elo[learner_side], snap.elo = elo_update(self.live_elo[learner_side], snap.elo, my, self.cfg.k_factor)
+            opp_score = 1.0 - my
+            if opp_score == 1.0:
+                snap.wins += 1
+            elif opp_score == 0.5:
+                snap.draws += 1
+            else:
+                snap.losses += 1
 
     def scalars(self) -> dict[str, float]:
         """`selfplay/...` values to log (and clears the outcome record)."""
