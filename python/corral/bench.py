@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -115,50 +116,74 @@ def remote_run(
     repeats: int = 3,
     slots: bool = True,
     shm: bool = True,
+    router: bool = False,
 ) -> dict[str, Any]:
     """Starts a ``corral-server`` on a free loopback port and times ``RemoteVecEnv`` stepping
     against an in-process ``VecEnv`` of the same scenario, envs and threads.
 
-    The two loops run interleaved ``repeats`` times (the server idles while the in-process
-    loop runs) and each figure is the median. ``slots=False`` makes the client read outputs
-    from the zenoh messages instead of the server's output slots; ``shm=False`` starts the
-    server with ``--no-shm`` (every byte over TCP).
+    The loops run interleaved ``repeats`` times (the servers idle while another loop runs)
+    and each figure is the median. ``slots=False`` makes the client read outputs from the
+    zenoh messages instead of the server's output slots; ``shm=False`` starts the server
+    with ``--no-shm`` (every byte over TCP). ``router=True`` also times a second server that
+    joins a zenoh router (`corral router`, the multi-host recipe of docs/serving.md) with the
+    client connected to the router only.
     """
-    import socket
     import subprocess
+    import tempfile
 
     from corral.remote import RemoteVecEnv
 
     binary = find_server(server)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    endpoint = f"tcp/127.0.0.1:{port}"
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
     sc = load_scenario(scenario)
-    cmd = [binary, "serve", "--scenario", sc.source, "--envs", str(envs), "--id", "bench", "--seed", str(seed),
-           "--listen", endpoint]
+    base = [binary, "serve", "--scenario", sc.source, "--envs", str(envs), "--seed", str(seed)]
     if threads:
-        cmd += ["--threads", str(threads)]
+        base += ["--threads", str(threads)]
     if not shm:
-        cmd += ["--no-shm"]
-    remote_runs, local_runs = [], []
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        base += ["--no-shm"]
+    runs: dict[str, list[float]] = {"remote": [], "in_process": [], "router": []}
+    procs = [subprocess.Popen([*base, "--id", "bench", "--listen", endpoint], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)]
+    session, tmp = None, tempfile.TemporaryDirectory()
     try:
-        remote = RemoteVecEnv("bench", connect=[endpoint], mode=mode, timeout=60, slots=None if slots and shm else False)
-        local = VecEnv(sc, envs, seed=seed, threads=threads)
-        used_slots = remote.uses_slots[0]
-        remote.reset(seed=seed)
-        local.reset(seed=seed)
-        batches = random_batches(remote, envs, seed)
+        envs_by = {"remote": RemoteVecEnv("bench", connect=[endpoint], mode=mode, timeout=60,
+                                          slots=None if slots and shm else False),
+                   "in_process": VecEnv(sc, envs, seed=seed, threads=threads)}
+        if router:
+            from corral.router import open_router
+
+            hub = f"tcp/127.0.0.1:{_free_port()}"
+            session = open_router([hub])
+            conf = Path(tmp.name) / "server-router.json5"
+            conf.write_text('{ mode: "client", connect: { endpoints: ["%s"] }, scouting: { multicast: { enabled: false } },'
+                            ' transport: { link: { rx: { buffer_size: 16777216 } } } }\n' % hub)
+            procs.append(subprocess.Popen([*base, "--id", "bench-router", "--zenoh-config", str(conf)],
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            envs_by["router"] = RemoteVecEnv("bench-router", connect=[hub], mode=mode, timeout=60,
+                                             slots=None if slots and shm else False)
+        used_slots = envs_by["remote"].uses_slots[0]
+        for env in envs_by.values():
+            env.reset(seed=seed)
+        batches = random_batches(envs_by["remote"], envs, seed)
         for r in range(max(1, repeats)):
-            remote_runs.append(steps * envs / _timed_steps(remote, batches, steps, warmup if r == 0 else 5))
-            local_runs.append(steps * envs / _timed_steps(local, batches, steps, warmup if r == 0 else 5))
-        remote.close()
-        local.close()
+            for name, env in envs_by.items():
+                runs[name].append(steps * envs / _timed_steps(env, batches, steps, warmup if r == 0 else 5))
+        for env in envs_by.values():
+            env.close()
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        for proc in procs:
+            proc.terminate()
+            proc.wait(timeout=10)
+        if session is not None:
+            session.close()
+        tmp.cleanup()
+    remote_runs, local_runs = runs["remote"], runs["in_process"]
     remote_sps, local_sps = float(np.median(remote_runs)), float(np.median(local_runs))
+    extra: dict[str, Any] = {}
+    if router:
+        router_sps = float(np.median(runs["router"]))
+        extra = {"router_env_steps_per_s": router_sps, "router_over_direct": router_sps / remote_sps,
+                 "router_runs": runs["router"]}
     return {
         "scenario": sc.id,
         "envs": envs,
@@ -175,7 +200,17 @@ def remote_run(
         "in_process_step_ms": 1e3 * envs / local_sps,
         "remote_runs": remote_runs,
         "in_process_runs": local_runs,
+        **extra,
     }
+
+
+def _free_port() -> int:
+    """A TCP port on loopback that nothing listens on (now)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def record_overhead(checkpoint: str, episodes: int = 8, steps: int = 1000, envs: int = 8, repeats: int = 3,

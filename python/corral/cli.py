@@ -33,7 +33,7 @@ def _bench_remote(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"timing RemoteVecEnv ({args.mode}) vs in-process on {args.envs} envs of {args.scenario}...", file=sys.stderr)
     r = bench.remote_run(args.scenario, args.envs, args.steps, args.warmup, args.threads, args.seed, args.server, args.mode,
-                         repeats=args.repeats, slots=not args.no_slots, shm=not args.no_shm)
+                         repeats=args.repeats, slots=not args.no_slots, shm=not args.no_shm, router=args.router)
     if args.json:
         print(json.dumps(r))
     else:
@@ -42,6 +42,8 @@ def _bench_remote(args: argparse.Namespace) -> int:
             f"{r['in_process_env_steps_per_s']:.0f} (ratio {r['remote_over_in_process']:.3f}), "
             f"{r['step_latency_ms']:.2f} ms per batched step (in-process {r['in_process_step_ms']:.2f}), "
             f"output slots {'on' if r['output_slots'] else 'off'}, zenoh shared memory {'on' if r['zenoh_shm'] else 'off'}"
+            + (f"; through a zenoh router {r['router_env_steps_per_s']:.0f} ({r['router_over_direct']:.3f} of direct)"
+               if args.router else "")
         )
     return 0
 
@@ -165,6 +167,8 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--repeats", type=_positive, default=3, help="interleaved remote/in-process rounds; medians (default: %(default)s)")
     r.add_argument("--no-slots", action="store_true", help="read outputs from the zenoh messages, not the output slots")
     r.add_argument("--no-shm", action="store_true", help="start the server with --no-shm (every byte over TCP)")
+    r.add_argument("--router", action="store_true",
+                   help="also time a server behind a zenoh router (corral router), the client connected to the router only")
     r.add_argument("--server", default=None, help="corral-server binary (default: $CORRAL_SERVER, then the cargo target dir, then PATH)")
     r.set_defaults(func=_bench_remote)
     lb = _bench_parser(sub, "bench-learner", "MA-POCA rollout env-steps/s and update samples/s, as JSON",

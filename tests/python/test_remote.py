@@ -289,3 +289,12 @@ def test_corral_router_refuses_an_endpoint_it_cannot_listen_on_in_one_line():
     assert done.returncode == 2
     assert done.stderr.startswith("corral router: error: cannot open a zenoh router on ['tcp/256.1.1.1:7447']")
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_bench_remote_times_the_router_path_beside_the_direct_one(server_bin):
+    from corral import bench
+
+    r = bench.remote_run(str(SCENARIOS / "smoke-all.toml"), envs=2, steps=5, warmup=1, server=server_bin, repeats=2,
+                         router=True)
+    assert len(r["router_runs"]) == len(r["remote_runs"]) == 2 and r["router_env_steps_per_s"] > 0
+    assert r["router_over_direct"] == pytest.approx(r["router_env_steps_per_s"] / r["remote_env_steps_per_s"])
