@@ -234,3 +234,20 @@ def test_corral_repro_replays_a_stored_study_and_names_a_differing_episode(tmp_p
     assert "DIFFERS from episode 2" in text and "not reproduced" in text
     assert repro.main([str(path), "--team", "nobody"]) == 2
     assert "its teams are ['random', 'scripted']" in capsys.readouterr().err
+
+
+def test_every_shipped_report_carries_its_provenance():
+    """Every training summary, evaluation study and ablation under `models/` names what made
+    it: a recorded `corral.provenance` entry (commit, command, machine), or for the files
+    written before runs recorded one, an entry reconstructed from git and marked so."""
+    from conftest import ROOT
+
+    reports = [p for p in sorted((ROOT / "models").rglob("*.json"))
+               if isinstance(d := json.loads(p.read_text()), dict) and {"teams", "env_steps", "variants"} & set(d)]
+    assert len(reports) >= 20
+    for path in reports:
+        prov = json.loads(path.read_text()).get("provenance")
+        entries = prov if isinstance(prov, list) else [prov]
+        assert prov and all(isinstance(e, dict) for e in entries), path
+        for e in entries:
+            assert ("commit" in e and "machine" in e) or (e.get("reconstructed") and len(e["shipped_in"]) == 40), path
