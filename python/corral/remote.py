@@ -4,7 +4,8 @@ Each server (``corral-server serve --id ID``) owns a batch of arenas and answers
 zenoh keys ``corral/v1/<ID>/{spec,status,reset,step,release}``. With several server ids the envs are
 concatenated in the order given (server ``k``'s envs follow server ``k-1``'s), requests go
 to every server before any reply is awaited, so the servers step concurrently, and server
-``k`` is reset with ``seed + k``.
+``k`` is reset with ``seed + first_server + k`` (``first_server`` 0 unless this env is one
+share of a larger set of servers, as a data-parallel rank's is).
 
 Two driving modes: ``"request"`` (a zenoh query per step, the default) and ``"stream"``
 (actions are published on ``…/act``; outputs arrive on ``…/obs``, or as slot replies on
@@ -178,6 +179,7 @@ class RemoteVecEnv(BatchedEnv):
         poll: bool = True,
         client_id: str | None = None,
         takeover: bool = False,
+        first_server: int = 0,
     ) -> None:
         import zenoh
 
@@ -191,6 +193,10 @@ class RemoteVecEnv(BatchedEnv):
         self.server_ids = list(server_ids)
         if not self.server_ids:
             raise ValueError("RemoteVecEnv needs at least one server id")
+        if not isinstance(first_server, (int, np.integer)) or first_server < 0:
+            raise ValueError(f"first_server must be a non-negative int, got {first_server!r}")
+        #: Index of server 0 in a larger set of servers: server k resets with seed + first_server + k.
+        self.first_server = int(first_server)
         if mode not in ("request", "stream"):
             raise ValueError(f'mode must be "request" or "stream", got {mode!r}')
         self.mode = mode
@@ -265,7 +271,7 @@ class RemoteVecEnv(BatchedEnv):
         for k, n in enumerate(self.envs_per_server):
             req: dict[str, Any] = {}
             if seed is not None:
-                req["seed"] = int(seed) + k
+                req["seed"] = int(seed) + self.first_server + k
             if mask is not None:
                 req["mask"] = mask[offset : offset + n].tolist()
             offset += n

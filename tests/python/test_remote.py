@@ -298,3 +298,28 @@ def test_bench_remote_times_the_router_path_beside_the_direct_one(server_bin):
                          router=True)
     assert len(r["router_runs"]) == len(r["remote_runs"]) == 2 and r["router_env_steps_per_s"] > 0
     assert r["router_over_direct"] == pytest.approx(r["router_env_steps_per_s"] / r["remote_env_steps_per_s"])
+
+
+def test_two_ranks_train_each_on_its_own_server(start_server, tmp_path):
+    """`torchrun -m corral train --remote a b`: rank r drives server r (reset with seed + r,
+    as server r of one process is); rank 0 writes the run."""
+    import json
+    import sys
+
+    pytest.importorskip("torch", reason="torch (the learn extra) is not installed")
+    from conftest import write_tiny_config
+
+    endpoints = [start_server(sid, scenario="smoke-learn", envs=2, seed=0, extra=("--set", "episode.max_steps=25"))
+                 for sid in ("rank-a", "rank-b")]
+    config = write_tiny_config(tmp_path, "remote-dp", total_steps=64)
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "corral", "train", "--nproc", "2", str(config), "--output", str(out), "--quiet",
+           "--remote", "rank-a", "rank-b", "--connect", *endpoints]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env_steps"] == 64  # 2 ranks x 2 envs x 8 steps x 2 updates
+    assert (out / "ranks" / "rank-1" / "actions.bin").stat().st_size > 0
+    odd = subprocess.run([*cmd[:cmd.index("--remote")], "--output", str(tmp_path / "odd"), "--remote", "rank-a",
+                          "--connect", *endpoints], capture_output=True, text=True, timeout=300)
+    assert odd.returncode != 0 and "servers = 1 does not split over 2 ranks" in odd.stderr

@@ -85,16 +85,13 @@ class Envs:
                  ranks: Ranks | None = None) -> None:
         self.cfg, self.remote, self.connect = cfg, list(remote or []), connect
         self.ranks = ranks or Ranks()
-        if self.remote and self.ranks.world > 1:
-            raise ValueError("--remote with several ranks (torchrun) is not supported yet: train on in-process envs")
-        self.share = self.ranks.share(cfg.num_envs)
         self._served: dict[str, Any] = {}  # server id -> the Scenario it serves
 
     def build(self, scenario: Any, stage: int) -> Any:
         if not self.remote:
             # PERF: the env writes the grids in the form the encoders take (`grid_channels`).
             scenario = with_network_grids(scenario, self.cfg.learner.grid_target)
-            envs, first = self.share
+            envs, first = self.ranks.share(self.cfg.num_envs)
             return corral.VecEnv(scenario, envs, seed=self.cfg.seed + 101 * stage,
                                  threads=self.cfg.env_threads or None, first_env=first)
         if not self._served:
@@ -107,7 +104,16 @@ class Envs:
             served = {sid: sc.id for sid, sc in self._served.items()}
             raise ValueError(f"--remote: no server serves the scenario of stage {stage} ({scenario.id}, "
                              f"overrides {self.cfg.stages[stage].overrides}); servers serve {served}")
-        return RemoteVecEnv(ids, connect=self.connect)
+        # A data-parallel rank drives its own share of the servers (server k of all of them
+        # resets with seed + k, as in one process).
+        count, first = self.ranks.share(len(ids), "servers")
+        env = RemoteVecEnv(ids[first:first + count], connect=self.connect, first_server=first)
+        counts = self.ranks.gather_rows([env.num_envs])
+        if len(set(counts)) > 1:
+            env.close()
+            raise ValueError(f"--remote: the ranks' servers serve {counts} envs; every rank needs the same number "
+                             "(start the servers with equal --envs)")
+        return env
 
 
 def _warm_start(learner: PocaLearner, state: Mapping[str, Any], path: str, quiet: bool = False) -> None:

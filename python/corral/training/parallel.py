@@ -51,12 +51,12 @@ class Ranks:
         """Where this rank keeps its own files: the run folder for rank 0."""
         return out if self.lead else out / "ranks" / f"rank-{self.rank}"
 
-    def share(self, num_envs: int) -> tuple[int, int]:
-        """`(envs, first env)` of this rank's share of `num_envs`."""
-        if num_envs % self.world:
-            raise ValueError(f"num_envs = {num_envs} does not split over {self.world} ranks "
+    def share(self, total: int, what: str = "num_envs") -> tuple[int, int]:
+        """`(count, first)` of this rank's share of `total` envs (or `--remote` servers)."""
+        if total % self.world:
+            raise ValueError(f"{what} = {total} does not split over {self.world} ranks "
                              f"(torchrun --nproc-per-node): choose a multiple of {self.world}")
-        n = num_envs // self.world
+        n = total // self.world
         return n, self.rank * n
 
     def seed(self, seed: int) -> int:
