@@ -525,7 +525,7 @@ class Trainer:
         return write_summary(self.out, {
             "scenario": self.scenario.id, "env_steps": self.env_steps, "updates": self.update,
             "wall_time_s": self.wall_before + session_s, **self.perf.figures(session_s), "device": str(self.device),
-            "torch_threads": torch.get_num_threads(), "teams_trained": list(self.learner.teams), "stages": stages,
+            "torch_threads": torch.get_num_threads(), "ranks": self.ranks.world, "teams_trained": list(self.learner.teams), "stages": stages,
             "eval_episodes": int(result["metrics"].shape[0]),
             "final_metrics": summarize(result["metrics"], result["metric_names"]),
             "train_catch_steps_last": self.record.last("catch_steps"),

@@ -13,7 +13,8 @@ key                        value
 ``sps``                    env steps per second of this session (rollout + update)
 ``rollout_sps``            env steps per second of this session's rollouts alone
 ``update_samples_per_s``   samples × epochs per second of this session's updates
-``device``                 torch device; ``torch_threads``: intra-op threads
+``device``                 torch device; ``torch_threads``: intra-op threads (per rank)
+``ranks``                  data-parallel ranks of this session (1 without torchrun)
 ``teams_trained``          teams the learner trained at the end
 ``stages``                 one record per stage run: ``name``, ``index``, ``start_step``,
                            ``steps``, ``wall_time_s``, ``sps`` (the stage's env steps over
