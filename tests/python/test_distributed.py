@@ -174,7 +174,7 @@ def test_a_two_rank_corral_train_run_resumes_bit_for_bit(scenarios, tmp_path):
     _torchrun("--resume", str(pieces), "--total-steps", str(8 * 64), launcher=True)
     summary = json.loads((whole / "summary.json").read_text())
     assert summary["env_steps"] == 8 * 64 and [s["name"][0] for s in summary["stages"]] == list("012")
-    assert summary["ranks"] == 2
+    assert summary["ranks"] == 2 and summary["collective_s_per_update"] > 0
     assert summary["selfplay"]["frozen_runner"] is not None
     # Rank 0 wrote the run; rank 1 only its own state, action log and pool copy.
     assert (whole / "tb").is_dir() and not (whole / "ranks" / "rank-1" / "tb").exists()

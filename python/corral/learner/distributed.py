@@ -21,6 +21,7 @@ process, where nothing here runs and the update is the plain one).
 from __future__ import annotations
 
 import os
+import time
 from typing import Any, Iterable
 
 import torch
@@ -37,17 +38,23 @@ class Reducer:
         self.group = group
         self.rank = dist.get_rank(group)
         self.world = dist.get_world_size(group)
+        #: Seconds spent in the collectives (waiting for the other ranks included).
+        self.seconds = 0.0
 
     def sum(self, t: Tensor) -> Tensor:
         """`t` summed over the ranks (in place; returned)."""
+        t0 = time.perf_counter()
         dist.all_reduce(t, op=dist.ReduceOp.SUM, group=self.group)
+        self.seconds += time.perf_counter() - t0
         return t
 
     def gather_envs(self, t: Tensor) -> Tensor:
         """Every rank's `(T, E_r, ...)` rows side by side on the env axis, rank order:
         `(T, ΣE_r, ...)` (the ranks hold equal shares)."""
+        t0 = time.perf_counter()
         parts = [torch.empty_like(t) for _ in range(self.world)]
         dist.all_gather(parts, t.contiguous(), group=self.group)
+        self.seconds += time.perf_counter() - t0
         return torch.cat(parts, dim=1)
 
     def sum_grads(self, params: Iterable[nn.Parameter]) -> None:
@@ -79,8 +86,10 @@ class Reducer:
 
     def gather_objects(self, obj: Any) -> list[Any]:
         """Every rank's `obj` (picklable), rank order."""
+        t0 = time.perf_counter()
         out: list[Any] = [None] * self.world
         dist.all_gather_object(out, obj, group=self.group)
+        self.seconds += time.perf_counter() - t0
         return out
 
     def broadcast_object(self, obj: Any) -> Any:

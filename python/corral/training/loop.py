@@ -197,6 +197,7 @@ class Trainer:
         self.perf = Throughput(epochs=self.learner_cfg().epochs)
         self.t_start = self.stage_t0 = time.monotonic()
         self.checkpoints = 0
+        self.first_update = self.update
 
     def _start(self) -> None:
         """A new run: the learner (warm-started from `init`), the pool's first snapshots, the
@@ -525,7 +526,9 @@ class Trainer:
         return write_summary(self.out, {
             "scenario": self.scenario.id, "env_steps": self.env_steps, "updates": self.update,
             "wall_time_s": self.wall_before + session_s, **self.perf.figures(session_s), "device": str(self.device),
-            "torch_threads": torch.get_num_threads(), "ranks": self.ranks.world, "teams_trained": list(self.learner.teams), "stages": stages,
+            "torch_threads": torch.get_num_threads(), "ranks": self.ranks.world,
+            "collective_s_per_update": self.ranks.collective_seconds() / max(self.update - self.first_update, 1),
+            "teams_trained": list(self.learner.teams), "stages": stages,
             "eval_episodes": int(result["metrics"].shape[0]),
             "final_metrics": summarize(result["metrics"], result["metric_names"]),
             "train_catch_steps_last": self.record.last("catch_steps"),

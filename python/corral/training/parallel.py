@@ -72,6 +72,10 @@ class Ranks:
             return list(rows)
         return [r for part in self.reducer.gather_objects(list(rows)) for r in part]
 
+    def collective_seconds(self) -> float:
+        """Seconds this rank spent in collectives so far (0 in one process)."""
+        return 0.0 if self.reducer is None else float(self.reducer.seconds)
+
     def barrier(self) -> None:
         if self.reducer is not None:
             self.reducer.barrier()

@@ -14,7 +14,10 @@ key                        value
 ``rollout_sps``            env steps per second of this session's rollouts alone
 ``update_samples_per_s``   samples × epochs per second of this session's updates
 ``device``                 torch device; ``torch_threads``: intra-op threads (per rank)
-``ranks``                  data-parallel ranks of this session (1 without torchrun)
+``ranks``                  data-parallel ranks of this session (1 without torchrun);
+                           ``collective_s_per_update``: rank 0's seconds per update in the
+                           collectives of this session (all-reduces and gathers, waiting for
+                           the other ranks included; 0 in one process)
 ``teams_trained``          teams the learner trained at the end
 ``stages``                 one record per stage run: ``name``, ``index``, ``start_step``,
                            ``steps``, ``wall_time_s``, ``sps`` (the stage's env steps over
