@@ -187,6 +187,17 @@ def test_a_two_rank_corral_train_run_resumes_bit_for_bit(scenarios, tmp_path):
     ra = torch.load(whole / "ranks" / "rank-1" / "state-8.pt", weights_only=False)
     rb = torch.load(pieces / "ranks" / "rank-1" / "state-8.pt", weights_only=False)
     _assert_same(ra, rb, "rank 1's state")
+    # Every rank keeps the same pool: the same snapshots, weights and Elo (decided alike
+    # from every rank's games).
+    lead, other = whole / "selfplay", whole / "ranks" / "rank-1" / "selfplay"
+    files = sorted(p.relative_to(lead) for p in lead.rglob("*") if p.is_file())
+    assert files == sorted(p.relative_to(other) for p in other.rglob("*") if p.is_file())
+    assert any(f.suffix == ".pt" for f in files)
+    for rel in files:
+        if rel.suffix == ".pt":
+            _assert_same(torch.load(lead / rel, weights_only=True), torch.load(other / rel, weights_only=True), str(rel))
+        else:
+            assert json.loads((lead / rel).read_text()) == json.loads((other / rel).read_text()), rel
     # The ranks played different envs and drew their own actions.
     assert (whole / "actions.bin").read_bytes() != (whole / "ranks" / "rank-1" / "actions.bin").read_bytes()
 
