@@ -59,7 +59,7 @@ from .parallel import NullLog, Ranks
 from .replay import ActionLog, LoggedEnv
 from .selfplay import EpisodeHooks, SelfPlay
 from .teacher import ScriptedTeacher
-from .sources import MixedSource, build_sources, carry_over, trained_teams
+from .sources import MixedSource, WithoutAlt, build_sources, carry_over, trained_teams
 from .summary import final_evaluation, plots, record_episode, stage_metrics, write_summary
 
 #: Finished training episodes a stage's `final_train_metrics` average over.
@@ -291,8 +291,7 @@ class Trainer:
             alts = build_sources(spec, mix, seed + 7777, self.device)
             mixed = MixedSource({k: sources[k] for k in mix}, alts, stage.mix_share, env.num_envs, seed + 7778)
             sources.update({k: mixed for k in mix})
-            hooks = [lambda info, f=h: f(mixed.without_alt(info)) for h in hooks] + \
-                [lambda info: mixed.on_reset(np.asarray(info["reset"]))]
+            hooks = [WithoutAlt(mixed, h) for h in hooks] + [mixed.observe_reset]
         teacher = None
         if stage.teacher is not None:
             teacher = ScriptedTeacher(stage.teacher, env, list(learner.kinds), seed + 9001)

@@ -106,6 +106,20 @@ class MixedSource:
         self-play pool scores only the episodes its own opponents played)."""
         return {**info, "episode_done": np.asarray(info["episode_done"]) & ~self.use_alt}
 
+    def observe_reset(self, info: Mapping[str, Any]) -> None:
+        """Episode hook: redraws base or alternative for the envs that restart."""
+        self.on_reset(np.asarray(info["reset"]))
+
+
+class WithoutAlt:
+    """An episode hook that sees only the episodes a `MixedSource`'s bases play."""
+
+    def __init__(self, mixed: MixedSource, hook: Any) -> None:
+        self.mixed, self.hook = mixed, hook
+
+    def __call__(self, info: Mapping[str, Any]) -> None:
+        self.hook(self.mixed.without_alt(info))
+
 
 def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
     """Copies into `dst` what it shares with `src`: the weights of actors of common kinds and
