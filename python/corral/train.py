@@ -69,6 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral train`."""
     args = parser().parse_args(argv)
     if args.nproc is not None:
+        if args.config and not args.remote and args.nproc > 0:
+            envs = load_train_config(args.config).num_envs
+            if envs % args.nproc:  # one line here, not one per rank under torchrun
+                raise ValueError(f"num_envs = {envs} of {args.config} does not split over --nproc {args.nproc}: "
+                                 f"choose a multiple of {args.nproc}")
         return launch(args.nproc, list(sys.argv[2:] if argv is None else argv))
     if args.resume:
         out = Path(args.resume)

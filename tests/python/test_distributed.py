@@ -208,3 +208,13 @@ def test_a_rank_count_that_does_not_split_num_envs_is_one_line(scenarios, tmp_pa
     with pytest.raises(ValueError, match="num_envs = 5 does not split over 2 ranks"):
         Ranks(rank=1, world=2).share(5)
     assert Ranks(rank=1, world=2).share(8) == (4, 4)
+
+
+def test_corral_train_nproc_that_does_not_split_num_envs_is_one_line_before_torchrun(tmp_path, capsys):
+    from corral.cli import main as cli
+    from conftest import write_tiny_config
+
+    config = write_tiny_config(tmp_path, "odd", total_steps=32)  # num_envs = 2
+    assert cli(["train", "--nproc", "3", str(config)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"corral train: error: num_envs = 2 of {config} does not split over --nproc 3: choose a multiple of 3"
