@@ -6,6 +6,7 @@ imitation term), within 1e-5."""
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -45,6 +46,20 @@ def _rollout():
     return env.spec, buf
 
 
+def _env_slice(buf, lo: int, hi: int):
+    """Envs `lo … hi − 1` of a rollout buffer as a buffer of their own (contiguous copies):
+    a data-parallel rank's share of the larger rollout."""
+    out = copy.copy(buf)
+    out.num_envs = hi - lo
+    cut = lambda x: x[:, lo:hi].contiguous()  # noqa: E731
+    out.obs = {k: {key: cut(v) for key, v in d.items()} for k, d in buf.obs.items()}
+    for name in ("alive", "u", "action", "logp", "reward", "teacher", "teacher_mask"):
+        setattr(out, name, {k: cut(v) for k, v in getattr(buf, name).items()})
+    for name in ("team_reward", "terminated", "truncated", "reset"):
+        setattr(out, name, cut(getattr(buf, name)))
+    return out
+
+
 def _update(spec, buf, reducer=None):
     """A fresh learner's update on `buf`; its state after it and the gradients the
     optimiser stepped with first."""
@@ -70,7 +85,7 @@ def _rank(rank: int, port: int, src: str, out: str) -> None:
     try:
         data = torch.load(src, weights_only=False)
         share = ENVS // WORLD
-        got = _update(data["spec"], data["buffer"].env_slice(rank * share, (rank + 1) * share), Reducer())
+        got = _update(data["spec"], _env_slice(data["buffer"], rank * share, (rank + 1) * share), Reducer())
         torch.save(got, out.format(rank))
     finally:
         dist.destroy_process_group()

@@ -79,6 +79,17 @@ class Reducer:
             else:
                 p.grad.copy_(g)
 
+    def moments(self, x: Tensor) -> tuple[float, Tensor, Tensor]:
+        """Count, mean and variance (ddof 0) of every rank's entries `x` together, in two
+        passes summed over the ranks (every rank must call; mean and variance are 0 when no
+        rank has an entry)."""
+        s = self.sum(torch.stack([x.new_tensor(float(x.numel())), x.sum()]))
+        n = float(s[0])
+        if n == 0.0:
+            return 0.0, s[1] * 0, s[1] * 0
+        mean = s[1] / n
+        return n, mean, self.sum(((x - mean) ** 2).sum().reshape(1))[0] / n
+
     def broadcast_module(self, module: nn.Module) -> None:
         """Rank 0's parameters and buffers on every rank."""
         for t in [*module.parameters(), *module.buffers()]:
@@ -91,12 +102,6 @@ class Reducer:
         dist.all_gather_object(out, obj, group=self.group)
         self.seconds += time.perf_counter() - t0
         return out
-
-    def broadcast_object(self, obj: Any) -> Any:
-        """Rank 0's `obj` on every rank."""
-        box = [obj]
-        dist.broadcast_object_list(box, src=0, group=self.group)
-        return box[0]
 
     def barrier(self) -> None:
         dist.barrier(group=self.group)

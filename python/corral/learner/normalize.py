@@ -29,12 +29,10 @@ class RunningNorm:
             n = float(x.numel())
             mean, var = float(x.mean()), float(x.var(unbiased=False))
         else:
-            s = reducer.sum(torch.stack([x.new_tensor(float(x.numel())), x.sum()]))
-            n = float(s[0])
+            n, m, v = reducer.moments(x)
             if n == 0.0:
                 return
-            mean = float(s[1]) / n
-            var = float(reducer.sum(((x - mean) ** 2).sum().reshape(1))[0]) / n
+            mean, var = float(m), float(v)
         self._merge(n, mean, var)
 
     def _merge(self, n: float, mean: float, var: float) -> None:

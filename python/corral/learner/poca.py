@@ -272,13 +272,8 @@ class PocaLearner:
     def _normalized_over_ranks(self, a: Tensor, m: Tensor) -> Tensor:
         """`a` standardised by the mean and SD of its `m` entries over every rank (two
         passes, each summed over the ranks; unchanged when no rank has an entry)."""
-        x = a[m]
-        s = self.reducer.sum(torch.stack([x.new_tensor(float(x.numel())), x.sum()]))
-        if float(s[0]) == 0.0:
-            return a
-        mean = s[1] / s[0]
-        var = self.reducer.sum(((x - mean) ** 2).sum().reshape(1))[0] / s[0]
-        return (a - mean) / (var.sqrt() + 1e-8)
+        n, mean, var = self.reducer.moments(a[m])
+        return a if n == 0.0 else (a - mean) / (var.sqrt() + 1e-8)
 
     # ----------------------------------------------------------------------------- losses
 

@@ -14,7 +14,6 @@ the finished episodes' metrics and the reward terms for logging.
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Protocol, Sequence
 
@@ -136,19 +135,6 @@ class RolloutBuffer:
         #: for the kinds a `Teacher` labels (`add_teacher`); empty without one.
         self.teacher: dict[str, Tensor] = {}
         self.teacher_mask: dict[str, Tensor] = {}
-
-    def env_slice(self, lo: int, hi: int) -> "RolloutBuffer":
-        """Envs `lo … hi − 1` of this buffer as a buffer of their own (contiguous copies): a
-        data-parallel rank's share of a larger rollout."""
-        out = copy.copy(self)
-        out.num_envs = hi - lo
-        cut = lambda x: x[:, lo:hi].contiguous()  # noqa: E731
-        out.obs = {k: {key: cut(v) for key, v in d.items()} for k, d in self.obs.items()}
-        for name in ("alive", "u", "action", "logp", "reward", "teacher", "teacher_mask"):
-            setattr(out, name, {k: cut(v) for k, v in getattr(self, name).items()})
-        for name in ("team_reward", "terminated", "truncated", "reset"):
-            setattr(out, name, cut(getattr(self, name)))
-        return out
 
     def add_teacher(self, kinds: Sequence[str]) -> None:
         """Allocates the teacher rows of `kinds` (trained kinds only)."""

@@ -462,8 +462,7 @@ class Trainer:
             # Every rank decides from every rank's episodes (curriculum, self-play, logs).
             roll.episode_metrics = self.ranks.gather_rows(roll.episode_metrics)
             if sp is not None:
-                sp.settle(self.ranks.gather_rows(sp.pending))
-                sp.pending.clear()
+                sp.settle(self.ranks.gather_rows(sp.take_pending()))
         self.update += 1
         self.env_steps += batch
         self.perf.add(batch, t1 - t0, t2 - t1)

@@ -468,6 +468,11 @@ class SelfPlay:
         for src in self.pool_sources:
             src.on_reset(reset)
 
+    def take_pending(self) -> list[tuple[float, str | None, int | None]]:
+        """The deferred games since the last call (and none left waiting)."""
+        games, self.pending = self.pending, []
+        return games
+
     def settle(self, games: Sequence[tuple[float, str | None, int | None]]) -> None:
         """Elo and records from finished games `(catching team's score, the frozen side or
         None, the frozen snapshot's id or None)`, in order. Data-parallel ranks `defer` and
