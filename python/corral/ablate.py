@@ -15,13 +15,18 @@ stopped (the runs go one after another; start one `corral ablate` per core with 
 `--seed` (batched; the validation episodes, disjoint from training) against each `--runners`
 opponent on its run's last-stage scenario with the scenario's sensing, to `--horizon` steps
 (default: that scenario's episode length); each evaluation is kept in the run's
-`ablate-eval.json` and played once.
+`ablate-eval.json` and played once. Each `--compare` team (`untrained`: the run's own
+networks before training; `greedy`, `pursuit`, `s2m2`, `random`; `learned:PATH`) plays the
+same episodes on every run's scenario, so a variant's runs can be set against the scripted
+teams of their size (the team-size study of Fig. 14(a): `configs/fig14-size-*.toml`).
 
 A run's figure is its mean catch steps over the episodes; a variant's is the mean, SD and n
 of its runs' figures. Each variant after the first is compared with the first on the seeds
 both have: the difference of the run figures with its 95 % t interval and the paired t-test
 over seeds (seed s of both: the same initial weights and env streams where the configs
-allow), and Welch's test over the runs.
+allow), and Welch's test over the runs. Against a `--compare` team, each run's figure minus
+the team's on the same episodes, over the seeds (95 % t interval, t-test of the
+differences), and per run the paired t-test over its episodes.
 
 Outputs in OUT: `ablation.json` (per variant: its config, every run's seed, folder, env
 steps, wall time, per-opponent evaluation (mean, SD, n, per-episode values) and training
@@ -42,7 +47,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from corral.sweep import load_run_configs, optional_pyplot, save_curve_figure, train_or_resume
+from corral.sweep import compare_teams, load_run_configs, optional_pyplot, save_curve_figure, train_or_resume
 
 #: Points of the common env-step grid the training curves are averaged on.
 CURVE_POINTS = 50
@@ -63,6 +68,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, help="evaluation episode length (default: the run's last-stage scenario's)")
     p.add_argument("--observability", default="sensors", choices=("sensors", "full"),
                    help="what the evaluated teams observe (default: %(default)s, the scenario's sensing)")
+    p.add_argument("--compare", action="append", metavar="TEAM",
+                   help="team played next to every run's final team on the same episodes (repeatable): untrained "
+                        "(the run's networks before training) | greedy | pursuit | s2m2 | random | learned:PATH "
+                        "(default: none)")
     p.add_argument("--quiet", action="store_true", help="no training progress output")
     return p
 
@@ -107,22 +116,24 @@ def evaluation_overrides(cfg: Any, args: argparse.Namespace, state: Any) -> dict
 
 
 def evaluate_run(cfg: Any, overrides: Mapping[str, Any], checkpoint: Path, env_steps: int, runners: str,
-                 args: argparse.Namespace) -> dict[str, Any]:
-    """Catch steps of a run's final team (`checkpoint`, `env_steps` collected) against
-    `runners` on the validation episodes, under `evaluation_overrides`. A finished run keeps
-    its evaluations in `<run>/ablate-eval.json`, keyed by what decides them (opponent,
-    episodes, seed, horizon, observability, the checkpoint's env steps), so a repeated
-    ablation plays each one once."""
+                 args: argparse.Namespace, compared: str | None = None) -> dict[str, Any]:
+    """Catch steps of a run's final team (`checkpoint`, `env_steps` collected), or of the
+    `--compare` team `compared` on the same episodes, against `runners` on the validation
+    episodes, under `evaluation_overrides`. A finished run keeps its evaluations in
+    `<run>/ablate-eval.json`, keyed by what decides them (opponent, episodes, seed, horizon,
+    observability, the checkpoint's env steps, the compared team), so a repeated ablation
+    plays each one once."""
     from corral.study import StudyConfig, run_study
 
     horizon = int(overrides["episode.max_steps"])
-    key = json.dumps({"runners": runners, "episodes": args.episodes, "seed": args.seed, "horizon": horizon,
-                      "observability": args.observability, "env_steps": int(env_steps)}, sort_keys=True)
+    fields = {"runners": runners, "episodes": args.episodes, "seed": args.seed, "horizon": horizon,
+              "observability": args.observability, "env_steps": int(env_steps)}
+    key = json.dumps(fields if compared is None else {**fields, "team": compared}, sort_keys=True)
     cache_path = checkpoint.parent / "ablate-eval.json"
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     if key in cache:
         return cache[key]
-    team = f"learned:{checkpoint}"
+    team = {None: f"learned:{checkpoint}", "untrained": f"untrained:{checkpoint}"}.get(compared, compared)
     study = StudyConfig(scenario=cfg.scenario, overrides=dict(overrides), teams=[team],
                         runners=runners, episodes=args.episodes, horizons=[horizon],
                         observability=args.observability, batched=True, seed=args.seed)
@@ -169,6 +180,20 @@ def compare_variants(ref: Mapping[int, float], other: Mapping[int, float]) -> di
     return out
 
 
+def compared_entry(trained: Mapping[str, Any], other: Mapping[str, Any]) -> dict[str, Any]:
+    """A `--compare` team's evaluation of one run with the paired t-test over the episodes of
+    the run's final team against it (None where the differences are all equal)."""
+    from scipy import stats
+
+    a, b = np.asarray(trained["values"], float), np.asarray(other["values"], float)
+    d = a - b
+    paired = None
+    if d.size > 1 and d.std() > 0:
+        t = stats.ttest_rel(a, b)
+        paired = {"t": float(t.statistic), "df": int(d.size - 1), "p": float(t.pvalue)}
+    return {**other, "trained_minus": float(d.mean()), "paired": paired}
+
+
 def _fmt(x: float | None, digits: int = 1) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
 
@@ -197,6 +222,22 @@ def markdown(report: Mapping[str, Any]) -> str:
                 p = "n/a" if c["paired"] is None else f"{c['paired']['p']:.3g}"
                 wp = "n/a" if c["welch"] is None else f"{c['welch']['p']:.3g}"
                 lines.append(f"| {name} | {r} | {_fmt(c['diff'])} | {ci} | {paired} | {p} | {wp} |")
+    if report.get("compare"):
+        lines += ["", "Each variant's final teams against the compared teams on the same episodes (the run figure "
+                      "minus the team's, over the seeds: mean, 95 % t interval, t-test of the differences; per "
+                      "seed, the paired t-test over the episodes):", "",
+                  "| variant | opponent | team | team's figure | difference | 95 % CI | p over seeds | p per seed |",
+                  "|---|---|---|---:|---:|---|---:|---|"]
+        for name, v in variants.items():
+            for c, per in v["compared"].items():
+                for r, e in per.items():
+                    t = e["trained_vs"]
+                    ci = "n/a" if t["ci95"] is None else f"[{t['ci95'][0]:.1f}, {t['ci95'][1]:.1f}]"
+                    p = "n/a" if t["paired"] is None else f"{t['paired']['p']:.3g}"
+                    per_seed = ", ".join("n/a" if x["compare"][c][r]["paired"] is None
+                                         else f"{x['compare'][c][r]['paired']['p']:.2g}" for x in v["runs"])
+                    lines.append(f"| {name} | {r} | {c} | {_fmt(e['summary']['mean'])} ({_fmt(e['summary']['sd'])}) "
+                                 f"| {_fmt(t['diff'])} | {ci} | {p} | {per_seed} |")
     return "\n".join(lines) + "\n"
 
 
@@ -213,6 +254,11 @@ def plot(report: Mapping[str, Any], path: Path) -> bool:
             s = report["variants"][name]["summary"][r]
             ax.plot(np.full(len(s["runs"]), i, float), s["runs"], "o", alpha=0.5, color=f"C{i}")
             ax.errorbar([i + 0.15], [s["mean"]], yerr=[s["sd"] or 0.0], fmt="s", capsize=4, color=f"C{i}")
+        for j, c in enumerate(report.get("compare") or []):  # the compared teams: one dashed line across the variants
+            ax.plot(range(len(names)), [report["variants"][n]["compared"][c][r]["summary"]["mean"] for n in names],
+                    marker="xv^Dd"[j % 5], linestyle="--", color=f"C{(len(names) + j) % 10}", label=c)
+        if report.get("compare"):
+            ax.legend(fontsize=7)
         ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
         ax.set_ylabel("catch steps / episode (run mean)")
         ax.set_title(f"vs {r}", fontsize=9)
@@ -256,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
 
     seeds = parse_seeds(args.seeds)
     runners = check_runners(args.runners)
+    compare = compare_teams(args.compare) if args.compare else []
     if args.episodes < 2:
         raise ValueError(f"--episodes must be >= 2 (for an SD), got {args.episodes}")
     if args.horizon is not None and args.horizon < 1:
@@ -271,18 +318,28 @@ def main(argv: list[str] | None = None) -> int:
             state = RunState.read(run / "checkpoint.pt")
             overrides = evaluation_overrides(cfg, args, state)
             ev = {r: evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps, r, args) for r in runners}
+            others = {c: {r: compared_entry(ev[r], evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps,
+                                                                r, args, c)) for r in runners} for c in compare}
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
-                         "wall_time_s": summary.get("wall_time_s"), "eval": ev, "curve": run_curve(state)})
+                         "wall_time_s": summary.get("wall_time_s"), "eval": ev, "compare": others,
+                         "curve": run_curve(state)})
             print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.1f} (SD {e['sd']:.1f}, n = {e['n']})"
+                                                              + "".join(f", {c} {o[r]['mean']:.1f}" for c, o in others.items())
                                                               for r, e in ev.items()), file=sys.stderr)
         variants[name] = {"config": path, "runs": runs,
                           "summary": {r: run_level([x["eval"][r]["mean"] for x in runs]) for r in runners}}
+        if compare:
+            variants[name]["compared"] = {c: {r: {"summary": run_level([x["compare"][c][r]["mean"] for x in runs]),
+                                                  "trained_vs": compare_variants(
+                                                      {x["seed"]: x["compare"][c][r]["mean"] for x in runs},
+                                                      {x["seed"]: x["eval"][r]["mean"] for x in runs})}
+                                              for r in runners} for c in compare}
     ref = next(iter(variants))
     figure = {name: {r: {x["seed"]: x["eval"][r]["mean"] for x in v["runs"]} for r in runners}
               for name, v in variants.items()}
     comparisons = {f"{name} vs {ref}": {r: compare_variants(figure[ref][r], figure[name][r]) for r in runners}
                    for name in list(variants)[1:]}
-    report = {"seeds": seeds, "runners": runners, "episodes": args.episodes, "seed": args.seed,
+    report = {"seeds": seeds, "runners": runners, "compare": compare, "episodes": args.episodes, "seed": args.seed,
               "observability": args.observability, "variants": variants, "comparisons": comparisons,
               "provenance": provenance()}
     out.mkdir(parents=True, exist_ok=True)

@@ -65,6 +65,44 @@ def test_an_ablation_trains_configs_by_seeds_and_compares_them_over_the_seeds(sc
     assert again["variants"] == report["variants"] and again["comparisons"] == report["comparisons"]
 
 
+def test_compared_teams_play_every_runs_episodes_and_each_variant_is_set_against_them(scenarios, tmp_path, capsys):
+    """`--compare`: the scripted team and each run's own untrained networks play the episodes
+    of every run; the run figure minus the team's is tested over the seeds and over each
+    run's episodes (the team-size study, Fig. 14(a))."""
+    torch.set_num_threads(1)
+    configs = [str(write_tiny_config(tmp_path, "two", 128)),
+               str(write_tiny_config(tmp_path, "three", 128, overrides='"robots.catcher.count" = 3'))]
+    out = tmp_path / "ablate"
+    args = ["ablate", *configs, "--seeds", "0,1", "--episodes", "4", "--horizon", "60", "--compare", "greedy",
+            "--compare", "untrained", "--out", str(out), "--quiet"]
+    assert cli(args) == 0
+    report = json.loads((out / "ablation.json").read_text())
+    assert report["compare"] == ["greedy", "untrained"]
+    for name, v in report["variants"].items():
+        runs = v["runs"]
+        for r in runs:
+            for team in ("greedy", "untrained"):
+                e = r["compare"][team]["flee"]
+                assert e["n"] == 4 and e["horizon"] == 60 and all(0 <= x <= 60 for x in e["values"])
+                d = np.asarray(r["eval"]["flee"]["values"]) - np.asarray(e["values"])
+                assert e["trained_minus"] == pytest.approx(d.mean())
+                if np.ptp(d) > 0:
+                    assert e["paired"]["p"] == pytest.approx(stats.ttest_rel(r["eval"]["flee"]["values"], e["values"]).pvalue)
+        # greedy's episodes do not depend on the training seed: the same values in every run
+        assert runs[0]["compare"]["greedy"]["flee"]["values"] == runs[1]["compare"]["greedy"]["flee"]["values"]
+        for team in ("greedy", "untrained"):
+            c = v["compared"][team]["flee"]
+            figures = [r["compare"][team]["flee"]["mean"] for r in runs]
+            assert c["summary"]["runs"] == figures
+            assert c["trained_vs"]["diff"] == pytest.approx(np.mean([r["eval"]["flee"]["mean"] for r in runs]) - np.mean(figures))
+        assert len(json.loads((Path(runs[0]["run"]) / "ablate-eval.json").read_text())) == 3  # trained, greedy, untrained
+    greedy = {n: v["runs"][0]["compare"]["greedy"]["flee"]["values"] for n, v in report["variants"].items()}
+    assert greedy["two"] != greedy["three"], "the compared team plays at each variant's team size"
+    table = (out / "table.md").read_text()
+    assert "| two | flee | greedy |" in table and "| three | flee | untrained |" in table
+    assert (out / "ablation.png").stat().st_size > 0
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--seeds", "0,x"], "--seeds '0,x': comma-separated integers"),
     (["--seeds", "1,1"], "names a seed twice"),
