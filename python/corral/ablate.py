@@ -20,6 +20,17 @@ networks before training; `greedy`, `pursuit`, `s2m2`, `random`; `learned:PATH`)
 same episodes on every run's scenario, so a variant's runs can be set against the scripted
 teams of their size (the team-size study of Fig. 14(a): `configs/fig14-size-*.toml`).
 
+Cross-play (Fig. 10): `--runners frozen-of:VARIANT` is, for the run of seed s, the frozen
+self-play runners π_r^T (`runners_frozen.pt`) of VARIANT's run of seed s, so each group's
+catchers meet the other group's runners of the same seed:
+
+    corral ablate configs/fig10-curriculum.toml configs/fig10-no-curriculum.toml --seeds 0,1,2 \\
+        --runners frozen-of:fig10-no-curriculum --runners frozen-of:fig10-curriculum --out runs/ablate-fig10
+
+Every run is trained before the first evaluation, so a run can play runners of a variant
+listed after it; a VARIANT that is not one of the configs, or a run that never froze its
+runners, is an error naming it.
+
 A run's figure is its mean catch steps over the episodes; a variant's is the mean, SD and n
 of its runs' figures. Each variant after the first is compared with the first on the seeds
 both have: the difference of the run figures with its 95 % t interval and the paired t-test
@@ -29,8 +40,8 @@ the team's on the same episodes, over the seeds (95 % t interval, t-test of the
 differences), and per run the paired t-test over its episodes.
 
 Outputs in OUT: `ablation.json` (per variant: its config, every run's seed, folder, env
-steps, wall time, per-opponent evaluation (mean, SD, n, per-episode values) and training
-curve; per variant and opponent the run-level mean, SD, n and figures; the comparisons),
+steps, wall time, the runner team each opponent was for it (`opponents`), per-opponent
+evaluation (mean, SD, n, per-episode values) and training curve; per variant and opponent the run-level mean, SD, n and figures; the comparisons),
 `table.md` (printed too), `ablation.png` (per opponent, each variant's run figures and their
 mean ± SD) and `ablation_curves.png` (training catch steps per episode against env steps:
 each variant's mean over its seeds with the band of their min and max, Figs. 10 and 12).
@@ -64,7 +75,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=64, help="validation episodes per team (default: %(default)s)")
     p.add_argument("--seed", type=int, default=500000, help="seed of validation episode 0 (default: %(default)s)")
     p.add_argument("--runners", action="append", metavar="RUNNERS",
-                   help="evaluation opponent (repeatable): flee | walk | frozen:PATH (default: flee)")
+                   help="evaluation opponent (repeatable): flee | walk | frozen:PATH | frozen-of:VARIANT (the "
+                        "frozen runners of VARIANT's run of the same seed, cross-play) (default: flee)")
     p.add_argument("--horizon", type=int, help="evaluation episode length (default: the run's last-stage scenario's)")
     p.add_argument("--observability", default="sensors", choices=("sensors", "full"),
                    help="what the evaluated teams observe (default: %(default)s, the scenario's sensing)")
@@ -89,18 +101,41 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def check_runners(values: Sequence[str] | None) -> list[str]:
-    """The `--runners` opponents (default flee); a `ValueError` naming a bad one."""
+#: `--runners` prefix of a cross-play opponent: a variant's frozen runners of the same seed.
+FROZEN_OF = "frozen-of:"
+
+
+def check_runners(values: Sequence[str] | None, variants: Sequence[str] = ()) -> list[str]:
+    """The `--runners` opponents (default flee); a `ValueError` naming a bad one. `variants`:
+    the config stems a `frozen-of:VARIANT` may name."""
     runners = list(values or ["flee"])
     for r in runners:
         if r.startswith("frozen:"):
             if not Path(r[len("frozen:"):]).is_file():
                 raise ValueError(f"--runners {r}: no checkpoint at {r[len('frozen:'):]}")
+        elif r.startswith(FROZEN_OF):
+            if r[len(FROZEN_OF):] not in variants:
+                raise ValueError(f"--runners {r}: {r[len(FROZEN_OF):]!r} is not one of the variants "
+                                 f"({', '.join(variants)})")
         elif r not in ("flee", "walk"):
-            raise ValueError(f"--runners {r}: choose flee, walk or frozen:PATH")
+            raise ValueError(f"--runners {r}: choose flee, walk, frozen:PATH or frozen-of:VARIANT")
     if len(set(runners)) != len(runners):
         raise ValueError(f"--runners names an opponent twice ({runners})")
     return runners
+
+
+def opponent(runners: str, out: Path, seed: int) -> str:
+    """The runner team a `--runners` value plays for the run of `seed`: `frozen-of:VARIANT` is
+    `frozen:` VARIANT's `runners_frozen.pt` of that seed (a `ValueError` naming the run when
+    it has none), anything else itself."""
+    if not runners.startswith(FROZEN_OF):
+        return runners
+    run = out / runners[len(FROZEN_OF):] / f"seed-{seed}"
+    path = run / "runners_frozen.pt"
+    if not path.is_file():
+        raise ValueError(f"--runners {runners}: the run {run} has no runners_frozen.pt (its config never froze "
+                         "self-play runners: cross-play needs a [selfplay] freeze or a per-level schedule)")
+    return f"frozen:{path}"
 
 
 def evaluation_overrides(cfg: Any, args: argparse.Namespace, state: Any) -> dict[str, Any]:
@@ -301,28 +336,33 @@ def main(argv: list[str] | None = None) -> int:
     from corral.training.run_state import RunState
 
     seeds = parse_seeds(args.seeds)
-    runners = check_runners(args.runners)
+    configs = load_run_configs(args.configs, args.total_steps)
+    runners = check_runners(args.runners, [name for name, _, _ in configs])
     compare = compare_teams(args.compare) if args.compare else []
     if args.episodes < 2:
         raise ValueError(f"--episodes must be >= 2 (for an SD), got {args.episodes}")
     if args.horizon is not None and args.horizon < 1:
         raise ValueError(f"--horizon must be >= 1, got {args.horizon}")
     out = Path(args.out)
-    configs = load_run_configs(args.configs, args.total_steps)
+    summaries = {(name, seed): train_or_resume(replace(cfg, seed=seed, output=str(out / name / f"seed-{seed}")),
+                                               out / name / f"seed-{seed}", args.quiet, tag="ablate")
+                 for name, _, cfg in configs for seed in seeds}  # every run first: cross-play needs them all
     variants: dict[str, Any] = {}
     for name, path, cfg in configs:
         runs = []
         for seed in seeds:
             run = out / name / f"seed-{seed}"
-            summary = train_or_resume(replace(cfg, seed=seed, output=str(run)), run, args.quiet, tag="ablate")
+            summary = summaries[(name, seed)]
             state = RunState.read(run / "checkpoint.pt")
             overrides = evaluation_overrides(cfg, args, state)
-            ev = {r: evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps, r, args) for r in runners}
+            played = {r: opponent(r, out, seed) for r in runners}
+            ev = {r: evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps, played[r], args)
+                  for r in runners}
             others = {c: {r: compared_entry(ev[r], evaluate_run(cfg, overrides, run / "checkpoint.pt", state.env_steps,
-                                                                r, args, c)) for r in runners} for c in compare}
+                                                                played[r], args, c)) for r in runners} for c in compare}
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
-                         "wall_time_s": summary.get("wall_time_s"), "eval": ev, "compare": others,
-                         "curve": run_curve(state)})
+                         "wall_time_s": summary.get("wall_time_s"), "opponents": played, "eval": ev,
+                         "compare": others, "curve": run_curve(state)})
             print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.1f} (SD {e['sd']:.1f}, n = {e['n']})"
                                                               + "".join(f", {c} {o[r]['mean']:.1f}" for c, o in others.items())
                                                               for r, e in ev.items()), file=sys.stderr)

@@ -12,7 +12,7 @@ import pytest
 import torch
 from scipy import stats
 
-from conftest import ROOT, write_tiny_config
+from conftest import ROOT, SCENARIOS, write_tiny_config
 from corral.cli import main as cli
 
 
@@ -107,7 +107,8 @@ def test_compared_teams_play_every_runs_episodes_and_each_variant_is_set_against
     (["--seeds", "0,x"], "--seeds '0,x': comma-separated integers"),
     (["--seeds", "1,1"], "names a seed twice"),
     (["--runners", "frozen:nowhere.pt"], "--runners frozen:nowhere.pt: no checkpoint"),
-    (["--runners", "teleport"], "--runners teleport: choose flee, walk or frozen:PATH"),
+    (["--runners", "teleport"], "--runners teleport: choose flee, walk, frozen:PATH or frozen-of:VARIANT"),
+    (["--runners", "frozen-of:nope"], "--runners frozen-of:nope: 'nope' is not one of the variants (ref)"),
     (["--episodes", "1"], "--episodes must be >= 2"),
 ])
 def test_bad_ablation_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
@@ -133,3 +134,81 @@ def test_a_run_cut_short_of_its_curriculum_is_evaluated_on_the_stage_it_ended_in
         assert ended["comms.runner_positions"] == positions and ended["episode.max_steps"] == 1000
         last = evaluation_overrides(cfg, args, RunState(curriculum={"index": len(cfg.stages) - 1}))
         assert "robots.observer.count" not in last
+
+
+def write_selfplay_config(folder: Path, name: str, curriculum: bool) -> Path:
+    """`folder/<name>.toml`: seconds of self-play on `smoke-all` (the runners learn, then
+    freeze); with `curriculum`, two per-level stages (catchers alone, then the full team),
+    without, the full team from the first step and one freeze (Fig. 10's two groups)."""
+    path = folder / f"{name}.toml"
+    head = f'''scenario = "{SCENARIOS / 'smoke-all.toml'}"
+seed = 1
+num_envs = 2
+num_steps = 16
+total_steps = 192
+eval_episodes = 2
+threads = 1
+env_threads = 1
+learner = {{ hidden = 16, embed = 16, heads = 2, epochs = 1, num_minibatches = 1 }}
+
+[overrides]
+"episode.max_steps" = 40
+'''
+    stages = '''
+[selfplay]
+schedule = "per-level"
+save_steps = 32
+
+[[curriculum]]
+name = "catchers"
+steps = 96
+runner_steps = 64
+overrides = { "robots.observer.count" = 0, "robots.communication.count" = 0, "comms.runner_positions" = "given" }
+
+[[curriculum]]
+name = "full team"
+runner_steps = 64
+''' if curriculum else '''
+[selfplay]
+freeze_step = 96
+save_steps = 32
+'''
+    path.write_text(head + stages)
+    return path
+
+
+def test_cross_play_sets_each_groups_catchers_against_the_frozen_runners_of_the_same_seed(scenarios, tmp_path):
+    """Fig. 10's protocol: `--runners frozen-of:VARIANT` plays, for the run of seed s, the
+    frozen runners of VARIANT's run of seed s, also for a variant listed after the one
+    being evaluated (the evaluations are keyed by the checkpoint they played)."""
+    torch.set_num_threads(1)
+    configs = [str(write_selfplay_config(tmp_path, "curr", True)), str(write_selfplay_config(tmp_path, "flat", False))]
+    out = tmp_path / "ablate"
+    args = ["ablate", *configs, "--seeds", "0,1", "--episodes", "3", "--horizon", "40", "--runners", "frozen-of:flat",
+            "--runners", "frozen-of:curr", "--out", str(out), "--quiet"]
+    assert cli(args) == 0
+    report = json.loads((out / "ablation.json").read_text())
+    assert report["runners"] == ["frozen-of:flat", "frozen-of:curr"]
+    frozen = {}
+    for name, v in report["variants"].items():
+        for r in v["runs"]:
+            for group in ("flat", "curr"):
+                path = out / group / f"seed-{r['seed']}" / "runners_frozen.pt"
+                assert r["opponents"][f"frozen-of:{group}"] == f"frozen:{path}"
+                frozen[(group, r["seed"])] = torch.load(path, weights_only=False)["learner"]["actors"]
+            # What was played is keyed by the runner checkpoint: this seed's of each group.
+            played = [json.loads(k)["runners"] for k in json.loads((Path(r["run"]) / "ablate-eval.json").read_text())]
+            assert sorted(played) == sorted(f"frozen:{out / g / ('seed-%d' % r['seed']) / 'runners_frozen.pt'}"
+                                            for g in ("flat", "curr"))
+    for group in ("flat", "curr"):  # each seed's runners are their own: the opponent follows the seed
+        a, b = frozen[(group, 0)], frozen[(group, 1)]
+        assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("runner."))
+    assert "vs frozen-of:flat" in (out / "table.md").read_text()
+
+
+def test_cross_play_with_a_run_that_never_froze_names_the_run(scenarios, tmp_path, capsys):
+    config = str(write_config(tmp_path, "ref", 3e-4))
+    out = tmp_path / "a"
+    assert cli(["ablate", config, "--seeds", "0", "--episodes", "2", "--runners", "frozen-of:ref", "--out", str(out),
+                "--quiet"]) != 0
+    assert f"the run {out / 'ref' / 'seed-0'} has no runners_frozen.pt" in capsys.readouterr().err
