@@ -12,7 +12,7 @@ code at hand still plays it.
 
 Examples (from the repository root):
 
-    corral repro models/paper-sim/eval/flee-untrained.json --team untrained:models/paper-sim/checkpoint.pt
+    corral repro models/paper-sim/eval/flee.json --team greedy
     corral repro runs/paper-eval/eval.json --team greedy --episodes 20
 """
 
