@@ -195,6 +195,17 @@ def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
     assert quiet.getvalue().startswith("eval: 100/100")
 
 
+def test_a_batched_study_reports_progress_in_steps_of_its_batches(tmp_path):
+    """`--batched --no-progress`: the count is the steps of each team's batch (all its
+    episodes step together), so a long batch is not silent until its end."""
+    out = corral_eval("--team", "greedy", "--team", "pursuit", "--runners", "flee", "--scenario",
+                      str(SCENARIOS / "smoke-2v1.toml"), "--episodes", "3", "--horizons", "30", "--batched",
+                      "--no-progress")
+    assert out.returncode == 0, out.stderr
+    lines = [line for line in out.stderr.splitlines() if line.startswith("eval: ")]
+    assert lines and lines[-1].startswith("eval: 60/60 steps"), out.stderr
+
+
 def _gone(pid: int) -> bool:
     """Whether process `pid` has exited (no such process, or a zombie awaiting its reaper)."""
     try:

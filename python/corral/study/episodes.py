@@ -7,7 +7,7 @@ import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -165,10 +165,11 @@ def _row(cfg: StudyConfig, team: str, index: int, cum: np.ndarray, metrics: Mapp
             "metrics": metrics, "rewards": None if rewards is None else dict(rewards), "seconds": seconds}
 
 
-def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
+def run_batched(cfg: StudyConfig, team: str, on_step: Callable[[], None] | None = None) -> list[dict[str, Any]]:
     """Every episode of ``team`` at once: env i of one ``VecEnv(seed=cfg.seed)`` plays
     episode i (its layout and noise depend only on ``(seed, i)``, so every team meets the
-    same episodes). Same rows as `run_episode`; ``seconds`` is the team's time over n."""
+    same episodes). Same rows as `run_episode`; ``seconds`` is the team's time over n;
+    ``on_step`` is called after each step of the batch (progress)."""
     import corral
 
     sc = corral.load_scenario(cfg.scenario, **cfg.scenario_overrides())
@@ -205,6 +206,8 @@ def run_batched(cfg: StudyConfig, team: str) -> list[dict[str, Any]]:
                 if view is not None and i == 0:
                     view.close()
             live &= ~done
+            if on_step is not None:
+                on_step()
             if not live.any():
                 break
         seconds = time.perf_counter() - t0

@@ -55,10 +55,11 @@ def _stop_workers(pool: Any) -> None:
 
 class _QuietProgress:
     """Progress without a bar (`--no-progress`): a line on stderr every `every_s` seconds
-    and at the end, with done/total, elapsed time and an estimate of the time left."""
+    and at the end, with done/total (`unit`: episodes, or the batch's steps of a batched
+    study), elapsed time and an estimate of the time left."""
 
-    def __init__(self, total: int, every_s: float = 60.0, out: Any = None) -> None:
-        self.total, self.every_s, self.done = total, every_s, 0
+    def __init__(self, total: int, every_s: float = 60.0, out: Any = None, unit: str = "episodes") -> None:
+        self.total, self.every_s, self.done, self.unit = total, every_s, 0, unit
         self.out = out if out is not None else sys.stderr
         self.t0 = self.last = time.perf_counter()
 
@@ -69,8 +70,13 @@ class _QuietProgress:
             self.last = now
             spent = now - self.t0
             left = spent / self.done * (self.total - self.done) if self.done else float("nan")
-            print(f"eval: {self.done}/{self.total} episodes, {spent / 60:.1f} min, ~{left / 60:.1f} min left",
+            print(f"eval: {self.done}/{self.total} {self.unit}, {spent / 60:.1f} min, ~{left / 60:.1f} min left",
                   file=self.out, flush=True)
+
+    @property
+    def n(self) -> int:
+        """Done so far (as `tqdm.n`)."""
+        return self.done
 
     def set_postfix_str(self, _text: str) -> None:
         pass
@@ -87,18 +93,21 @@ def run_study(cfg: StudyConfig, progress: bool | str = True) -> dict[str, Any]:
     jobs = [(cfg, team, i) for team in cfg.teams for i in range(cfg.episodes)]
     from tqdm import tqdm
 
+    # A batched study counts the steps of each team's batch (all its episodes step together).
+    horizon = max(cfg.horizons)
+    total, unit = (len(cfg.teams) * horizon, "steps") if cfg.batched else (len(jobs), "episodes")
     if progress == "lines":
-        bar: Any = _QuietProgress(len(jobs))
+        bar: Any = _QuietProgress(total, unit=unit)
     else:
-        bar = tqdm(total=len(jobs), desc="eval", unit="ep", disable=not progress, file=sys.stderr)
+        bar = tqdm(total=total, desc="eval", unit="step" if cfg.batched else "ep", disable=not progress, file=sys.stderr)
     results: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     try:
         if cfg.batched:
-            for team in cfg.teams:
+            for k, team in enumerate(cfg.teams):
                 bar.set_postfix_str(team[:40])
-                results.extend(run_batched(cfg, team))
-                bar.update(cfg.episodes)
+                results.extend(run_batched(cfg, team, on_step=bar.update))
+                bar.update((k + 1) * horizon - bar.n)  # a batch whose episodes all ended before the horizon
         elif cfg.workers == 1:
             for job in jobs:
                 results.append(_job(job))
