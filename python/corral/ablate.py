@@ -217,15 +217,13 @@ def compare_variants(ref: Mapping[int, float], other: Mapping[int, float]) -> di
 
 def compared_entry(trained: Mapping[str, Any], other: Mapping[str, Any]) -> dict[str, Any]:
     """A `--compare` team's evaluation of one run with the paired t-test over the episodes of
-    the run's final team against it (None where the differences are all equal)."""
-    from scipy import stats
+    the run's final team against it (the study's `compare`; None where the differences are
+    all equal)."""
+    from corral.study import compare
 
     a, b = np.asarray(trained["values"], float), np.asarray(other["values"], float)
     d = a - b
-    paired = None
-    if d.size > 1 and d.std() > 0:
-        t = stats.ttest_rel(a, b)
-        paired = {"t": float(t.statistic), "df": int(d.size - 1), "p": float(t.pvalue)}
+    paired = compare(a, b)["paired"] if d.size > 1 and d.std() > 0 else None
     return {**other, "trained_minus": float(d.mean()), "paired": paired}
 
 
