@@ -124,7 +124,7 @@ def test_every_shipped_config_loads_with_every_stage_scenario(path):
         assert "Fig." in text or "§" in text  # names what of the paper it reproduces
 
 
-#: Learner fields `configs/paper.toml` changed on 2026-12-21 that the configs warm-starting
+#: Learner fields `configs/paper-v1.toml` changed on 2026-12-21 that the configs warm-starting
 #: from the shipped teams keep at the values those teams were trained with.
 CHANGED_2026_12_21 = ("critic_ff", "epochs", "num_minibatches")
 
@@ -136,7 +136,7 @@ def _as_trained(learner: PocaConfig, init: str) -> PocaConfig:
 
 
 def test_ablation_overrides_extend_the_paper_config():
-    paper = load_train_config(CONFIGS / "paper.toml")
+    paper = load_train_config(CONFIGS / "paper-v1.toml")  # the shipped paper-sim team's pipeline
     assert [s.name[0] for s in paper.curriculum] == list("000123456")
     assert [bool(s.policies) for s in paper.curriculum] == [True] * 3 + [False] * 6  # scripted, then self-play
     assert [bool(s.mix) for s in paper.curriculum] == [False] * 6 + [True] * 3  # flee runners mixed in after the freeze
@@ -155,7 +155,7 @@ def test_ablation_overrides_extend_the_paper_config():
         assert (only.teacher, only.mix, only.mix_share) == (stage.teacher, stage.mix, stage.mix_share), name
         assert {**alone.overrides, **only.overrides} == {**paper.overrides, **stage.overrides}, name  # the same arena
         # The learner is the paper's but for what the init checkpoint was trained with: the
-        # shipped stage-4/5 teams predate paper.toml's "pooled" critic and single pass
+        # shipped stage-4/5 teams predate paper-v1.toml's "pooled" critic and single pass
         # (2026-12-21); the arch fields must match the checkpoint's to load it.
         assert alone.learner == _as_trained(paper.learner, alone.init), name
         budget = stage.steps or paper.total_steps - ran
@@ -177,6 +177,27 @@ def test_ablation_overrides_extend_the_paper_config():
             sweep.total_steps, sweep.init, sweep.learner, sweep.policies)
     large = load_train_config(CONFIGS / "large-50v20.toml")
     assert large.scenario.endswith("large-50v20.toml") and len(large.curriculum) == 3
+
+
+def test_the_paper_config_self_plays_every_level_and_ends_teacher_free_for_30_percent():
+    """`configs/paper.toml` (the self-play issue's pipeline): the paper's budget, the runners
+    learning 9e5 steps at each of the three levels, every teacher annealed to 0, and a last
+    stage without a teacher of at least 30 % of the steps; its stages those of the
+    validated candidate `paper-selfplay-diff-beha.toml` but for their lengths."""
+    paper = load_train_config(CONFIGS / "paper.toml")
+    assert paper.total_steps >= 10_540_000 and paper.learner.diff_beha
+    assert paper.selfplay is not None and paper.selfplay.schedule == "per-level"
+    levels = [s for s in paper.curriculum if s.runner_steps]
+    assert [s.name[0] for s in levels] == list("123") and all(s.runner_steps == 900_000 for s in levels)
+    assert all(s.teacher.final_weight == 0.0 for s in paper.curriculum if s.teacher is not None)
+    last = paper.curriculum[-1]
+    batch = paper.num_envs * paper.num_steps
+    ran = sum(-(-s.steps // batch) * batch for s in paper.curriculum[:-1])
+    assert last.teacher is None and (paper.total_steps - ran) >= 0.3 * paper.total_steps
+    candidate = load_train_config(CONFIGS / "paper-selfplay-diff-beha.toml")
+    assert paper.learner == candidate.learner and paper.overrides == candidate.overrides
+    strip = lambda s: replace(s, steps=None, runner_steps=None)  # noqa: E731
+    assert [strip(s) for s in paper.curriculum] == [strip(s) for s in candidate.curriculum]
 
 
 def test_short_pipeline_runs_three_stages_freezes_the_runners_and_resumes(scenarios, tmp_path):
