@@ -138,14 +138,14 @@ def test_extends_can_remove_an_inherited_table_or_key(tmp_path):
     from corral.training import load_train_config
 
     configs = Path(__file__).resolve().parents[2] / "configs"
-    paper = load_train_config(configs / "paper.toml")
+    paper = load_train_config(configs / "paper-v1.toml")
     from corral.learner import PocaConfig
 
     default_epochs = PocaConfig().epochs
     assert paper.selfplay is not None and "episode.max_steps" in paper.overrides
     assert paper.learner.epochs != default_epochs  # so removing the key shows
     child = tmp_path / "child.toml"
-    child.write_text(f'extends = "{(configs / "paper.toml").as_posix()}"\n'
+    child.write_text(f'extends = "{(configs / "paper-v1.toml").as_posix()}"\n'
                      'remove = ["selfplay", "overrides/episode.max_steps", "learner/epochs"]\n'
                      '[learner]\nnum_minibatches = 2\n')
     cfg = load_train_config(child)
@@ -154,7 +154,7 @@ def test_extends_can_remove_an_inherited_table_or_key(tmp_path):
     assert cfg.learner.lr == paper.learner.lr and cfg.curriculum == paper.curriculum  # the rest inherited
     for remove, error in (('["learner/nope"]', "no key 'learner/nope'"), ('["nope/x"]', "no table 'nope'"),
                           ('"selfplay"', "must be a list")):
-        child.write_text(f'extends = "{(configs / "paper.toml").as_posix()}"\nremove = {remove}\n')
+        child.write_text(f'extends = "{(configs / "paper-v1.toml").as_posix()}"\nremove = {remove}\n')
         with pytest.raises(ValueError, match=error):
             load_train_config(child)
     alone = tmp_path / "alone.toml"
