@@ -41,6 +41,10 @@ def study_of(report: Mapping[str, Any], team: str, episodes: int | None) -> Stud
     if not 2 <= n <= stored:
         raise ValueError(f"--episodes must be in 2..{stored} (the report's episodes), got {n}")
     kept = {k: v for k, v in cfg.items() if k in fields}
+    entry = report["teams"].get(team, {})
+    for key in ("observability", "batched"):  # a merged report's row says how it was played
+        if key in entry:
+            kept[key] = entry[key]
     kept.update(teams=[rows[team]], episodes=n, out=None, trajectories=None, record=None, live=None, workers=1)
     return StudyConfig(**kept)
 

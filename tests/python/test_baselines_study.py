@@ -175,6 +175,45 @@ def test_batched_study_plays_every_team_on_the_same_episodes_and_merges(tmp_path
 
 
 
+def test_reports_of_both_observabilities_merge_on_request_and_pair_the_same_episodes():
+    """The paper's protocol (scripted teams fully observing, the learned team on its
+    sensors) pairs rows of two studies: episode i starts from the same state under either
+    observability, so `merge_reports(..., mixed_observability=True)` merges them, each row
+    keeping its observability (and how it was played, batched or alone, which `corral
+    repro` re-plays); without the flag the reports refuse to merge, naming the field. A
+    batched and a per-episode study of the same observability merge as they are."""
+    from corral.repro import study_of
+    from corral.study import markdown, merge_reports
+
+    base = dict(scenario=str(SCENARIOS / "smoke-2v1.toml"), episodes=3, horizons=[20, 60], seed=7)
+    starts = []
+    for observability in ("full", "sensors"):
+        cfg = StudyConfig(**base, teams=["greedy"], observability=observability)
+        env = corral.VecEnv(corral.load_scenario(cfg.scenario, **cfg.scenario_overrides()), 3, seed=7)
+        starts.append({k: np.array(v) for k, v in env.reset()[1]["state"].items()})
+    assert starts[0].keys() == starts[1].keys()
+    assert all(np.array_equal(starts[0][k], starts[1][k]) for k in starts[0])
+    full = run_study(StudyConfig(**base, teams=["greedy_full=greedy"], observability="full", batched=True),
+                     progress=False)
+    sensors = run_study(StudyConfig(**base, teams=["pursuit", "greedy"], observability="sensors"), progress=False)
+    with pytest.raises(ValueError, match="differ in observability"):
+        merge_reports([full, sensors])
+    merged = merge_reports([full, sensors], mixed_observability=True)
+    assert merged["config"]["observability"] == "mixed" and merged["config"]["batched"] == "mixed"
+    assert [(t, e["observability"], e["batched"]) for t, e in merged["teams"].items()] == [
+        ("greedy_full", "full", True), ("pursuit", "sensors", False), ("greedy", "sensors", False)]
+    a = np.array(full["teams"]["greedy_full"]["horizons"]["60"]["values"], float)
+    b = np.array(sensors["teams"]["greedy"]["horizons"]["60"]["values"], float)
+    assert merged["tests"]["greedy_full vs greedy"]["60"]["mean_diff"] == pytest.approx((a - b).mean())
+    assert "| greedy_full (full) |" in markdown(merged) and "each team's observability" in markdown(merged)
+    again = study_of(merged, "greedy_full", None)
+    assert (again.observability, again.batched, again.teams) == ("full", True, ["greedy_full=greedy"])
+    alone = run_study(StudyConfig(**base, teams=["greedy_sensors_batched=greedy"], observability="sensors",
+                                  batched=True), progress=False)
+    same = merge_reports([sensors, alone])  # batched and one at a time: the same episodes
+    assert same["config"]["observability"] == "sensors"
+    assert same["teams"]["greedy_sensors_batched"]["horizons"] == sensors["teams"]["greedy"]["horizons"]
+
 def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
     import io
 

@@ -58,6 +58,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--merge", nargs="+", metavar="EVAL_JSON",
                    help="merge the eval.json reports of studies on the same episodes (other teams) into one, "
                         "with every pairwise test; writes --out")
+    p.add_argument("--mixed-observability", action="store_true",
+                   help="with --merge: also merge reports of other observability (the paper's protocol: scripted "
+                        "teams under full, the learned team under sensors; episode i starts alike under both); "
+                        "each row records its own")
     return p
 
 
@@ -109,10 +113,11 @@ def config_from_args(args: argparse.Namespace) -> StudyConfig:
     return cfg
 
 
-#: Config fields two reports must share to be merged (the same episodes, scored alike).
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `corral eval --team ...`: prints the table; writes ``--out``."""
     args = parser().parse_args(argv)
+    if args.mixed_observability and not args.merge:
+        raise ValueError("--mixed-observability goes with --merge (it merges reports of both observabilities)")
     if args.merge:
         reports = []
         for path in args.merge:
@@ -120,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                 reports.append(json.loads(Path(path).read_text()))
             except (OSError, json.JSONDecodeError) as e:
                 raise ValueError(f"--merge {path}: not a readable eval.json ({e})") from None
-        report = merge_reports(reports)
+        report = merge_reports(reports, mixed_observability=args.mixed_observability)
         print(markdown(report), end="")
         if args.out:
             write_outputs(report, Path(args.out))

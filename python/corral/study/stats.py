@@ -89,13 +89,16 @@ def markdown(report: Mapping[str, Any]) -> str:
     """The results table (mean (SD) catch steps per team and horizon) and the tests."""
     cfg = report["config"]
     hs = [str(h) for h in cfg["horizons"]]
+    mixed = cfg["observability"] == "mixed"
+    seeing = "each team's observability in brackets" if mixed else f"{cfg['observability']} observability"
     lines = [f"Catch steps (mean (SD), n = {cfg['episodes']} seeds) on `{Path(cfg['scenario']).name}` against "
-             f"`{cfg['runners']}` runners, {cfg['observability']} observability:", "",
+             f"`{cfg['runners']}` runners, {seeing}:", "",
              "| team | " + " | ".join(f"{h} steps" for h in hs) + " |",
              "|---|" + "---:|" * len(hs)]
     for t, entry in report["teams"].items():
         cells = [f"{entry['horizons'][h]['mean']:.1f} ({entry['horizons'][h]['sd']:.1f})" for h in hs]
-        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+        name = f"{t} ({entry['observability']})" if mixed else t
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if report["tests"]:
         lines += ["", f"Two-tailed t-tests at {hs[-1]} steps (Welch; paired on the seeds):", "",
                   "| comparison | difference | Welch t (df) | p | paired t (df) | p |", "|---|---:|---:|---:|---:|---:|"]
@@ -163,28 +166,53 @@ def write_outputs(report: Mapping[str, Any], out: Path) -> None:
     bridging_plot(report, out / "bridging.png")
 
 
-MERGE_KEYS = ("scenario", "overrides", "runners", "episodes", "horizons", "observability", "seed", "batched")
+#: Config fields two reports must share to be merged: the same episodes, scored alike.
+#: `batched` is not one of them: a study's episode i is the same played batched or alone
+#: (per-env streams; `test_a_batched_study_of_8_episodes_is_the_first_8_of_one_of_32_and_the_per_episode_study`).
+MERGE_KEYS = ("scenario", "overrides", "runners", "episodes", "horizons", "observability", "seed")
 
 
-def merge_reports(reports: list[Mapping[str, Any]]) -> dict[str, Any]:
+def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = False) -> dict[str, Any]:
     """One report from studies of different teams on the same episodes (e.g. S2M2 in one
     process, the learned teams in another): their teams side by side and the t-tests of
     every pair, recomputed from the per-episode values. Refuses reports whose episodes or
-    scoring differ (naming the field)."""
+    scoring differ (naming the field).
+
+    ``mixed_observability`` merges reports that differ in observability too, the paper's
+    protocol (the scripted teams fully observing, the learned team on its sensors): episode
+    i starts from the same state under either (the runner positions' source changes what
+    the robots are told, not the layout or the streams;
+    `test_reports_of_both_observabilities_merge_on_request_and_pair_the_same_episodes`), so
+    the episodes still pair. Every team then records the observability it played under
+    (``teams[t]["observability"]``) and the merged config's is ``"mixed"`` where they differ."""
     if len(reports) < 2:
         raise ValueError("--merge needs at least two eval.json reports")
     base = reports[0]["config"]
+    keys = [k for k in MERGE_KEYS if not (mixed_observability and k == "observability")]
     for r in reports[1:]:
-        for key in MERGE_KEYS:
+        for key in keys:
             if r["config"].get(key) != base.get(key):
-                raise ValueError(f"cannot merge: the reports differ in {key} ({base.get(key)!r} vs {r['config'].get(key)!r})")
+                hint = " (--mixed-observability merges studies of both)" if key == "observability" else ""
+                raise ValueError(f"cannot merge: the reports differ in {key} ({base.get(key)!r} vs "
+                                 f"{r['config'].get(key)!r}){hint}")
     teams: dict[str, Any] = {}
     for r in reports:
         for t, entry in r["teams"].items():
             if t in teams:
-                raise ValueError(f"cannot merge: team {t!r} is in two reports")
-            teams[t] = entry
-    cfg = dict(base, teams=list(teams))
+                raise ValueError(f"cannot merge: team {t!r} is in two reports (name the rows apart: --team NAME=TEAM)")
+            teams[t] = dict(entry, observability=entry.get("observability", r["config"]["observability"])) \
+                if mixed_observability else entry
+    # The teams as given (`NAME=TEAM` where named), so that a merged row re-plays (`corral repro`).
+    cfg = dict(base, teams=[t for r in reports for t in r["config"]["teams"]])
+    if mixed_observability:
+        seen = {teams[t]["observability"] for t in teams}
+        cfg["observability"] = seen.pop() if len(seen) == 1 else "mixed"
+    batched = {bool(r["config"].get("batched")) for r in reports}
+    if len(batched) > 1:  # each row keeps how it was played (`corral repro` re-plays it so)
+        cfg["batched"] = "mixed"
+        for r in reports:
+            for t in r["teams"]:
+                teams[t] = dict(teams[t], batched=bool(r["config"].get("batched")))
     tests = {}
     for a, b in itertools.combinations(teams, 2):
         tests[f"{a} vs {b}"] = {
