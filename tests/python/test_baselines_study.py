@@ -213,6 +213,10 @@ def test_reports_of_both_observabilities_merge_on_request_and_pair_the_same_epis
     same = merge_reports([sensors, alone])  # batched and one at a time: the same episodes
     assert same["config"]["observability"] == "sensors"
     assert same["teams"]["greedy_sensors_batched"]["horizons"] == sensors["teams"]["greedy"]["horizons"]
+    again = merge_reports([merged, alone], mixed_observability=True)  # a merged report's rows keep their modes
+    assert [(t, e["observability"], e["batched"]) for t, e in again["teams"].items()] == [
+        ("greedy_full", "full", True), ("pursuit", "sensors", False), ("greedy", "sensors", False),
+        ("greedy_sensors_batched", "sensors", True)]
 
 def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
     import io

@@ -207,12 +207,11 @@ def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = 
     if mixed_observability:
         seen = {teams[t]["observability"] for t in teams}
         cfg["observability"] = seen.pop() if len(seen) == 1 else "mixed"
-    batched = {bool(r["config"].get("batched")) for r in reports}
-    if len(batched) > 1:  # each row keeps how it was played (`corral repro` re-plays it so)
+    # How each row was played (a row of a merged report says so itself).
+    played = {t: teams[t].get("batched", r["config"].get("batched") is True) for r in reports for t in r["teams"]}
+    if len(set(played.values())) > 1:  # each row keeps its mode (`corral repro` re-plays it so)
         cfg["batched"] = "mixed"
-        for r in reports:
-            for t in r["teams"]:
-                teams[t] = dict(teams[t], batched=bool(r["config"].get("batched")))
+        teams = {t: dict(entry, batched=played[t]) for t, entry in teams.items()}
     tests = {}
     for a, b in itertools.combinations(teams, 2):
         tests[f"{a} vs {b}"] = {
