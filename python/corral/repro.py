@@ -42,7 +42,7 @@ def study_of(report: Mapping[str, Any], team: str, episodes: int | None) -> Stud
         raise ValueError(f"--episodes must be in 2..{stored} (the report's episodes), got {n}")
     kept = {k: v for k, v in cfg.items() if k in fields}
     entry = report["teams"].get(team, {})
-    for key in ("observability", "batched"):  # a merged report's row says how it was played
+    for key in ("observability", "batched", "s2m2"):  # a merged report's row says how it was played
         if key in entry:
             kept[key] = entry[key]
     kept.update(teams=[rows[team]], episodes=n, out=None, trajectories=None, record=None, live=None, workers=1)

@@ -217,6 +217,15 @@ def test_reports_of_both_observabilities_merge_on_request_and_pair_the_same_epis
     assert [(t, e["observability"], e["batched"]) for t, e in again["teams"].items()] == [
         ("greedy_full", "full", True), ("pursuit", "sensors", False), ("greedy", "sensors", False),
         ("greedy_sensors_batched", "sensors", True)]
+    # S2M2's options (deterministic mode) stay with the rows they played, where the reports differ
+    import copy
+
+    solver = copy.deepcopy(alone)
+    solver["config"]["s2m2"] = {"deterministic": True}
+    kept = merge_reports([sensors, solver])
+    assert kept["teams"]["greedy_sensors_batched"]["s2m2"] == {"deterministic": True}
+    assert kept["teams"]["pursuit"]["s2m2"] == sensors["config"]["s2m2"]
+    assert study_of(kept, "greedy_sensors_batched", None).s2m2 == {"deterministic": True}
 
 def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
     import io

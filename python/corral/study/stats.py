@@ -212,6 +212,11 @@ def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = 
     if len(set(played.values())) > 1:  # each row keeps its mode (`corral repro` re-plays it so)
         cfg["batched"] = "mixed"
         teams = {t: dict(entry, batched=played[t]) for t, entry in teams.items()}
+    # S2M2's options (deterministic or wall-clock limits, re-plan period) where the reports
+    # differ in them: each row keeps those it was played with.
+    options = {t: teams[t].get("s2m2", r["config"].get("s2m2")) for r in reports for t in r["teams"]}
+    if len({json.dumps(o, sort_keys=True) for o in options.values()}) > 1:
+        teams = {t: dict(entry, s2m2=options[t]) for t, entry in teams.items()}
     tests = {}
     for a, b in itertools.combinations(teams, 2):
         tests[f"{a} vs {b}"] = {
