@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from corral.study import StudyConfig, run_study, team_label
+from corral.study.stats import PER_ROW_KEYS
 
 
 def study_of(report: Mapping[str, Any], team: str, episodes: int | None) -> StudyConfig:
@@ -42,7 +43,7 @@ def study_of(report: Mapping[str, Any], team: str, episodes: int | None) -> Stud
         raise ValueError(f"--episodes must be in 2..{stored} (the report's episodes), got {n}")
     kept = {k: v for k, v in cfg.items() if k in fields}
     entry = report["teams"].get(team, {})
-    for key in ("observability", "batched", "s2m2"):  # a merged report's row says how it was played
+    for key in PER_ROW_KEYS:  # a merged report's row says how it was played
         if key in entry:
             kept[key] = entry[key]
     kept.update(teams=[rows[team]], episodes=n, out=None, trajectories=None, record=None, live=None, workers=1)

@@ -227,6 +227,7 @@ def test_reports_of_both_observabilities_merge_on_request_and_pair_the_same_epis
     assert kept["teams"]["pursuit"]["s2m2"] == sensors["config"]["s2m2"]
     assert study_of(kept, "greedy_sensors_batched", None).s2m2 == {"deterministic": True}
 
+
 def test_quiet_progress_prints_lines_with_the_count_and_the_time_left():
     import io
 

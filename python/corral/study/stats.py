@@ -170,6 +170,9 @@ def write_outputs(report: Mapping[str, Any], out: Path) -> None:
 #: `batched` is not one of them: a study's episode i is the same played batched or alone
 #: (per-env streams; `test_a_batched_study_of_8_episodes_is_the_first_8_of_one_of_32_and_the_per_episode_study`).
 MERGE_KEYS = ("scenario", "overrides", "runners", "episodes", "horizons", "observability", "seed")
+#: Config fields a merged report may hold per row (`teams[t][key]`) where its reports differ:
+#: batched or alone, the observability (with ``mixed_observability``), S2M2's options.
+PER_ROW_KEYS = ("observability", "batched", "s2m2")
 
 
 def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = False) -> dict[str, Any]:
@@ -183,8 +186,8 @@ def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = 
     i starts from the same state under either (the runner positions' source changes what
     the robots are told, not the layout or the streams;
     `test_reports_of_both_observabilities_merge_on_request_and_pair_the_same_episodes`), so
-    the episodes still pair. Every team then records the observability it played under
-    (``teams[t]["observability"]``) and the merged config's is ``"mixed"`` where they differ."""
+    the episodes still pair. Where reports differ in a `PER_ROW_KEYS` field every team records
+    its own (``teams[t]["observability"]``, ...) and the merged config's is ``"mixed"``."""
     if len(reports) < 2:
         raise ValueError("--merge needs at least two eval.json reports")
     base = reports[0]["config"]
@@ -200,23 +203,18 @@ def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = 
         for t, entry in r["teams"].items():
             if t in teams:
                 raise ValueError(f"cannot merge: team {t!r} is in two reports (name the rows apart: --team NAME=TEAM)")
-            teams[t] = dict(entry, observability=entry.get("observability", r["config"]["observability"])) \
-                if mixed_observability else entry
+            teams[t] = entry
     # The teams as given (`NAME=TEAM` where named), so that a merged row re-plays (`corral repro`).
     cfg = dict(base, teams=[t for r in reports for t in r["config"]["teams"]])
-    if mixed_observability:
-        seen = {teams[t]["observability"] for t in teams}
-        cfg["observability"] = seen.pop() if len(seen) == 1 else "mixed"
-    # How each row was played (a row of a merged report says so itself).
-    played = {t: teams[t].get("batched", r["config"].get("batched") is True) for r in reports for t in r["teams"]}
-    if len(set(played.values())) > 1:  # each row keeps its mode (`corral repro` re-plays it so)
-        cfg["batched"] = "mixed"
-        teams = {t: dict(entry, batched=played[t]) for t, entry in teams.items()}
-    # S2M2's options (deterministic or wall-clock limits, re-plan period) where the reports
-    # differ in them: each row keeps those it was played with.
-    options = {t: teams[t].get("s2m2", r["config"].get("s2m2")) for r in reports for t in r["teams"]}
-    if len({json.dumps(o, sort_keys=True) for o in options.values()}) > 1:
-        teams = {t: dict(entry, s2m2=options[t]) for t, entry in teams.items()}
+    # How each row was played, where the reports differ in it: every row keeps its own (a row
+    # of a merged report says so itself) and the merged config says "mixed".
+    for key in PER_ROW_KEYS:
+        unset = False if key == "batched" else None  # reports older than the field
+        played = {t: teams[t].get(key, r["config"].get(key, unset)) for r in reports for t in r["teams"]}
+        if len({json.dumps(v, sort_keys=True) for v in played.values()}) > 1:
+            teams = {t: dict(entry, **{key: played[t]}) for t, entry in teams.items()}
+            if key != "s2m2":
+                cfg[key] = "mixed"
     tests = {}
     for a, b in itertools.combinations(teams, 2):
         tests[f"{a} vs {b}"] = {
