@@ -382,3 +382,13 @@ def test_frozen_runner_exports_are_their_own_record_and_play_as_runners(scenario
     act = runner.act("runner", obs["runner"], info["global_state"])
     assert np.asarray(act).shape == (2, 2, 2) and np.isfinite(act).all()
     env.close()
+
+
+def test_a_run_warns_when_its_threads_and_the_machines_load_oversubscribe_the_cores():
+    from corral.training.loop import busy_cores
+
+    assert busy_cores(1, load=1.0, cores=2) is None       # one job beside this one, one thread each
+    assert busy_cores(0, load=0.1, cores=2) is None       # quiet machine, one thread per core
+    warning = busy_cores(0, load=1.2, cores=2)           # a job running, this run wants both cores
+    assert warning is not None and "1.2 on 2 cores" in warning and "threads = 1" in warning
+    assert busy_cores(2, load=2.0, cores=16) is None      # plenty of cores

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 import time
 from dataclasses import replace
@@ -69,6 +70,25 @@ STAGE_WINDOW = 100
 def env_seed(seed: int, update: int) -> int:
     """Env reset seed after `update` updates (independent streams per update)."""
     return int(np.random.SeedSequence([seed, update, 0xC0AA]).generate_state(1)[0])
+
+
+def busy_cores(threads: int, load: float | None = None, cores: int | None = None) -> str | None:
+    """A warning when this run's torch threads (`threads`, 0: one per core) and the load already
+    on the machine (the 1-minute load average, read before the run starts working) come to more
+    than its cores, else None. Oversubscribed cores slow every job several-fold (docs/training.md,
+    "Several jobs on one machine")."""
+    cores = cores or os.cpu_count() or 1
+    if load is None:
+        try:
+            load = os.getloadavg()[0]
+        except (AttributeError, OSError):  # not on every platform
+            return None
+    want = threads if threads > 0 else cores
+    if load + want <= cores + 0.5:
+        return None
+    return (f"the machine's load is already {load:.1f} on {cores} cores and this run adds {want} torch "
+            f"threads: oversubscribed cores slow every job several-fold. Set threads = 1 and env_threads = 1 "
+            f"for jobs side by side, or pause one (docs/training.md, \"Several jobs on one machine\")")
 
 
 def choose_device(name: str) -> torch.device:
@@ -194,6 +214,8 @@ class Trainer:
         self.log = ScalarLog(out, purge_step=self.env_steps if payload is not None else None) if self.ranks.lead \
             else NullLog()
         self.bar = Progress(cfg.total_steps, self.env_steps, cfg.print_every_s, self.progress)
+        if self.progress and self.device.type == "cpu" and (busy := busy_cores(cfg.threads)):
+            print(f"[train] warning: {busy}", file=sys.stderr)
         self.perf = Throughput(epochs=self.learner_cfg().epochs)
         self.t_start = self.stage_t0 = time.monotonic()
         self.checkpoints = 0
