@@ -104,10 +104,13 @@ def main(argv: list[str] | None = None) -> int:
     if not summary:  # a data-parallel rank other than 0: rank 0 reports
         return 0
     catch = summary["final_metrics"]["catch_steps"]
+    wall = summary["wall_time_s"]
+    rate = f"{_num(summary['env_steps'] / wall, 0)} env-steps/s" if wall else "n/a"
+    if len(summary.get("provenance") or []) > 1:  # resumed: the session's loop rate is another figure
+        rate += f" over the run's sessions; this session's loop {_num(summary['sps'], 0)}"
     print(
-        f"trained {summary['env_steps']} env steps in {summary['wall_time_s']:.0f} s ({_num(summary['sps'], 0)} "
-        f"env-steps/s); eval catch steps {_num(catch['mean'], 1)} (SD {_num(catch['sd'], 1)}); "
-        f"wrote {out / 'summary.json'}"
+        f"trained {summary['env_steps']} env steps in {wall:.0f} s ({rate}); eval catch steps "
+        f"{_num(catch['mean'], 1)} (SD {_num(catch['sd'], 1)}); wrote {out / 'summary.json'}"
     )
     return 0
 
