@@ -128,6 +128,8 @@ def test_bench_learner_prints_a_torch_profile_of_rollout_and_update_apart():
     r = bench.run(SCENARIOS / "smoke-all.toml", num_envs=2, num_steps=4, iters=1, threads=1, env_threads=1,
                   profile=3, hidden=16, embed=16, heads=2)
     assert r["network_grids"] is True and r["rollout_env_steps_per_s"] > 0 and r["update_env_steps_per_s"] > 0
+    # The machine's speed beside the figures: the simulator alone, before and after the rounds.
+    assert set(r["sim_env_steps_per_s"]) == {"before", "after"} and min(r["sim_env_steps_per_s"].values()) > 0
     for phase in ("rollout", "update"):
         prof = r["profile"][phase]
         assert len(prof["top"]) == 3 and prof["self_cpu_ms"] > 0

@@ -5,7 +5,10 @@ on one scenario (every kind learned, both teams training), as a JSON-ready dict.
 rollout over its update time; each passes `epochs` times); `update_samples_per_s` counts
 robot-samples (one robot's observation-action pair) per pass, i.e. T·E·robots·epochs / s.
 `hours_for(steps)` extrapolates the wall time of a budget of env steps from the measured
-loop rate.
+loop rate. `sim_env_steps_per_s` probes the machine: the simulator alone (the Rust loop, one
+thread, 64 envs of the same scenario) just before and just after the timed rounds, so a
+learner figure can be read beside the machine's speed when it was taken (a VM's speed can
+change severalfold within an hour; docs/performance.md).
 """
 
 from __future__ import annotations
@@ -45,8 +48,10 @@ def run(
     if threads:
         torch.set_num_threads(threads)
     cfg = PocaConfig(**config)
+    scenario = corral.load_scenario(scenario)
     if network_grids:
-        scenario = with_network_grids(corral.load_scenario(scenario), cfg.grid_target)
+        scenario = with_network_grids(scenario, cfg.grid_target)
+    probes = [sim_probe(scenario, seed)]
     env = corral.VecEnv(scenario, num_envs, seed=seed, threads=env_threads)
     learner = PocaLearner(env.spec, cfg, seed=seed, device=device)
     collector = Collector(env, learner, num_steps)
@@ -65,6 +70,7 @@ def run(
         t2 = time.perf_counter()
         t_roll += t1 - t0
         t_upd += t2 - t1
+    probes.append(sim_probe(scenario, seed))
     steps = iters * num_envs * num_steps
     robots = sum(lay.count for lay in learner.kinds.values())
     epochs = learner.config.epochs
@@ -92,8 +98,19 @@ def run(
         "budget_hours": budget_steps / loop_sps / 3600.0,
         "network_grids": bool(network_grids),
         "critic_ff": learner.config.critic_ff,
+        "sim_env_steps_per_s": {"before": probes[0], "after": probes[1]},
         **extra,
     }
+
+
+def sim_probe(scenario: Any, seed: int = 0, envs: int = 64, steps: int = 200) -> float:
+    """Env-steps/s of the simulator alone on `scenario` (the Rust loop of `corral bench`, one
+    thread, `envs` envs, `steps` timed steps after 20 untimed)."""
+    import json
+
+    from corral import _core
+
+    return float(json.loads(_core.bench(scenario, envs, steps, 20, 1, seed, True))["env_steps_per_s"])
 
 
 def _profiled(fn: Any, top: int) -> dict[str, Any]:
