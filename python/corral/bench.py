@@ -36,6 +36,12 @@ def python_loop(
     return steps * envs / wall
 
 
+def rust_loop(scenario: _core.Scenario, envs: int, steps: int, warmup: int, threads: int | None, seed: int) -> dict[str, Any]:
+    """The Rust step loop alone (``corral-server bench``'s, in process): its JSON report, with
+    ``env_steps_per_s``, ``threads`` and ``robots_per_env``."""
+    return json.loads(_core.bench(scenario, envs, steps, warmup, threads, seed, True))
+
+
 def run(
     scenario: Any,
     envs: int = 64,
@@ -54,7 +60,7 @@ def run(
     rust_runs, view_runs, copy_runs = [], [], []
     rust: dict[str, Any] = {}
     for _ in range(max(1, repeats)):
-        rust = json.loads(_core.bench(sc, envs, steps, warmup, threads, seed, True))
+        rust = rust_loop(sc, envs, steps, warmup, threads, seed)
         rust_runs.append(rust["env_steps_per_s"])
         view_runs.append(python_loop(sc, envs, steps, warmup, threads, seed, copy=False))
         copy_runs.append(python_loop(sc, envs, steps, warmup, threads, seed, copy=True))

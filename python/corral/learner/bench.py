@@ -104,13 +104,11 @@ def run(
 
 
 def sim_probe(scenario: Any, seed: int = 0, envs: int = 64, steps: int = 200) -> float:
-    """Env-steps/s of the simulator alone on `scenario` (the Rust loop of `corral bench`, one
-    thread, `envs` envs, `steps` timed steps after 20 untimed)."""
-    import json
+    """Env-steps/s of the simulator alone on `scenario` (`corral.bench.rust_loop`: one thread,
+    `envs` envs, `steps` timed steps after 20 untimed)."""
+    from corral.bench import rust_loop
 
-    from corral import _core
-
-    return float(json.loads(_core.bench(scenario, envs, steps, 20, 1, seed, True))["env_steps_per_s"])
+    return float(rust_loop(scenario, envs, steps, 20, 1, seed)["env_steps_per_s"])
 
 
 def _profiled(fn: Any, top: int) -> dict[str, Any]:
