@@ -34,6 +34,10 @@ def parser() -> argparse.ArgumentParser:
                    help="start from this checkpoint's weights (fine-tuning; overrides the config's `init`)")
     p.add_argument("--device", choices=("auto", "cpu", "cuda"), help="override the device")
     p.add_argument("--quiet", action="store_true", help="no progress output")
+    p.add_argument("--probe-sim", action="store_true",
+                   help="time the simulator alone (Rust loop, 1 thread, 64 envs, a few seconds) at this session's "
+                        "start and end, recorded in summary.json's provenance as sim_probe: the machine's speed "
+                        "beside the run's (docs/performance.md)")
     p.add_argument("--remote", nargs="+", metavar="ID",
                    help="train on corral-server instances with these ids (each stage on those serving its scenario)")
     p.add_argument("--connect", nargs="+", metavar="ENDPOINT", help="zenoh endpoints of the servers (default tcp/127.0.0.1:7450)")
@@ -100,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.device is not None:
         cfg.device = args.device
     cfg.output = str(out)
-    summary = train(cfg, out, resume=bool(args.resume), progress=not args.quiet, remote=args.remote, connect=args.connect)
+    summary = train(cfg, out, resume=bool(args.resume), progress=not args.quiet, remote=args.remote, connect=args.connect,
+                    probe_sim=args.probe_sim)
     if not summary:  # a data-parallel rank other than 0: rank 0 reports
         return 0
     catch = summary["final_metrics"]["catch_steps"]
@@ -108,8 +113,10 @@ def main(argv: list[str] | None = None) -> int:
     rate = f"{_num(summary['env_steps'] / wall, 0)} env-steps/s" if wall else "n/a"
     if len(summary.get("provenance") or []) > 1:  # resumed: the session's loop rate is another figure
         rate += f" over the run's sessions; this session's loop {_num(summary['sps'], 0)}"
+    probe = (summary.get("provenance") or [{}])[-1].get("sim_probe")
+    machine = "" if not probe else f"; simulator {probe['start']:.0f} -> {_num(probe['end'], 0)} env-steps/s"
     print(
-        f"trained {summary['env_steps']} env steps in {wall:.0f} s ({rate}); eval catch steps "
+        f"trained {summary['env_steps']} env steps in {wall:.0f} s ({rate}{machine}); eval catch steps "
         f"{_num(catch['mean'], 1)} (SD {_num(catch['sd'], 1)}); wrote {out / 'summary.json'}"
     )
     return 0

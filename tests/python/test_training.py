@@ -90,6 +90,30 @@ def test_plain_run_killed_mid_stage_resumes_bit_for_bit(scenarios, tmp_path, mon
     assert_same_run(tmp_path / "full", tmp_path / "cut")
 
 
+def test_sim_probe_is_recorded_per_session_and_leaves_training_alone(scenarios, tmp_path, monkeypatch, capsys):
+    """`--probe-sim`: each session's provenance entry holds the simulator's env-steps/s at its
+    start and (when it finishes) its end, and the run trains as one without probes."""
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "plain"), tmp_path / "plain", progress=False)
+    kill_at_update(monkeypatch, 5)
+    with pytest.raises(Killed):
+        train(plain(scenarios, tmp_path / "probed"), tmp_path / "probed", progress=False, probe_sim=True)
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert main(["--resume", str(tmp_path / "probed"), "--quiet", "--probe-sim"]) == 0
+    assert "simulator " in capsys.readouterr().out
+    assert_same_run(tmp_path / "plain", tmp_path / "probed")
+    sessions = json.loads((tmp_path / "probed" / "summary.json").read_text())["provenance"]
+    assert len(sessions) == 2
+    for s in sessions:
+        probe = s["sim_probe"]
+        assert probe["scenario"].startswith("smoke-learn") and probe["envs"] == 64 and probe["threads"] == 1
+        assert probe["start"] > 0
+    assert sessions[0]["sim_probe"]["end"] is None  # killed: it never reached its end
+    assert sessions[1]["sim_probe"]["end"] > 0
+    assert "sim_probe" not in json.loads((tmp_path / "plain" / "summary.json").read_text())["provenance"][0]
+
+
 def test_checkpoints_do_not_touch_the_envs(scenarios, tmp_path):
     """A run that checkpoints after every update trains exactly as one that never does."""
     torch.set_num_threads(1)

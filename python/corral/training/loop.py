@@ -72,6 +72,11 @@ def env_seed(seed: int, update: int) -> int:
     return int(np.random.SeedSequence([seed, update, 0xC0AA]).generate_state(1)[0])
 
 
+#: The simulator probe of `corral train --probe-sim`: as `corral bench-learner`'s, and as
+#: `corral-server bench --envs 64 --threads 1` reads on the same scenario.
+SIM_PROBE = {"envs": 64, "threads": 1, "steps": 500}
+
+
 def busy_cores(threads: int, load: float | None = None, cores: int | None = None) -> str | None:
     """A warning when this run's torch threads (`threads`, 0: one per core) and the load already
     on the machine (the 1-minute load average, read before the run starts working) come to more
@@ -156,7 +161,8 @@ class Trainer:
     attribute, set in `__init__` from the config or the checkpoint being resumed."""
 
     def __init__(self, cfg: TrainConfig, out: Path, resume: bool = False, progress: bool = True,
-                 remote: Sequence[str] | None = None, connect: Sequence[str] | None = None) -> None:
+                 remote: Sequence[str] | None = None, connect: Sequence[str] | None = None,
+                 probe_sim: bool = False) -> None:
         if cfg.threads > 0:
             torch.set_num_threads(cfg.threads)
         self.cfg, self.out = cfg, out
@@ -216,10 +222,32 @@ class Trainer:
         self.bar = Progress(cfg.total_steps, self.env_steps, cfg.print_every_s, self.progress)
         if self.progress and self.device.type == "cpu" and (busy := busy_cores(cfg.threads)):
             print(f"[train] warning: {busy}", file=sys.stderr)
+        #: Whether this session probes the simulator at its start and end (`probe_sim`).
+        self.probe_sim = probe_sim and self.ranks.lead
+        if self.probe_sim:
+            self.sessions[-1]["sim_probe"] = {**SIM_PROBE, "scenario": self.base_scenario().id,
+                                              "start": self.sim_probe("start"), "end": None}
         self.perf = Throughput(epochs=self.learner_cfg().epochs)
         self.t_start = self.stage_t0 = time.monotonic()
         self.checkpoints = 0
         self.first_update = self.update
+
+    def base_scenario(self) -> Any:
+        """The run's scenario with the config's overrides and none of a stage's (the same one in
+        every session, so probes of the simulator compare)."""
+        return corral.load_scenario(self.cfg.scenario, **self.cfg.overrides)
+
+    def sim_probe(self, when: str) -> float:
+        """The simulator alone on this host (`corral.learner.bench.sim_probe`: the Rust loop on one
+        thread, `SIM_PROBE`'s envs and steps of `base_scenario`), printed and returned: the
+        machine's speed beside the run's, for a figure compared across machines or sessions."""
+        from corral.learner.bench import sim_probe
+
+        sps = sim_probe(self.base_scenario(), seed=self.cfg.seed, envs=SIM_PROBE["envs"], steps=SIM_PROBE["steps"])
+        if self.progress:
+            print(f"[train] simulator probe ({when} of this session): {sps:,.0f} env-steps/s "
+                  f"({SIM_PROBE['envs']} envs, 1 thread)", file=sys.stderr)
+        return sps
 
     def _start(self) -> None:
         """A new run: the learner (warm-started from `init`), the pool's first snapshots, the
@@ -535,6 +563,8 @@ class Trainer:
         """The final evaluation, the PNGs, π_r^T's export and `summary.json`."""
         cfg, sp = self.cfg, self.sp
         session_s = time.monotonic() - self.t_start
+        if self.probe_sim:  # before the evaluation and plots: right after the session's training
+            self.sessions[-1]["sim_probe"]["end"] = self.sim_probe("end")
         stages = self.stages_done + [self.stage_record(self.env_steps)]
         sources = self.eval_sources()
         result = final_evaluation(replace(cfg, policies=self.policies()), self.scenario, sources, self.device, record=0)
@@ -564,6 +594,9 @@ def train(
     progress: bool = True,
     remote: Sequence[str] | None = None,
     connect: Sequence[str] | None = None,
+    probe_sim: bool = False,
 ) -> dict[str, Any]:
-    """Runs (or resumes) a training run into `out`; returns the summary dict."""
-    return Trainer(cfg, out, resume, progress, remote, connect).run()
+    """Runs (or resumes) a training run into `out`; returns the summary dict. `probe_sim`: time
+    the simulator alone at the session's start and end (`Trainer.sim_probe`), recorded in the
+    session's provenance entry as `sim_probe`."""
+    return Trainer(cfg, out, resume, progress, remote, connect, probe_sim).run()
