@@ -414,5 +414,31 @@ def test_a_run_warns_when_its_threads_and_the_machines_load_oversubscribe_the_co
     assert busy_cores(1, load=1.0, cores=2) is None       # one job beside this one, one thread each
     assert busy_cores(0, load=0.1, cores=2) is None       # quiet machine, one thread per core
     warning = busy_cores(0, load=1.2, cores=2)           # a job running, this run wants both cores
-    assert warning is not None and "1.2 on 2 cores" in warning and "threads = 1" in warning
+    assert warning is not None and "1.2 of 2 busy" in warning and "threads = 1" in warning
     assert busy_cores(2, load=2.0, cores=16) is None      # plenty of cores
+
+
+def test_cpu_busy_sees_a_spinning_thread_and_stays_within_the_cores():
+    """`cpu_busy` (what `busy_cores` reads by default) counts a thread that spins through its
+    interval: at least half a core busy, whatever else runs, and never more than the cores."""
+    import os
+    import threading
+    import time
+
+    from corral.training.loop import cpu_busy
+
+    if not os.path.exists("/proc/stat"):
+        pytest.skip("cpu_busy reads /proc/stat (Linux only); elsewhere busy_cores uses the load average")
+    stop = time.monotonic() + 1.0
+
+    def spin() -> None:
+        while time.monotonic() < stop:
+            pass
+
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        busy = cpu_busy(0.5)
+    finally:
+        spinner.join()
+    assert busy is not None and 0.5 <= busy <= (os.cpu_count() or 1) + 1e-6

@@ -77,12 +77,38 @@ def env_seed(seed: int, update: int) -> int:
 SIM_PROBE = {"envs": 64, "threads": 1, "steps": 500}
 
 
+def cpu_busy(interval: float = 0.5) -> float | None:
+    """Cores busy on this machine right now: the share of CPU time not idle (nor waiting on
+    I/O or stolen by the hypervisor) over `interval` seconds of `/proc/stat`, times the cores;
+    None where there is no `/proc/stat`. Unlike the load average it forgets a job that just
+    ended (the build before `make demo`'s training)."""
+    def sample() -> list[int]:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:9]]
+
+    try:
+        a = sample()
+        time.sleep(interval)
+        b = sample()
+    except (OSError, ValueError):
+        return None
+    d = [y - x for x, y in zip(a, b)]
+    total = sum(d)
+    if total <= 0:
+        return None
+    idle = d[3] + d[4] + (d[7] if len(d) > 7 else 0)  # idle, iowait, steal
+    return (total - idle) / total * (os.cpu_count() or 1)
+
+
 def busy_cores(threads: int, load: float | None = None, cores: int | None = None) -> str | None:
-    """A warning when this run's torch threads (`threads`, 0: one per core) and the load already
-    on the machine (the 1-minute load average, read before the run starts working) come to more
-    than its cores, else None. Oversubscribed cores slow every job several-fold (docs/training.md,
-    "Several jobs on one machine")."""
+    """A warning when this run's torch threads (`threads`, 0: one per core) and the work already
+    on the machine (`load` busy cores; default: `cpu_busy`, else the 1-minute load average),
+    read before the run starts working, come to more than its cores, else None.
+    Oversubscribed cores slow every job several-fold (docs/training.md, "Several jobs on one
+    machine")."""
     cores = cores or os.cpu_count() or 1
+    if load is None:
+        load = cpu_busy()
     if load is None:
         try:
             load = os.getloadavg()[0]
@@ -91,7 +117,7 @@ def busy_cores(threads: int, load: float | None = None, cores: int | None = None
     want = threads if threads > 0 else cores
     if load + want <= cores + 0.5:
         return None
-    return (f"the machine's load is already {load:.1f} on {cores} cores and this run adds {want} torch "
+    return (f"the machine's cores are already {load:.1f} of {cores} busy and this run adds {want} torch "
             f"threads: oversubscribed cores slow every job several-fold. Set threads = 1 and env_threads = 1 "
             f"for jobs side by side, or pause one (docs/training.md, \"Several jobs on one machine\")")
 
