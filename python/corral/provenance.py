@@ -37,22 +37,47 @@ def source(cwd: str | os.PathLike[str] | None = None) -> dict[str, Any]:
     return {"commit": commit, "dirty": None if status is None else bool(status)}
 
 
+#: The instruction-set flags of `/proc/cpuinfo` that select different CPU kernels (and so
+#: can change a float's last bits between machines); `machine()["isa"]` lists those present.
+KERNEL_FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_tile")
+
+
 @lru_cache(maxsize=1)
-def machine() -> dict[str, Any]:
-    """CPU model, logical cores, OS and the CUDA device (when torch sees one)."""
+def _cpu() -> dict[str, Any]:
+    """`/proc/cpuinfo`'s CPU name, family/model ids and `KERNEL_FLAGS` present."""
     cpu = platform.processor() or None
+    ids: dict[str, str] = {}
+    isa: list[str] | None = None
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
+            key, _, value = (part.strip() for part in line.partition(":"))
+            key = key.lower()
+            if key == "model name" and "name" not in ids:
+                ids["name"] = cpu = value
+            elif key in ("cpu family", "model") and key not in ids:
+                ids[key] = value
+            elif key == "flags" and isa is None:
+                have = set(value.split())
+                isa = [f for f in KERNEL_FLAGS if f in have]
+            if isa is not None and len(ids) == 3:
                 break
     except OSError:
         pass
-    gpu = None
+    cpu_id = f"family {ids['cpu family']} model {ids['model']}" if "cpu family" in ids and "model" in ids else None
+    return {"cpu": cpu, "cpu_id": cpu_id, "isa": isa}
+
+
+def machine() -> dict[str, Any]:
+    """CPU model (with its family/model ids, for a generic name such as a VM's "AMD EPYC"), the
+    kernel-relevant ISA flags, torch's CPU kernel level (`torch_cpu`, e.g. AVX512; None while
+    torch is not imported), logical cores, OS and the CUDA device (when torch sees one)."""
+    gpu, torch_cpu = None, None
     torch = sys.modules.get("torch")
-    if torch is not None and torch.cuda.is_available():
-        gpu = torch.cuda.get_device_name(0)
-    return {"cpu": cpu, "cores": os.cpu_count(), "os": platform.platform(), "gpu": gpu}
+    if torch is not None:
+        torch_cpu = torch.backends.cpu.get_cpu_capability()
+        if torch.cuda.is_available():
+            gpu = torch.cuda.get_device_name(0)
+    return {**_cpu(), "torch_cpu": torch_cpu, "cores": os.cpu_count(), "os": platform.platform(), "gpu": gpu}
 
 
 def packages() -> dict[str, str | None]:

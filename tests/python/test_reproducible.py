@@ -107,6 +107,10 @@ def test_provenance_names_the_commit_command_packages_and_machine(tmp_path, monk
         torch.__version__.split("+")[0])
     assert p["packages"]["numpy"] and p["packages"]["python"]
     assert p["machine"]["cores"] >= 1 and p["machine"]["cpu"]
+    # What selects different CPU kernels between machines (docs/reproducibility.md).
+    assert p["machine"]["torch_cpu"] == torch.backends.cpu.get_cpu_capability()
+    if Path("/proc/cpuinfo").exists():
+        assert isinstance(p["machine"]["isa"], list) and p["machine"]["cpu_id"]
     here = Path(__file__).resolve().parent
     ours = source(here)
     if ours["commit"] is not None:  # a git checkout (the suite runs in one; an sdist would not)
