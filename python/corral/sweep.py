@@ -16,7 +16,8 @@ untrained networks, `untrained:OUT/<stem>/checkpoint.pt`, and the greedy team).
 
 Outputs in OUT: `sweep.json` (per config: the x value, the evaluation's catch steps mean,
 SD, n and per-episode values of the final team and of each compared team, the training's
-own final evaluation and wall time), `sweep.png` (catch steps against x, mean ± SD, one
+own final evaluation and wall time; `provenance`: commit, command, packages, machine),
+`sweep.png` (catch steps against x, mean ± SD, one
 line per team) and `sweep_curves.png` (each run's training catch steps against env steps,
 Fig. 14(a)'s training processes).
 """
@@ -261,7 +262,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[sweep] {args.key} = {x}: catch steps {ev['mean']:.1f} (SD {ev['sd']:.1f}, n = {ev['n']})"
               + "".join(f"; {c} {o['mean']:.1f} (SD {o['sd']:.1f})" for c, o in others.items()), file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
-    report = {"key": args.key, "runners": args.runners, "seed": args.seed, "rows": rows}
+    from corral.provenance import provenance
+
+    report = {"key": args.key, "runners": args.runners, "seed": args.seed, "rows": rows, "provenance": provenance()}
     (out / "sweep.json").write_text(json.dumps(report, indent=2) + "\n")
     wrote = plot(rows, args.key, args.runners, out / "sweep.png")
     wrote_curves = wrote and plot_curves(rows, args.key, out / "sweep_curves.png")

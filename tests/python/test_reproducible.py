@@ -247,7 +247,7 @@ def test_every_shipped_report_carries_its_provenance():
     from conftest import ROOT
 
     reports = [p for p in sorted((ROOT / "models").rglob("*.json"))
-               if isinstance(d := json.loads(p.read_text()), dict) and {"teams", "env_steps", "variants"} & set(d)]
+               if isinstance(d := json.loads(p.read_text()), dict) and {"teams", "env_steps", "variants", "rows"} & set(d)]
     assert len(reports) >= 20
     for path in reports:
         prov = json.loads(path.read_text()).get("provenance")

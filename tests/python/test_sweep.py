@@ -24,6 +24,7 @@ def test_a_sweep_trains_each_config_evaluates_on_the_same_episodes_and_plots(sce
     assert cli(["sweep", *configs, "--out", str(out), "--episodes", "3", "--total-steps", "32", "--quiet"]) == 0
     report = json.loads((out / "sweep.json").read_text())
     assert report["key"] == "robots.catcher.count" and [r["x"] for r in report["rows"]] == [1, 3]
+    assert set(report["provenance"]) >= {"commit", "dirty", "command", "packages", "machine"}
     for row in report["rows"]:
         assert row["env_steps"] == 32  # --total-steps reached every run
         ev = row["eval"]
