@@ -36,7 +36,7 @@ PYTEST_WORKERS ?= auto
 PYTEST_ENV := env CORRAL_SERVER=$(SERVER) OMP_NUM_THREADS=1
 PYTEST_ARGS := tests/python -n $(PYTEST_WORKERS)
 
-.PHONY: all build test-build wheel py-deps install install-demo demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help _install _rust-for-test _python-suite
+.PHONY: all build test-build wheel py-deps install install-demo demo test test-rust test-python test-latest lock bench bench-python bench-criterion clean-target help _install _rust-for-test _python-suite _probe
 
 all: build
 
@@ -109,8 +109,16 @@ _rust-for-test:
 test: $(PY)
 	@$(MAKE) --no-print-directory -j2 py-deps _rust-for-test WITH=$(EXTRAS)
 	@$(MAKE) --no-print-directory _install
+	@$(MAKE) --no-print-directory _probe
 	@$(MAKE) --no-print-directory test-rust
 	@$(MAKE) --no-print-directory _python-suite
+
+# One line on the machine's speed (the simulator alone, one thread, about a second), so the
+# times of a log can be compared with another machine's or another day's: this VM's speed
+# varies several-fold (docs/performance.md). Informational: it fails nothing.
+_probe:
+	@sim=$$($(SERVER) bench --scenario $(SCENARIO) --envs 64 --threads 1 --steps 300 2>/dev/null | tail -n 1); \
+		echo "[corral] this machine: $$(nproc 2>/dev/null || echo '?') cores; simulator alone: $${sim:-not measured}"
 
 test-rust:
 	@$(PHASE) "running the Rust suite" $(CARGO) test --profile $(FAST) --locked
