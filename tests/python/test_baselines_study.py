@@ -161,6 +161,13 @@ def test_batched_study_plays_every_team_on_the_same_episodes_and_merges(tmp_path
     assert one["teams"]["greedy"]["horizons"] == both["teams"]["greedy"]["horizons"]
     merged = merge_reports([one, other])
     assert merged["tests"].keys() == both["tests"].keys()
+    # A merged report merges again (a row added later); its provenance stays one flat entry
+    # per study played.
+    third = run_study(StudyConfig(**base, teams=["pursuit"]), progress=False)
+    stamped = [{**r, "provenance": {"commit": c}} for r, c in ((one, "a"), (other, "b"), (third, "c"))]
+    again = merge_reports([merge_reports(stamped[:2]), stamped[2]])
+    assert list(again["teams"]) == [*merged["teams"], "pursuit"] and again["merged_from"] == 3
+    assert again["provenance"] == [{"commit": "a"}, {"commit": "b"}, {"commit": "c"}]
     for name, per_h in both["tests"].items():
         assert merged["tests"][name]["60"]["mean_diff"] == per_h["60"]["mean_diff"]
     fresh = PocaLearner(env.spec, PocaConfig(hidden=16, embed=16, heads=2), seed=5, teams=["catching"])

@@ -222,6 +222,11 @@ def merge_reports(reports: list[Mapping[str, Any]], mixed_observability: bool = 
                             np.array(teams[b]["horizons"][str(h)]["values"], float))
             for h in base["horizons"]
         }
-    # Where each merged report came from (a report written before provenance existed: None).
+    # Where each merged report came from, one entry per study played (a merged report brings
+    # its list along, flat; a report written before provenance existed: None).
+    provenance: list[Any] = []
+    for r in reports:
+        prov = r.get("provenance")
+        provenance.extend(prov if isinstance(prov, list) else [prov])
     return {"config": cfg, "seconds": float(sum(r["seconds"] for r in reports)), "teams": teams, "tests": tests,
-            "merged_from": len(reports), "provenance": [r.get("provenance") for r in reports]}
+            "merged_from": sum(int(r.get("merged_from", 1)) for r in reports), "provenance": provenance}
