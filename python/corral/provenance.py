@@ -44,27 +44,18 @@ KERNEL_FLAGS = ("avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "
 
 @lru_cache(maxsize=1)
 def _cpu() -> dict[str, Any]:
-    """`/proc/cpuinfo`'s CPU name, family/model ids and `KERNEL_FLAGS` present."""
-    cpu = platform.processor() or None
-    ids: dict[str, str] = {}
-    isa: list[str] | None = None
+    """`/proc/cpuinfo`'s CPU name, family/model ids and `KERNEL_FLAGS` present (of its first
+    processor; all are alike)."""
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = (part.strip() for part in line.partition(":"))
-            key = key.lower()
-            if key == "model name" and "name" not in ids:
-                ids["name"] = cpu = value
-            elif key in ("cpu family", "model") and key not in ids:
-                ids[key] = value
-            elif key == "flags" and isa is None:
-                have = set(value.split())
-                isa = [f for f in KERNEL_FLAGS if f in have]
-            if isa is not None and len(ids) == 3:
-                break
+        first = Path("/proc/cpuinfo").read_text().split("\n\n", 1)[0]
     except OSError:
-        pass
-    cpu_id = f"family {ids['cpu family']} model {ids['model']}" if "cpu family" in ids and "model" in ids else None
-    return {"cpu": cpu, "cpu_id": cpu_id, "isa": isa}
+        first = ""
+    info = {k.strip().lower(): v.strip() for k, _, v in (line.partition(":") for line in first.splitlines())}
+    have = set(info["flags"].split()) if "flags" in info else None
+    return {"cpu": info.get("model name") or platform.processor() or None,
+            "cpu_id": f"family {info['cpu family']} model {info['model']}" if {"cpu family", "model"} <= set(info)
+            else None,
+            "isa": None if have is None else [f for f in KERNEL_FLAGS if f in have]}
 
 
 def machine() -> dict[str, Any]:

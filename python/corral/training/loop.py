@@ -251,25 +251,23 @@ class Trainer:
         #: Whether this session probes the simulator at its start and end (`probe_sim`).
         self.probe_sim = probe_sim and self.ranks.lead
         if self.probe_sim:
-            self.sessions[-1]["sim_probe"] = {**SIM_PROBE, "scenario": self.base_scenario().id,
+            #: The run's scenario with the config's overrides and none of a stage's: the same in
+            #: every session, so the probes of the simulator compare.
+            self.probe_scenario = corral.load_scenario(cfg.scenario, **cfg.overrides)
+            self.sessions[-1]["sim_probe"] = {**SIM_PROBE, "scenario": self.probe_scenario.id,
                                               "start": self.sim_probe("start"), "end": None}
         self.perf = Throughput(epochs=self.learner_cfg().epochs)
         self.t_start = self.stage_t0 = time.monotonic()
         self.checkpoints = 0
         self.first_update = self.update
 
-    def base_scenario(self) -> Any:
-        """The run's scenario with the config's overrides and none of a stage's (the same one in
-        every session, so probes of the simulator compare)."""
-        return corral.load_scenario(self.cfg.scenario, **self.cfg.overrides)
-
     def sim_probe(self, when: str) -> float:
         """The simulator alone on this host (`corral.learner.bench.sim_probe`: the Rust loop on one
-        thread, `SIM_PROBE`'s envs and steps of `base_scenario`), printed and returned: the
+        thread, `SIM_PROBE`'s envs and steps of `probe_scenario`), printed and returned: the
         machine's speed beside the run's, for a figure compared across machines or sessions."""
         from corral.learner.bench import sim_probe
 
-        sps = sim_probe(self.base_scenario(), seed=self.cfg.seed, envs=SIM_PROBE["envs"], steps=SIM_PROBE["steps"])
+        sps = sim_probe(self.probe_scenario, seed=self.cfg.seed, envs=SIM_PROBE["envs"], steps=SIM_PROBE["steps"])
         if self.progress:
             print(f"[train] simulator probe ({when} of this session): {sps:,.0f} env-steps/s "
                   f"({SIM_PROBE['envs']} envs, 1 thread)", file=sys.stderr)
