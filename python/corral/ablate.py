@@ -31,8 +31,10 @@ Every run is trained before the first evaluation, so a run can play runners of a
 listed after it; a VARIANT that is not one of the configs, or a run that never froze its
 runners, is an error naming it.
 
-A run's figure is its mean catch steps over the episodes; a variant's is the mean, SD and n
-of its runs' figures. Each variant after the first is compared with the first on the seeds
+A run's figure is its mean catch steps over the episodes (`--metric NAME`: the mean of an
+episode metric instead, e.g. `comm_coverage` for the communication-reward variants; each
+evaluation keeps every metric per episode, so judging the same runs by another metric plays
+nothing again); a variant's is the mean, SD and n of its runs' figures. Each variant after the first is compared with the first on the seeds
 both have: the difference of the run figures with its 95 % t interval and the paired t-test
 over seeds (seed s of both: the same initial weights and env streams where the configs
 allow), and Welch's test over the runs. Against a `--compare` team, each run's figure minus
@@ -43,7 +45,8 @@ Outputs in OUT: `ablation.json` (per variant: its config, every run's seed, fold
 steps, wall time, the runner team each opponent was for it (`opponents`), per-opponent
 evaluation (mean, SD, n, per-episode values) and training curve; per variant and opponent the run-level mean, SD, n and figures; the comparisons),
 `table.md` (printed too), `ablation.png` (per opponent, each variant's run figures and their
-mean ± SD) and `ablation_curves.png` (training catch steps per episode against env steps:
+mean ± SD; with `--metric NAME` other than catch steps these three are `ablation-NAME.json`,
+`table-NAME.md`, `ablation-NAME.png`) and `ablation_curves.png` (training catch steps per episode against env steps:
 each variant's mean over its seeds with the band of their min and max, Figs. 10 and 12).
 """
 
@@ -84,6 +87,10 @@ def parser() -> argparse.ArgumentParser:
                    help="team played next to every run's final team on the same episodes (repeatable): untrained "
                         "(the run's networks before training) | greedy | pursuit | s2m2 | random | learned:PATH "
                         "(default: none)")
+    p.add_argument("--metric", default="catch_steps", metavar="NAME",
+                   help="the figure a run is judged by, per episode: catch_steps or an episode metric "
+                        f"({', '.join(METRICS)}); other than catch_steps, the outputs are named "
+                        "ablation-NAME.json, table-NAME.md, ablation-NAME.png (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no training progress output")
     return p
 
@@ -99,6 +106,32 @@ def parse_seeds(text: str) -> list[int]:
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"--seeds {text!r} names a seed twice")
     return seeds
+
+
+#: The episode metrics `--metric` may name besides `catch_steps` (the simulator's, DESIGN §5;
+#: `VecEnv.metric_names`): the study rows carry each per episode.
+METRICS = ("success", "success_step", "observer_follow", "observer_follow_success", "comm_coverage",
+           "robot_collisions", "obstacle_collisions", "catching_return", "runner_return", "runners_caught")
+
+
+def check_metric(name: str) -> str:
+    """`--metric`: catch_steps or one of `METRICS`; a `ValueError` naming the choices."""
+    if name != "catch_steps" and name not in METRICS:
+        raise ValueError(f"--metric {name}: choose catch_steps or one of {', '.join(METRICS)}")
+    return name
+
+
+def metric_entry(entry: Mapping[str, Any], metric: str) -> dict[str, Any]:
+    """An evaluation as the figures of `metric`: the entry itself for catch steps, else the
+    metric's per-episode values (NaN where an episode had none, e.g. `success_step` of an
+    episode never won) with their finite mean, SD and n, the horizon kept."""
+    if metric == "catch_steps":
+        return dict(entry)
+    values = [float("nan") if x is None else float(x) for x in entry["metrics"][metric]]
+    v = np.asarray(values, float)
+    f = v[np.isfinite(v)]
+    return {"horizon": entry["horizon"], "metric": metric, "mean": float(f.mean()) if f.size else float("nan"),
+            "sd": float(f.std(ddof=1)) if f.size > 1 else float("nan"), "n": int(f.size), "values": values}
 
 
 #: `--runners` prefix of a cross-play opponent: a variant's frozen runners of the same seed.
@@ -158,7 +191,7 @@ def evaluate_run(cfg: Any, overrides: Mapping[str, Any], checkpoint: Path, env_s
     `<run>/ablate-eval.json`, keyed by what decides them (opponent, episodes, seed, horizon,
     observability, the checkpoint's env steps, the compared team), so a repeated ablation
     plays each one once."""
-    from corral.study import StudyConfig, run_study
+    from corral.study import StudyConfig, run_batched, summarize, team_label
 
     horizon = int(overrides["episode.max_steps"])
     fields = {"runners": runners, "episodes": args.episodes, "seed": args.seed, "horizon": horizon,
@@ -166,16 +199,33 @@ def evaluate_run(cfg: Any, overrides: Mapping[str, Any], checkpoint: Path, env_s
     key = json.dumps(fields if compared is None else {**fields, "team": compared}, sort_keys=True)
     cache_path = checkpoint.parent / "ablate-eval.json"
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
-    if key in cache:
-        return cache[key]
+    if key in cache and "metrics" in cache[key]:  # an entry of an older corral (catch steps only) is played again
+        return metric_entry(cache[key], args.metric)
     team = {None: f"learned:{checkpoint}", "untrained": f"untrained:{checkpoint}"}.get(compared, compared)
     study = StudyConfig(scenario=cfg.scenario, overrides=dict(overrides), teams=[team],
                         runners=runners, episodes=args.episodes, horizons=[horizon],
                         observability=args.observability, batched=True, seed=args.seed)
-    entry = run_study(study, progress=False)["teams"][team]
-    cache[key] = {"horizon": horizon, **entry["horizons"][str(horizon)]}
+    study.check()
+    rows = sorted(run_batched(study, team), key=lambda r: r["index"])
+    entry = summarize(study, rows, 0.0)["teams"][team_label(team)]
+    episodes = [r["metrics"] or {} for r in rows]
+    cache[key] = {"horizon": horizon, **entry["horizons"][str(horizon)],
+                  "metrics": {m: [_finite_or_none(e.get(m)) for e in episodes] for m in METRICS}}
     cache_path.write_text(json.dumps(cache, indent=1) + "\n")
-    return cache[key]
+    return metric_entry(cache[key], args.metric)
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    """A metric value for JSON: None for a missing or non-finite one (NaN is not JSON)."""
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
+def outputs(metric: str) -> tuple[str, str, str, str]:
+    """The file names of an ablation judged by `metric`: `ablation.json`, `table.md`,
+    `ablation.png`, `ablation_curves.png` for catch steps, `-METRIC` before the suffix of the
+    first three otherwise (the training curves are catch steps either way)."""
+    tag = "" if metric == "catch_steps" else f"-{metric}"
+    return f"ablation{tag}.json", f"table{tag}.md", f"ablation{tag}.png", "ablation_curves.png"
 
 
 def run_curve(state: Any) -> list[list[float]]:
@@ -235,7 +285,9 @@ def markdown(report: Mapping[str, Any]) -> str:
     """The ablation table: run-level figures per variant and opponent, then the comparisons."""
     variants = report["variants"]
     ref = next(iter(variants))
-    lines = [f"Catch steps of the final teams (mean over {report['episodes']} validation episodes of seed "
+    metric = report.get("metric", "catch_steps")
+    what = "Catch steps" if metric == "catch_steps" else f"`{metric}`"
+    lines = [f"{what} of the final teams (mean over {report['episodes']} validation episodes of seed "
              f"{report['seed']} per run; mean (SD) over the runs, n runs), {report['observability']} observability:", "",
              "| variant | " + " | ".join(f"vs {r}" for r in report["runners"]) + " |",
              "|---|" + "---:|" * len(report["runners"])]
@@ -293,7 +345,7 @@ def plot(report: Mapping[str, Any], path: Path) -> bool:
         if report.get("compare"):
             ax.legend(fontsize=7)
         ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
-        ax.set_ylabel("catch steps / episode (run mean)")
+        ax.set_ylabel(f"{report.get('metric', 'catch_steps').replace('_', ' ')} / episode (run mean)")
         ax.set_title(f"vs {r}", fontsize=9)
         ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -334,6 +386,7 @@ def main(argv: list[str] | None = None) -> int:
     from corral.training.run_state import RunState
 
     seeds = parse_seeds(args.seeds)
+    check_metric(args.metric)
     configs = load_run_configs(args.configs, args.total_steps)
     runners = check_runners(args.runners, [name for name, _, _ in configs])
     compare = compare_teams(args.compare) if args.compare else []
@@ -378,16 +431,17 @@ def main(argv: list[str] | None = None) -> int:
     comparisons = {f"{name} vs {ref}": {r: compare_variants(figure[ref][r], figure[name][r]) for r in runners}
                    for name in list(variants)[1:]}
     report = {"seeds": seeds, "runners": runners, "compare": compare, "episodes": args.episodes, "seed": args.seed,
-              "observability": args.observability, "variants": variants, "comparisons": comparisons,
-              "provenance": provenance()}
+              "observability": args.observability, "metric": args.metric, "variants": variants,
+              "comparisons": comparisons, "provenance": provenance()}
     out.mkdir(parents=True, exist_ok=True)
-    (out / "ablation.json").write_text(json.dumps(report, indent=2) + "\n")
+    json_name, table_name, png_name, curves_name = outputs(args.metric)
+    (out / json_name).write_text(json.dumps(report, indent=2) + "\n")
     table = markdown(report)
-    (out / "table.md").write_text(table)
+    (out / table_name).write_text(table)
     print(table)
-    wrote = [f for f, ok in (("ablation.png", plot(report, out / "ablation.png")),
-                             ("ablation_curves.png", plot_curves(report, out / "ablation_curves.png"))) if ok]
-    print(f"wrote {out / 'ablation.json'}, table.md" + "".join(f", {f}" for f in wrote))
+    wrote = [f for f, ok in ((png_name, plot(report, out / png_name)),
+                             (curves_name, plot_curves(report, out / curves_name))) if ok]
+    print(f"wrote {out / json_name}, {table_name}" + "".join(f", {f}" for f in wrote))
     return 0
 
 

@@ -103,6 +103,36 @@ def test_compared_teams_play_every_runs_episodes_and_each_variant_is_set_against
     assert (out / "ablation.png").stat().st_size > 0
 
 
+def test_a_metric_judges_the_same_runs_by_an_episode_metric_without_playing_them_again(scenarios, tmp_path, capsys):
+    """`--metric comm_coverage` (the communication-reward variants): the run figure is the
+    mean of the metric over the episodes, read from the evaluations kept per run, in
+    `ablation-comm_coverage.json` beside the catch-step report, which it leaves as it was."""
+    torch.set_num_threads(1)
+    comm = '"robots.communication.count" = 1'
+    configs = [str(write_tiny_config(tmp_path, name, 128, overrides=f'{comm}\n"rewards.comm_coverage" = {w}'))
+               for name, w in (("both", 0.1), ("distance", 0.0))]
+    out = tmp_path / "ablate"
+    args = ["ablate", *configs, "--seeds", "0,1", "--episodes", "3", "--horizon", "40", "--out", str(out), "--quiet"]
+    assert cli(args) == 0
+    steps = json.loads((out / "ablation.json").read_text())
+    kept = {r: (out / r / "seed-0" / "ablate-eval.json").stat().st_mtime_ns for r in ("both", "distance")}
+    assert cli([*args, "--metric", "comm_coverage"]) == 0
+    assert {r: (out / r / "seed-0" / "ablate-eval.json").stat().st_mtime_ns for r in kept} == kept, "nothing played again"
+    assert json.loads((out / "ablation.json").read_text())["variants"] == steps["variants"]
+    report = json.loads((out / "ablation-comm_coverage.json").read_text())
+    assert report["metric"] == "comm_coverage" and steps["metric"] == "catch_steps"
+    for name, v in report["variants"].items():
+        for run, caught in zip(v["runs"], steps["variants"][name]["runs"]):
+            e = run["eval"]["flee"]
+            cached = next(iter(json.loads((Path(run["run"]) / "ablate-eval.json").read_text()).values()))
+            assert e["values"] == cached["metrics"]["comm_coverage"] and len(e["values"]) == 3
+            assert all(0.0 <= x <= 1.0 for x in e["values"]) and e["mean"] == pytest.approx(np.mean(e["values"]))
+            assert caught["eval"]["flee"]["values"] == cached["values"], "catch steps stay the catch-step report's"
+        assert v["summary"]["flee"]["runs"] == [r["eval"]["flee"]["mean"] for r in v["runs"]]
+    assert "`comm_coverage` of the final teams" in (out / "table-comm_coverage.md").read_text()
+    assert (out / "ablation-comm_coverage.png").stat().st_size > 0
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--seeds", "0,x"], "--seeds '0,x': comma-separated integers"),
     (["--seeds", "1,1"], "names a seed twice"),
@@ -110,6 +140,7 @@ def test_compared_teams_play_every_runs_episodes_and_each_variant_is_set_against
     (["--runners", "teleport"], "--runners teleport: choose flee, walk, frozen:PATH or frozen-of:VARIANT"),
     (["--runners", "frozen-of:nope"], "--runners frozen-of:nope: 'nope' is not one of the variants (ref)"),
     (["--episodes", "1"], "--episodes must be >= 2"),
+    (["--metric", "speed"], "--metric speed: choose catch_steps or one of success,"),
 ])
 def test_bad_ablation_input_is_one_line_before_any_run(scenarios, tmp_path, capsys, extra, message):
     config = str(write_config(tmp_path, "ref", 3e-4))
