@@ -277,6 +277,13 @@ def compared_entry(trained: Mapping[str, Any], other: Mapping[str, Any]) -> dict
     return {**other, "trained_minus": float(d.mean()), "paired": paired}
 
 
+def digits(metric: str) -> int:
+    """Decimals a figure of `metric` is printed with: 1 for step counts and returns, 3 for the
+    fractions and rates (`comm_coverage`, `success`, ...), whose runs differ in the third."""
+    return 1 if metric in ("catch_steps", "success_step", "robot_collisions", "obstacle_collisions",
+                           "catching_return", "runner_return") else 3
+
+
 def _fmt(x: float | None, digits: int = 1) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
 
@@ -287,12 +294,13 @@ def markdown(report: Mapping[str, Any]) -> str:
     ref = next(iter(variants))
     metric = report.get("metric", "catch_steps")
     what = "Catch steps" if metric == "catch_steps" else f"`{metric}`"
+    k = digits(metric)
     lines = [f"{what} of the final teams (mean over {report['episodes']} validation episodes of seed "
              f"{report['seed']} per run; mean (SD) over the runs, n runs), {report['observability']} observability:", "",
              "| variant | " + " | ".join(f"vs {r}" for r in report["runners"]) + " |",
              "|---|" + "---:|" * len(report["runners"])]
     for name, v in variants.items():
-        cells = [f"{_fmt(v['summary'][r]['mean'])} ({_fmt(v['summary'][r]['sd'])}), n = {v['summary'][r]['n']}"
+        cells = [f"{_fmt(v['summary'][r]['mean'], k)} ({_fmt(v['summary'][r]['sd'], k)}), n = {v['summary'][r]['n']}"
                  for r in report["runners"]]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if len(variants) > 1:
@@ -302,11 +310,11 @@ def markdown(report: Mapping[str, Any]) -> str:
                   "|---|---|---:|---|---:|---:|---:|"]
         for name, per in report["comparisons"].items():
             for r, c in per.items():
-                ci = "n/a" if c["ci95"] is None else f"[{c['ci95'][0]:.1f}, {c['ci95'][1]:.1f}]"
+                ci = "n/a" if c["ci95"] is None else f"[{c['ci95'][0]:.{k}f}, {c['ci95'][1]:.{k}f}]"
                 paired = "n/a" if c["paired"] is None else f"{c['paired']['t']:.2f} ({c['paired']['df']})"
                 p = "n/a" if c["paired"] is None else f"{c['paired']['p']:.3g}"
                 wp = "n/a" if c["welch"] is None else f"{c['welch']['p']:.3g}"
-                lines.append(f"| {name} | {r} | {_fmt(c['diff'])} | {ci} | {paired} | {p} | {wp} |")
+                lines.append(f"| {name} | {r} | {_fmt(c['diff'], k)} | {ci} | {paired} | {p} | {wp} |")
     if report.get("compare"):
         lines += ["", "Each variant's final teams against the compared teams on the same episodes (the run figure "
                       "minus the team's, over the seeds: mean, 95 % t interval, t-test of the differences; per "
@@ -317,12 +325,12 @@ def markdown(report: Mapping[str, Any]) -> str:
             for c, per in v["compared"].items():
                 for r, e in per.items():
                     t = e["trained_vs"]
-                    ci = "n/a" if t["ci95"] is None else f"[{t['ci95'][0]:.1f}, {t['ci95'][1]:.1f}]"
+                    ci = "n/a" if t["ci95"] is None else f"[{t['ci95'][0]:.{k}f}, {t['ci95'][1]:.{k}f}]"
                     p = "n/a" if t["paired"] is None else f"{t['paired']['p']:.3g}"
                     per_seed = ", ".join("n/a" if x["compare"][c][r]["paired"] is None
                                          else f"{x['compare'][c][r]['paired']['p']:.2g}" for x in v["runs"])
-                    lines.append(f"| {name} | {r} | {c} | {_fmt(e['summary']['mean'])} ({_fmt(e['summary']['sd'])}) "
-                                 f"| {_fmt(t['diff'])} | {ci} | {p} | {per_seed} |")
+                    lines.append(f"| {name} | {r} | {c} | {_fmt(e['summary']['mean'], k)} ({_fmt(e['summary']['sd'], k)}) "
+                                 f"| {_fmt(t['diff'], k)} | {ci} | {p} | {per_seed} |")
     return "\n".join(lines) + "\n"
 
 
@@ -414,8 +422,9 @@ def main(argv: list[str] | None = None) -> int:
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
                          "wall_time_s": summary.get("wall_time_s"), "opponents": played, "eval": ev,
                          "compare": others, "curve": run_curve(state)})
-            print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.1f} (SD {e['sd']:.1f}, n = {e['n']})"
-                                                              + "".join(f", {c} {o[r]['mean']:.1f}" for c, o in others.items())
+            k = digits(args.metric)
+            print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.{k}f} (SD {e['sd']:.{k}f}, n = {e['n']})"
+                                                              + "".join(f", {c} {o[r]['mean']:.{k}f}" for c, o in others.items())
                                                               for r, e in ev.items()), file=sys.stderr)
         variants[name] = {"config": path, "runs": runs,
                           "summary": {r: run_level([x["eval"][r]["mean"] for x in runs]) for r in runners}}

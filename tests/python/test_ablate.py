@@ -129,7 +129,10 @@ def test_a_metric_judges_the_same_runs_by_an_episode_metric_without_playing_them
             assert all(0.0 <= x <= 1.0 for x in e["values"]) and e["mean"] == pytest.approx(np.mean(e["values"]))
             assert caught["eval"]["flee"]["values"] == cached["values"], "catch steps stay the catch-step report's"
         assert v["summary"]["flee"]["runs"] == [r["eval"]["flee"]["mean"] for r in v["runs"]]
-    assert "`comm_coverage` of the final teams" in (out / "table-comm_coverage.md").read_text()
+    table = (out / "table-comm_coverage.md").read_text()
+    assert "`comm_coverage` of the final teams" in table
+    cell = f"{report['variants']['both']['summary']['flee']['mean']:.3f}"
+    assert f"| both | {cell} (" in table, "fractions print to the third decimal"
     assert (out / "ablation-comm_coverage.png").stat().st_size > 0
 
 
