@@ -88,9 +88,10 @@ def parser() -> argparse.ArgumentParser:
                         "(the run's networks before training) | greedy | pursuit | s2m2 | random | learned:PATH "
                         "(default: none)")
     p.add_argument("--metric", default="catch_steps", metavar="NAME",
-                   help="the figure a run is judged by, per episode: catch_steps or an episode metric "
-                        f"({', '.join(METRICS)}); other than catch_steps, the outputs are named "
-                        "ablation-NAME.json, table-NAME.md, ablation-NAME.png (default: %(default)s)")
+                   help="the figure a run is judged by, per episode: catch_steps or another of the simulator's "
+                        "episode metrics (comm_coverage, observer_follow, success, robot_collisions, ...); other "
+                        "than catch_steps, the outputs are named ablation-NAME.json, table-NAME.md, "
+                        "ablation-NAME.png (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="no training progress output")
     return p
 
@@ -108,16 +109,16 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-#: The episode metrics `--metric` may name besides `catch_steps` (the simulator's, DESIGN §5;
-#: `VecEnv.metric_names`): the study rows carry each per episode.
-METRICS = ("success", "success_step", "observer_follow", "observer_follow_success", "comm_coverage",
-           "robot_collisions", "obstacle_collisions", "catching_return", "runner_return", "runners_caught")
+def check_metric(name: str, scenario: str) -> str:
+    """`--metric`: catch_steps or another of the simulator's episode metrics (DESIGN §5,
+    `VecEnv.metric_names` of `scenario`; the episode length is the horizon, not a figure); a
+    `ValueError` naming the choices."""
+    import corral
 
-
-def check_metric(name: str) -> str:
-    """`--metric`: catch_steps or one of `METRICS`; a `ValueError` naming the choices."""
-    if name != "catch_steps" and name not in METRICS:
-        raise ValueError(f"--metric {name}: choose catch_steps or one of {', '.join(METRICS)}")
+    names = [m for m in corral.VecEnv(corral.load_scenario(scenario), 1).metric_names
+             if m not in ("episode_length", "catch_steps")]
+    if name != "catch_steps" and name not in names:
+        raise ValueError(f"--metric {name}: choose catch_steps or one of {', '.join(names)}")
     return name
 
 
@@ -125,13 +126,13 @@ def metric_entry(entry: Mapping[str, Any], metric: str) -> dict[str, Any]:
     """An evaluation as the figures of `metric`: the entry itself for catch steps, else the
     metric's per-episode values (NaN where an episode had none, e.g. `success_step` of an
     episode never won) with their finite mean, SD and n, the horizon kept."""
+    from corral.study.stats import _finite_stats
+
     if metric == "catch_steps":
         return dict(entry)
     values = [float("nan") if x is None else float(x) for x in entry["metrics"][metric]]
-    v = np.asarray(values, float)
-    f = v[np.isfinite(v)]
-    return {"horizon": entry["horizon"], "metric": metric, "mean": float(f.mean()) if f.size else float("nan"),
-            "sd": float(f.std(ddof=1)) if f.size > 1 else float("nan"), "n": int(f.size), "values": values}
+    stats = {k: float("nan") if v is None else v for k, v in _finite_stats(values).items()}
+    return {"horizon": entry["horizon"], "metric": metric, **stats, "values": values}
 
 
 #: `--runners` prefix of a cross-play opponent: a variant's frozen runners of the same seed.
@@ -209,8 +210,9 @@ def evaluate_run(cfg: Any, overrides: Mapping[str, Any], checkpoint: Path, env_s
     rows = sorted(run_batched(study, team), key=lambda r: r["index"])
     entry = summarize(study, rows, 0.0)["teams"][team_label(team)]
     episodes = [r["metrics"] or {} for r in rows]
+    names = next((list(e) for e in episodes if e), [])  # the simulator's metrics, as its rows carry them
     cache[key] = {"horizon": horizon, **entry["horizons"][str(horizon)],
-                  "metrics": {m: [_finite_or_none(e.get(m)) for e in episodes] for m in METRICS}}
+                  "metrics": {m: [_finite_or_none(e.get(m)) for e in episodes] for m in names}}
     cache_path.write_text(json.dumps(cache, indent=1) + "\n")
     return metric_entry(cache[key], args.metric)
 
@@ -394,8 +396,8 @@ def main(argv: list[str] | None = None) -> int:
     from corral.training.run_state import RunState
 
     seeds = parse_seeds(args.seeds)
-    check_metric(args.metric)
     configs = load_run_configs(args.configs, args.total_steps)
+    check_metric(args.metric, configs[0][2].scenario)
     runners = check_runners(args.runners, [name for name, _, _ in configs])
     compare = compare_teams(args.compare) if args.compare else []
     if args.episodes < 2:
@@ -407,6 +409,7 @@ def main(argv: list[str] | None = None) -> int:
                                                out / name / f"seed-{seed}", args.quiet, tag="ablate")
                  for name, _, cfg in configs for seed in seeds}  # every run first: cross-play needs them all
     variants: dict[str, Any] = {}
+    k = digits(args.metric)
     for name, path, cfg in configs:
         runs = []
         for seed in seeds:
@@ -422,7 +425,6 @@ def main(argv: list[str] | None = None) -> int:
             runs.append({"seed": seed, "run": str(run), "env_steps": summary.get("env_steps"),
                          "wall_time_s": summary.get("wall_time_s"), "opponents": played, "eval": ev,
                          "compare": others, "curve": run_curve(state)})
-            k = digits(args.metric)
             print(f"[ablate] {name} seed {seed}: " + "; ".join(f"vs {r} {e['mean']:.{k}f} (SD {e['sd']:.{k}f}, n = {e['n']})"
                                                               + "".join(f", {c} {o[r]['mean']:.{k}f}" for c, o in others.items())
                                                               for r, e in ev.items()), file=sys.stderr)
