@@ -126,12 +126,12 @@ def metric_entry(entry: Mapping[str, Any], metric: str) -> dict[str, Any]:
     """An evaluation as the figures of `metric`: the entry itself for catch steps, else the
     metric's per-episode values (NaN where an episode had none, e.g. `success_step` of an
     episode never won) with their finite mean, SD and n, the horizon kept."""
-    from corral.study.stats import _finite_stats
+    from corral.study.stats import finite_stats
 
     if metric == "catch_steps":
         return dict(entry)
     values = [float("nan") if x is None else float(x) for x in entry["metrics"][metric]]
-    stats = {k: float("nan") if v is None else v for k, v in _finite_stats(values).items()}
+    stats = {k: float("nan") if v is None else v for k, v in finite_stats(values).items()}
     return {"horizon": entry["horizon"], "metric": metric, **stats, "values": values}
 
 

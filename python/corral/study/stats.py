@@ -55,10 +55,10 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
         metrics = [r["metrics"] for r in rows if r["metrics"]]
         if metrics:
             entry["metrics_mean"] = {k: _finite_mean([m[k] for m in metrics]) for k in metrics[0]}
-            entry["metrics"] = {k: _finite_stats([m[k] for m in metrics]) for k in metrics[0]}
+            entry["metrics"] = {k: finite_stats([m[k] for m in metrics]) for k in metrics[0]}
         rewards = [r["rewards"] for r in rows if r.get("rewards")]
         if rewards:
-            entry["rewards"] = {k: {**_finite_stats([x[k] for x in rewards]), "values": [x[k] for x in rewards]}
+            entry["rewards"] = {k: {**finite_stats([x[k] for x in rewards]), "values": [x[k] for x in rewards]}
                                 for k in rewards[0]}
         teams[t] = entry
     tests = {}
@@ -71,7 +71,7 @@ def summarize(cfg: StudyConfig, results: list[dict[str, Any]], seconds: float) -
     return {"config": asdict(cfg), "seconds": seconds, "teams": teams, "tests": tests}
 
 
-def _finite_stats(values: list[float]) -> dict[str, Any]:
+def finite_stats(values: list[float]) -> dict[str, Any]:
     """Mean, SD (ddof 1) and n of the finite values (None where too few)."""
     v = np.asarray(values, dtype=np.float64)
     v = v[np.isfinite(v)]
