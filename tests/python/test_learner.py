@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -27,6 +28,7 @@ from corral.learner import (
     team_layouts,
 )
 from corral.learner.checkpoint import learner_from_checkpoint
+from corral.learner.encoders import VELOCITY_FIELDS
 from corral.learner.networks import (
     EntityPool,
     GridEncoder,
@@ -578,6 +580,43 @@ def test_bearing_widens_only_the_runner_lists_and_is_an_arch_field(tmp_path):
     assert learner_from_checkpoint(tmp_path / "old.pt", env.spec).config.bearing is False
     with pytest.raises(ValueError, match="bearing=False"):
         load_checkpoint(tmp_path / "old.pt", PocaLearner(env.spec, PocaConfig(**SMALL)))
+
+
+def test_runner_velocity_is_read_only_when_asked_and_older_checkpoints_read_without_it(tmp_path):
+    """`runner_velocity=False` (the default, and what a checkpoint saved before the field
+    existed reads as) drops the entries' velocity columns: the encoder is the one of the
+    7-field entries, weights and outputs alike; `True` reads them."""
+    env = FakeVecEnv(ALL_KINDS, grid={"observer": 24})
+    lay = team_layouts(env.spec)["catching"].kinds[0]
+    runners = next(e for e in lay.entities if e.name == "runners")
+    assert set(VELOCITY_FIELDS) <= set(runners.names)
+    torch.manual_seed(0)
+    off = ObsEncoder(lay, 16, use_grid=False, velocity=False)
+    on = ObsEncoder(lay, 16, use_grid=False, velocity=True)
+    assert off.entities["runners"].fc1.in_features == runners.fields - len(VELOCITY_FIELDS)
+    assert on.entities["runners"].fc1.in_features == runners.fields
+    comm = next(k for k in team_layouts(env.spec)["catching"].kinds if k.kind == "communication")
+    team = next(e for e in comm.entities if e.name == "team")
+    assert ObsEncoder(comm, 16, velocity=False).entities["team"].fc1.in_features == team.fields  # its own vx, vy stay
+    b, k = 5, runners.capacity
+    obs = {"vec": torch.randn(b, lay.vec_dim), "runners": torch.randn(b, k, runners.fields),
+           "runners_mask": torch.ones(b, k, dtype=torch.bool)}
+    vel = [runners.names.index(f) for f in VELOCITY_FIELDS]
+    moved = {**obs, "runners": obs["runners"].clone()}
+    moved["runners"][..., vel] = torch.randn(b, k, len(vel))
+    assert torch.equal(off(obs), off(moved))
+    assert not torch.allclose(on(obs), on(moved))
+    keep = [i for i in range(runners.fields) if i not in vel]
+    seven = dataclasses.replace(runners, fields=len(keep), names=tuple(runners.names[i] for i in keep))
+    older = ObsEncoder(dataclasses.replace(lay, entities=(seven,)), 16, use_grid=False)
+    older.load_state_dict(off.state_dict())
+    assert torch.equal(older({**obs, "runners": obs["runners"][..., keep]}), off(obs))
+    saved = PocaLearner(env.spec, PocaConfig(**SMALL)).state_dict()
+    del saved["config"]["runner_velocity"]
+    torch.save({"format": "corral-poca/v1", "learner": saved, "collector": None, "extra": {}}, tmp_path / "old.pt")
+    assert learner_from_checkpoint(tmp_path / "old.pt", env.spec).config.runner_velocity is False
+    with pytest.raises(ValueError, match="runner_velocity"):
+        load_checkpoint(tmp_path / "old.pt", PocaLearner(env.spec, PocaConfig(runner_velocity=True, **SMALL)))
 
 
 def test_frozen_runner_snapshot_plugs_in_as_a_policy_source():

@@ -29,8 +29,11 @@ pub const VEC_DIM: usize = VEC_FIELDS.len();
 /// age of the information over `comms.max_age` (entries older than that are dropped), and
 /// `assigned`: 1 in an observer's entry of the runner it follows (the pairing of the
 /// observer-distance reward and the follow metric, fixed at reset when observers and runners
-/// are as many, else the nearest runner), 0 everywhere else.
-pub const RUNNER_FIELDS: [&str; 7] = ["x", "y", "forward", "left", "distance", "age_s", "assigned"];
+/// are as many, else the nearest runner), 0 everywhere else; then the runner's velocity at
+/// its detection over the runner's max speed, in the world frame (`vx`, `vy`) and in the
+/// robot's (`v_forward`, `v_left`), 0 unless `comms.runner_velocity`.
+pub const RUNNER_FIELDS: [&str; 11] =
+    ["x", "y", "forward", "left", "distance", "age_s", "assigned", "vx", "vy", "v_forward", "v_left"];
 /// Length of a runner entry.
 pub const RUNNER_DIM: usize = RUNNER_FIELDS.len();
 

@@ -42,7 +42,7 @@ from scipy.optimize import linear_sum_assignment
 from corral.env import CATCHING_KINDS
 
 from .world import (ArenaGeometry, KindSource, ObstacleCache, SweepSearch, diff_drive_action, env_observer_pairing,
-                    obstacle_distance, observer_action, own_runner_entries, runner_view)
+                    obstacle_distance, observer_action, own_entries, own_runner_entries, runner_view)
 
 
 def assign(cost: np.ndarray) -> np.ndarray:
@@ -234,7 +234,9 @@ class GreedyTeam:
             return np.zeros((num_envs, kg.count, kg.act_dim), np.float32)
         else:
             entries = np.asarray(self._obs["runners"])[:num_envs]  # (E, n, M, F)
-            rxy = aim = np.round(self.geom.entry_xy(entries), 1).reshape(num_envs, -1, 2)
+            rxy = np.round(self.geom.entry_xy(entries), 1).reshape(num_envs, -1, 2)
+            # Aimed ahead by the reported velocity (0 unless comms.runner_velocity).
+            aim = rxy + self.lead * self.geom.entry_vel(entries).reshape(num_envs, -1, 2)
             seen = np.asarray(self._obs["runners_mask"])[:num_envs].reshape(num_envs, -1)
         dist = np.hypot(*(xy[:, :, None, :] - rxy[:, None, :, :]).transpose(3, 0, 1, 2))  # (E, n, m)
         target = np.argmin(np.where(seen[:, None, :], dist, np.inf), axis=2)
@@ -281,7 +283,8 @@ class GreedyTeam:
         for j in range(len(xy)):
             rxy, _, mine = own_runner_entries(self.geom, self._obs, env, j)
             if mine.any():
-                goal[j] = rxy[np.flatnonzero(mine)[0]]
+                k = np.flatnonzero(mine)[0]  # hovers where its runner will be a step on (as under state)
+                goal[j] = rxy[k] + self.geom.entry_vel(own_entries(self._obs, env, j)[k]) * self.geom.dt
             else:
                 lost[j] = True
         if lost.any():

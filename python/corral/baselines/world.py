@@ -126,6 +126,16 @@ class ArenaGeometry:
         f = self.runner_fields
         return np.asarray(entries)[..., [f["x"], f["y"]]].astype(np.float64) * self.size
 
+    def entry_vel(self, entries: np.ndarray) -> np.ndarray:
+        """Velocities in m/s ``f64 (..., 2)`` of runner entries ``(..., F)``: their ``vx``,
+        ``vy`` fields (0 unless the scenario reports them, `comms.runner_velocity`; entries
+        without the fields, 0)."""
+        entries = np.asarray(entries)
+        f = self.runner_fields
+        if "vx" not in f or "runner" not in self.kinds:
+            return np.zeros(entries.shape[:-1] + (2,))
+        return entries[..., [f["vx"], f["vy"]]].astype(np.float64) * self.kinds["runner"].max_speed
+
     def wall_gaps(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distances ``(n, 4)`` in m from points ``pos (n, 2)`` to each wall's inner face and
         the faces' unit normals into the arena ``(n, 4, 2)``, in the simulator's wall order
@@ -262,15 +272,17 @@ def runner_view(
     """Runners a team aims at in env ``env``: ``(xy (m, 2) m, velocity (m, 2) m/s, alive
     bool (m,))``. ``sensing="state"``: every runner's true state (full observability);
     ``"obs"``: the runners the kind's own observations hold (``obs["runners"]`` entries of
-    any of its robots, merged to 0.1 m), velocity unknown (zero)."""
+    any of its robots, merged to 0.1 m), with the velocity the entries report (zero unless
+    the scenario has `comms.runner_velocity`)."""
     if sensing == "state":
         xy, _, vel, alive = geom.positions(state[env : env + 1], "runner")
         return xy[0], vel[0], alive[0]
     if obs is None:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, bool)
     entries = np.asarray(obs["runners"])[env][np.asarray(obs["runners_mask"])[env]]  # (m, F)
-    xy = np.unique(np.round(geom.entry_xy(entries), 1), axis=0).reshape(-1, 2)
-    return xy, np.zeros_like(xy), np.ones(len(xy), bool)
+    xy, first = np.unique(np.round(geom.entry_xy(entries), 1), axis=0, return_index=True)
+    xy = xy.reshape(-1, 2)
+    return xy, geom.entry_vel(entries)[first].reshape(-1, 2), np.ones(len(xy), bool)
 
 
 def env_observer_pairing(observer_xy: np.ndarray, runner_xy: np.ndarray) -> np.ndarray:
@@ -294,9 +306,14 @@ def own_runner_entries(geom: ArenaGeometry, obs: Mapping[str, np.ndarray], env: 
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """What one robot's own observation holds about the runners: ``(xy (m, 2) m, age (m,)
     in units of comms.max_age, assigned bool (m,))`` of its valid runner entries."""
-    entries = np.asarray(obs["runners"])[env, robot][np.asarray(obs["runners_mask"])[env, robot]]
+    entries = own_entries(obs, env, robot)
     f = geom.runner_fields
     return geom.entry_xy(entries), entries[:, f["age_s"]].astype(np.float64), entries[:, f["assigned"]] > 0.5
+
+
+def own_entries(obs: Mapping[str, np.ndarray], env: int, robot: int) -> np.ndarray:
+    """One robot's valid runner entries ``f32 (m, F)`` in env ``env``."""
+    return np.asarray(obs["runners"])[env, robot][np.asarray(obs["runners_mask"])[env, robot]]
 
 
 class SweepSearch:

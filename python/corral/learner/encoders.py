@@ -24,6 +24,7 @@ the robot's frame (`with_bearing`).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, Mapping
 
 import torch
@@ -152,6 +153,20 @@ class EntityPool(nn.Module):
         return torch.cat([mean, h.amax(-2)], dim=-1)
 
 
+#: Entry fields of a runner's reported velocity (`comms.runner_velocity`), which an encoder
+#: built with `velocity=False` drops.
+VELOCITY_FIELDS = ("vx", "vy", "v_forward", "v_left")
+
+
+def kept_columns(entity: EntityLayout, velocity: bool) -> tuple[int, ...] | None:
+    """Columns of `entity`'s entries an encoder reads: all (None) unless `velocity` is off
+    and `entity` is a runner list with `VELOCITY_FIELDS`, then the others (the team lists'
+    own `vx`, `vy` stay)."""
+    if velocity or entity.name != "runners" or not any(f in entity.names for f in VELOCITY_FIELDS):
+        return None
+    return tuple(i for i, f in enumerate(entity.names) if f not in VELOCITY_FIELDS)
+
+
 #: Entry fields a bearing is derived from (`ObsEncoder(bearing=True)`).
 BEARING_FIELDS = ("forward", "left", "distance")
 
@@ -174,10 +189,18 @@ def with_bearing(x: Tensor, cols: tuple[int, int, int]) -> Tensor:
     return torch.cat([x, torch.where(dist > 1e-6, unit, torch.zeros_like(unit))], dim=-1)
 
 
+def _kept(entity: EntityLayout, velocity: bool) -> tuple[EntityLayout, tuple[int, ...] | None]:
+    cols = kept_columns(entity, velocity)
+    if cols is None:
+        return entity, None
+    return dataclasses.replace(entity, fields=len(cols), names=tuple(entity.names[i] for i in cols)), cols
+
+
 class ObsEncoder(nn.Module):
     """One kind's observation (grid, vec, entity lists) → `f32 (B, hidden)`. With
     `bearing`, entity lists with `forward`, `left` and `distance` fields (the runner lists)
-    get each entry's unit bearing as two more features (`with_bearing`)."""
+    get each entry's unit bearing as two more features (`with_bearing`); with
+    `velocity=False` the entries' `VELOCITY_FIELDS` are dropped first (`kept_columns`)."""
 
     def __init__(
         self,
@@ -189,15 +212,19 @@ class ObsEncoder(nn.Module):
         grid_target: int = GRID_TARGET,
         use_grid: bool = True,
         bearing: bool = False,
+        velocity: bool = True,
     ) -> None:
         super().__init__()
-        self.entity_names = tuple(e.name for e in layout.entities)
-        self.bearing = {e.name: cols for e in layout.entities if bearing and (cols := bearing_columns(e)) is not None}
+        entities = [_kept(e, velocity) for e in layout.entities]
+        self.entity_names = tuple(e.name for e, _ in entities)
+        # Plain column lists, not buffers: the state dict is that of an encoder on the kept fields.
+        self.keep = {e.name: list(cols) for e, cols in entities if cols is not None}
+        self.bearing = {e.name: cols for e, _ in entities if bearing and (cols := bearing_columns(e)) is not None}
         self.grid = (GridEncoder(layout.grid_size, hidden, grid_channels, grid_target, categories=layout.num_categories)
                      if use_grid else None)
         self.vec = nn.Linear(layout.vec_dim, vec_dim)
         self.entities = nn.ModuleDict({e.name: EntityPool(e.fields + 2 * (e.name in self.bearing), entity_dim)
-                                       for e in layout.entities})
+                                       for e, _ in entities})
         total = (hidden if use_grid else 0) + vec_dim + 2 * entity_dim * len(layout.entities)
         self.fc1 = nn.Linear(total, hidden)
         self.fc2 = nn.Linear(hidden, hidden)
@@ -212,6 +239,8 @@ class ObsEncoder(nn.Module):
             parts.insert(0, self.grid(channels if fits or "grid" not in obs else obs["grid"]))
         for name in self.entity_names:
             x = obs[name]
+            if name in self.keep:
+                x = x[..., self.keep[name]]
             if name in self.bearing:
                 x = with_bearing(x, self.bearing[name])
             parts.append(self.entities[name](x, obs[f"{name}_mask"]))

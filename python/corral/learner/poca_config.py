@@ -66,6 +66,10 @@ class PocaConfig:
     #: every encoder (`networks.with_bearing`): the frame coordinates are over the arena
     #: size (0.04 for a runner 2 m ahead in 50 m), the bearing is what a pursuit steers by.
     bearing: bool = True
+    #: Read the velocity fields of the runner entries (`VELOCITY_FIELDS`: what the scenario
+    #: reports under `comms.runner_velocity`); False drops those columns in every encoder,
+    #: so a network sees what the entries held before they existed (7 fields).
+    runner_velocity: bool = False
     #: Standardise the critic's targets by a running mean/std per team.
     normalize_values: bool = True
     #: Standardise advantages per kind over each rollout.
@@ -84,9 +88,9 @@ class PocaConfig:
 
     #: Fields that change the networks' shapes; a checkpoint must match them.
     ARCH_FIELDS = ("hidden", "embed", "heads", "grid_channels", "grid_target", "diff_beha", "kind_rewards",
-                   "critic_grid", "bearing", "critic_ff", "entity_dim")
+                   "critic_grid", "bearing", "critic_ff", "entity_dim", "runner_velocity")
     #: What a checkpoint saved before an arch field existed had instead.
-    ARCH_LEGACY = {"bearing": False, "critic_ff": "tokens", "entity_dim": 64}
+    ARCH_LEGACY = {"bearing": False, "critic_ff": "tokens", "entity_dim": 64, "runner_velocity": False}
 
     def __post_init__(self) -> None:
         self.grid_channels = tuple(int(c) for c in self.grid_channels)  # type: ignore[assignment]
@@ -102,7 +106,7 @@ class PocaConfig:
     def encoder_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of the observation encoders."""
         return {"grid_channels": self.grid_channels, "grid_target": self.grid_target, "bearing": self.bearing,
-                "entity_dim": self.entity_dim}
+                "entity_dim": self.entity_dim, "velocity": self.runner_velocity}
 
     @classmethod
     def saved(cls, values: Mapping[str, Any]) -> dict[str, Any]:

@@ -277,6 +277,9 @@ class Trainer:
         """A new run: the learner (warm-started from `init`), the pool's first snapshots, the
         collector and the envs' first reset."""
         cfg = self.cfg
+        if cfg.learner.runner_velocity and not self.scenario.to_dict()["comms"]["runner_velocity"]:
+            raise ValueError('learner.runner_velocity reads the runner entries\' velocity, which this scenario does not '
+                             'report: add the override "comms.runner_velocity" = true')
         warm = self.warm_state if cfg.init else None
         init = None
         if self.sp is not None:

@@ -12,7 +12,8 @@
 //! A report expires `comms.max_age` seconds after its detection (a catcher forgets a runner
 //! nobody has seen for that long). With `runner_positions = "given"` catchers and comm robots
 //! know every runner's true position; with `"none"` the catching team knows none. Runners
-//! always know their teammates.
+//! always know their teammates. Every detection also records the runner's velocity at that
+//! step (a tracker's estimate), which the entries show under `comms.runner_velocity`.
 
 use rand::RngExt;
 
@@ -28,6 +29,8 @@ use crate::scenario::{RunnerPositions, ScenarioConfig};
 pub struct Known {
     /// Position the runner had when detected, in m.
     pub pos: P2,
+    /// Velocity the runner had when detected, in m/s.
+    pub vel: P2,
     /// Step at which it was detected.
     pub step: u32,
     /// Whether anything is known.
@@ -40,8 +43,9 @@ pub struct Comms {
     runners: usize,
     /// `known[robot * runners + runner]`.
     known: Vec<Known>,
-    /// Ring of observer detections, `[(step % slots) * observers * runners + o * runners + r]`.
-    history: Vec<Option<P2>>,
+    /// Ring of observer detections (position, velocity),
+    /// `[(step % slots) * observers * runners + o * runners + r]`.
+    history: Vec<Option<(P2, P2)>>,
     slots: usize,
     /// Connected component of each communication robot (scratch).
     component: Vec<u16>,
@@ -56,12 +60,18 @@ fn in_window(c: P2, theta: f32, half: f32, p: P2) -> bool {
     fwd.abs() <= half && left.abs() <= half
 }
 
-/// Records that robot `i` knew runner `r` at `pos` at step `at`, unless it knows newer.
-fn learn(known: &mut [Known], nr: usize, i: RobotId, r: usize, pos: P2, at: u32) {
+/// Records that robot `i` knew runner `r` at `pos` moving at `vel` at step `at`, unless it
+/// knows newer.
+fn learn(known: &mut [Known], nr: usize, i: RobotId, r: usize, (pos, vel): (P2, P2), at: u32) {
     let k = &mut known[i.0 * nr + r];
     if !k.valid || k.step <= at {
-        *k = Known { pos, step: at, valid: true };
+        *k = Known { pos, vel, step: at, valid: true };
     }
+}
+
+/// A runner's planar position and velocity.
+fn track(runner: &crate::robot::Robot) -> (P2, P2) {
+    (runner.pos, [runner.vel[0], runner.vel[1]])
 }
 
 impl Comms {
@@ -109,7 +119,7 @@ impl Comms {
         for (me, i) in robots.ids(RobotKind::Runner).enumerate() {
             for (r, runner) in runners.iter().enumerate() {
                 if runner.alive && me != r {
-                    learn(&mut self.known, nr, i, r, runner.pos, step);
+                    learn(&mut self.known, nr, i, r, track(runner), step);
                 }
             }
         }
@@ -128,9 +138,9 @@ impl Comms {
         for (o, i) in robots.ids(RobotKind::Observer).enumerate() {
             for (r, runner) in runners.iter().enumerate() {
                 let seen = runner.alive && in_window(robots[i].pos, 0.0, half_obs, runner.pos);
-                self.history[slot * no * nr + o * nr + r] = seen.then_some(runner.pos);
+                self.history[slot * no * nr + o * nr + r] = seen.then(|| track(runner));
                 if seen {
-                    learn(&mut self.known, nr, i, r, runner.pos, step);
+                    learn(&mut self.known, nr, i, r, track(runner), step);
                 }
             }
         }
@@ -143,7 +153,7 @@ impl Comms {
                 let seen = c.runner_positions == RunnerPositions::Given
                     || in_window(robots[i].pos, robots[i].theta, half, runner.pos);
                 if runner.alive && seen {
-                    learn(&mut self.known, nr, i, r, runner.pos, step);
+                    learn(&mut self.known, nr, i, r, track(runner), step);
                 }
             }
         }
@@ -179,7 +189,7 @@ impl Comms {
                 }
                 let d = dist(robots[oi].pos, robots[i].pos);
                 for (r, runner) in runners.iter().enumerate() {
-                    let Some(pos) = self.history[old * no * nr + o * nr + r] else { continue };
+                    let Some(seen) = self.history[old * no * nr + o * nr + r] else { continue };
                     if !runner.alive {
                         continue;
                     }
@@ -187,7 +197,7 @@ impl Comms {
                     if c.drop_per_metre > 0.0 && rng.random::<f32>() < (c.drop_per_metre * d).min(1.0) {
                         continue;
                     }
-                    learn(&mut self.known, nr, i, r, pos, sent);
+                    learn(&mut self.known, nr, i, r, seen, sent);
                 }
             }
         }

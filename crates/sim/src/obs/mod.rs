@@ -198,6 +198,7 @@ impl Sensors {
         }
         let (s, c) = viewer.theta.sin_cos();
         let own = viewer.own;
+        let vmax = ctx.cfg.robots.runner.max_speed.max(1e-6);
         for (slot, &(_, r)) in self.order.iter().take(cap).enumerate() {
             let known = self.comms.known(viewer.id, r);
             let mut p = known.pos;
@@ -207,6 +208,7 @@ impl Sensors {
             }
             let d = [p[0] - own[0], p[1] - own[1]];
             let age = ((ctx.step - known.step) as f32 * ctx.cfg.arena.dt / ctx.cfg.comms.max_age).min(1.0);
+            let v = if ctx.cfg.comms.runner_velocity { known.vel.map(|x| x / vmax) } else { [0.0; 2] };
             out[slot * RUNNER_DIM..(slot + 1) * RUNNER_DIM].copy_from_slice(&[
                 p[0] / size,
                 p[1] / size,
@@ -215,6 +217,10 @@ impl Sensors {
                 d[0].hypot(d[1]) / size,
                 age,
                 if viewer.follows == Some(r) { 1.0 } else { 0.0 },
+                v[0],
+                v[1],
+                c * v[0] + s * v[1],
+                -s * v[0] + c * v[1],
             ]);
             mask[slot] = true;
         }

@@ -10,7 +10,7 @@ use crate::rewards::RewardTerm;
 use crate::scenario::ScenarioConfig;
 
 /// Version of the observation/action/reward layout; bumped whenever any of them changes.
-pub const LAYOUT_VERSION: &str = "corral/v1";
+pub const LAYOUT_VERSION: &str = "corral/v2";
 
 pub use crate::fields::{
     global_state_dim, runner_capacity, team_capacity, RUNNER_DIM, RUNNER_FIELDS, STATE_DIM, STATE_FIELDS,

@@ -437,6 +437,9 @@ pub struct CommsConfig {
     /// Seconds after its detection that a runner report expires (default 10.0); the age
     /// entry of a runner observation is its age over this, in [0, 1].
     pub max_age: f32,
+    /// Whether a runner report carries the runner's velocity at its detection (a tracker's
+    /// estimate; default false: the entries' velocity fields read 0).
+    pub runner_velocity: bool,
 }
 
 impl Default for CommsConfig {
@@ -449,6 +452,7 @@ impl Default for CommsConfig {
             drop_per_metre: 0.0,
             max_runner_entries: 0,
             max_age: 10.0,
+            runner_velocity: false,
         }
     }
 }

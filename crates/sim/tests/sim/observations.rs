@@ -303,3 +303,46 @@ fn a_grid_pool_larger_than_the_grid_is_refused_with_its_key() {
     let err = ScenarioConfig::from_toml_str(text, "test", &[]).map(|_| ()).unwrap_err().to_string();
     assert!(err.contains("robots.catcher.grid.pool"), "{err}");
 }
+
+/// The velocity fields `vx, vy, v_forward, v_left` of catcher `c`'s first runner entry.
+fn catcher_entry_velocity(out: &StepOutput, c: usize) -> [f32; 4] {
+    let k = out.kind(Catcher);
+    let dim = corral_sim::obs::RUNNER_DIM;
+    let col = |f: &str| corral_sim::obs::RUNNER_FIELDS.iter().position(|x| *x == f).expect(f);
+    let entry = &k.runners[c * k.dims.runner_cap * dim..][..dim];
+    ["vx", "vy", "v_forward", "v_left"].map(|f| entry[col(f)])
+}
+
+#[test]
+fn relayed_reports_carry_the_runner_velocity_only_when_asked() {
+    // The runner drives +x at half speed for 3 steps; catcher 0 faces +y (pi/2), so in its
+    // frame the runner moves to its right: v_forward 0, v_left -vx. The report travels the
+    // relay (observer -> comm robot -> catcher 0) with the velocity of its detection.
+    let scene = |extra: &str| {
+        let cfg = config([2, 1, 1, 1], &format!("{RELAY}{extra}"));
+        let arena = Scene::new()
+            .with(Catcher, at(8.0, 12.0, std::f32::consts::FRAC_PI_2))
+            .with(Catcher, at(18.0, 18.0, 0.0))
+            .with(Observer, up(5.0, 5.0, 5.0))
+            .with(Communication, at(5.0, 9.0, 0.0))
+            .with(Runner, at(8.0, 5.0, 0.0))
+            .build(&cfg);
+        (arena, StepOutput::new(&cfg, 1))
+    };
+    let run = [&[0.0, 0.0][..], &[0.0, 0.0, 0.0], &[0.0, 0.0], &[0.5, 0.0]];
+    let (mut arena, mut out) = scene("runner_velocity = true\n");
+    drive(&mut arena, 3, run);
+    out.write_env(0, &mut arena);
+    let r = arena.robots().of(Runner)[0];
+    let vmax = arena.config().robots.runner.max_speed;
+    assert!(r.vel[0] > 0.5, "the runner moves: {:?}", r.vel);
+    let [vx, vy, fwd, left] = catcher_entry_velocity(&out, 0);
+    assert!(catcher_knows(&out, 0).0);
+    assert!((vx - r.vel[0] / vmax).abs() < 1e-5 && (vy - r.vel[1] / vmax).abs() < 1e-5, "{vx} {vy} vs {:?}", r.vel);
+    assert!(fwd.abs() < 1e-5 && (left + vx).abs() < 1e-5, "frame: forward {fwd}, left {left}");
+    let (mut arena, mut out) = scene("");
+    drive(&mut arena, 3, run);
+    out.write_env(0, &mut arena);
+    assert!(catcher_knows(&out, 0).0);
+    assert_eq!(catcher_entry_velocity(&out, 0), [0.0; 4], "off by default");
+}
