@@ -106,19 +106,22 @@ def _pursuit_one_env(geom, state, obs, env, sensing):
     return out
 
 
-@pytest.mark.parametrize("sensing", ["obs", "state"])
-def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing):
+@pytest.mark.parametrize("sensing,velocity", [("obs", False), ("obs", True), ("state", False)])
+def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing, velocity):
     """The `pursuit` team (greedy with `assignment="nearest"`, `avoidance=False`: the
     `pursuit` teacher's labels) acts for all envs in one vectorised pass; on relay
     observations (some envs see a runner, some do not) it is the per-env, per-catcher rule
-    exactly, steps into the episode."""
-    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"comms.runner_positions": "relay", "robots.observer.count": 1})
+    exactly, steps into the episode; with `comms.runner_velocity` the runners move and the
+    entries' velocity leads the aim (`runner_view`)."""
+    sc = corral.load_scenario(SCENARIOS / "paper-sim.toml", **{"comms.runner_positions": "relay", "robots.observer.count": 1,
+                                                                 "comms.runner_velocity": velocity})
     env = corral.VecEnv(sc, 16, seed=3, threads=1)
     geom = ArenaGeometry.from_env(env)
     pursuit = make_team("pursuit", env, 0, sensing=sensing, search=False)["catcher"]
     mover = make_team("random", env, 0)  # observers that lose the runners: envs that see none
     obs, info = env.reset(seed=3)
     blind = seeing = 0
+    led = False
     for _ in range(40):
         state = np.asarray(info["global_state"])
         got = pursuit.act("catcher", obs["catcher"], state)
@@ -127,9 +130,12 @@ def test_the_pursuit_catchers_of_every_env_at_once_are_the_per_env_rule(sensing)
         sees = np.asarray(obs["catcher"]["runners_mask"]).reshape(16, -1).any(1)
         seeing, blind = seeing + int(sees.sum()), blind + int((~sees).sum())
         actions = {k: np.asarray(mover[k].act(k, obs[k], state), np.float32) for k in mover}
-        actions["runner"] = np.zeros((16, *np.asarray(obs["runner"]["vec"]).shape[1:2], 2), np.float32)
+        actions["runner"] = np.full((16, *np.asarray(obs["runner"]["vec"]).shape[1:2], 2), [float(velocity), 0.2], np.float32)
         obs, _, _, _, info = env.step(actions)
+        if velocity and sees.any():
+            led |= bool(np.abs(runner_view(geom, state, obs["catcher"], int(np.argmax(sees)), "obs")[1]).max() > 0.1)
     assert seeing > 0 and blind > 0
+    assert led == velocity, "the reported velocity leads the aim only when the scenario reports it"
 
 
 @pytest.mark.parametrize("team", ["greedy", "pursuit", "greedy-sensors", "pursuit-sensors", "hybrid-sensors", "s2m2"])

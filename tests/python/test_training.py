@@ -280,6 +280,16 @@ def test_init_from_another_architecture_or_a_missing_file_is_one_line(scenarios,
         main(["--resume", str(tmp_path / "a"), "--init", ckpt, "--quiet"])
 
 
+def test_a_learner_that_reads_the_runner_velocity_needs_a_scenario_that_reports_it(scenarios, tmp_path):
+    torch.set_num_threads(1)
+    with pytest.raises(ValueError, match=r'runner_velocity.*"comms.runner_velocity" = true'):
+        train(plain(scenarios, tmp_path / "a", learner={**TINY, "runner_velocity": True}), tmp_path / "a", progress=False)
+    reported = {"episode.max_steps": 30, "comms.runner_velocity": True}
+    train(plain(scenarios, tmp_path / "b", learner={**TINY, "runner_velocity": True}, overrides=reported), tmp_path / "b",
+          progress=False)
+    assert read_checkpoint(tmp_path / "b" / "checkpoint.pt")["learner"]["config"]["runner_velocity"] is True
+
+
 def test_init_carries_through_the_selfplay_pool_and_every_stage_of_a_curriculum(scenarios, tmp_path, capsys):
     torch.set_num_threads(1)
     train(pipeline(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)
