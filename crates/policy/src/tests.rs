@@ -66,7 +66,7 @@ fn wrong_inputs_are_errors_naming_the_kind_and_input() {
     let actor = policy.actor("catcher").unwrap();
     let grid = vec![0u8; 2 * 16 * 16];
     let vec = vec![0f32; 2 * 9];
-    let runners = vec![0f32; 2 * 7];
+    let runners = vec![0f32; 2 * 11]; // 11 fields per runner entry (layout corral/v2)
     let mask = vec![true; 2];
     assert!(actor.act(2, &[Input::U8(&grid), Input::F32(&vec), Input::F32(&runners), Input::Bool(&mask)]).is_ok());
     let short = actor.act(2, &[Input::U8(&grid), Input::F32(&vec[..9]), Input::F32(&runners), Input::Bool(&mask)]);
@@ -113,6 +113,6 @@ fn a_scenario_with_other_observations_is_named_in_one_line() {
     layouts.remove("observer");
     let msg = policy.check("no-observers", &version, &cats, &layouts).unwrap_err().to_string();
     assert!(msg.ends_with("the scenario has no observer robots"), "{msg}");
-    let msg = policy.check("v2", "corral/v2", &cats, &layouts).unwrap_err().to_string();
-    assert!(msg.ends_with("observation layout corral/v1 (export) vs corral/v2"), "{msg}");
+    let msg = policy.check("v0", "corral/v0", &cats, &layouts).unwrap_err().to_string();
+    assert!(msg.ends_with(&format!("observation layout {version} (export) vs corral/v0")), "{msg}");
 }

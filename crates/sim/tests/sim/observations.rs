@@ -15,9 +15,14 @@ const RELAY: &str = "[robots.catcher]\ngrid = { size = 4, cell = 0.5 }\n\
 /// observer; catcher 0 at (8, 12) is 4.2 m from the comm robot, catcher 1 at (18, 18) far
 /// from everyone. Neither catcher's 2 m window holds the runner.
 fn relay_scene(extra: &str) -> (Arena, StepOutput) {
+    relay_scene_facing(extra, 0.0)
+}
+
+/// `relay_scene` with catcher 0 heading `theta`.
+fn relay_scene_facing(extra: &str, theta: f32) -> (Arena, StepOutput) {
     let cfg = config([2, 1, 1, 1], &format!("{RELAY}{extra}"));
     let arena = Scene::new()
-        .with(Catcher, at(8.0, 12.0, 0.0))
+        .with(Catcher, at(8.0, 12.0, theta))
         .with(Catcher, at(18.0, 18.0, 0.0))
         .with(Observer, up(5.0, 5.0, 5.0))
         .with(Communication, at(5.0, 9.0, 0.0))
@@ -318,17 +323,7 @@ fn relayed_reports_carry_the_runner_velocity_only_when_asked() {
     // The runner drives +x at half speed for 3 steps; catcher 0 faces +y (pi/2), so in its
     // frame the runner moves to its right: v_forward 0, v_left -vx. The report travels the
     // relay (observer -> comm robot -> catcher 0) with the velocity of its detection.
-    let scene = |extra: &str| {
-        let cfg = config([2, 1, 1, 1], &format!("{RELAY}{extra}"));
-        let arena = Scene::new()
-            .with(Catcher, at(8.0, 12.0, std::f32::consts::FRAC_PI_2))
-            .with(Catcher, at(18.0, 18.0, 0.0))
-            .with(Observer, up(5.0, 5.0, 5.0))
-            .with(Communication, at(5.0, 9.0, 0.0))
-            .with(Runner, at(8.0, 5.0, 0.0))
-            .build(&cfg);
-        (arena, StepOutput::new(&cfg, 1))
-    };
+    let scene = |extra: &str| relay_scene_facing(extra, std::f32::consts::FRAC_PI_2);
     let run = [&[0.0, 0.0][..], &[0.0, 0.0, 0.0], &[0.0, 0.0], &[0.5, 0.0]];
     let (mut arena, mut out) = scene("runner_velocity = true\n");
     drive(&mut arena, 3, run);
