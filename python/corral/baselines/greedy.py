@@ -42,7 +42,7 @@ from scipy.optimize import linear_sum_assignment
 from corral.env import CATCHING_KINDS
 
 from .world import (ArenaGeometry, KindSource, ObstacleCache, SweepSearch, diff_drive_action, env_observer_pairing,
-                    obstacle_distance, observer_action, own_entries, own_runner_entries, runner_view)
+                    obstacle_distance, observer_action, own_runner_entries, runner_view)
 
 
 def assign(cost: np.ndarray) -> np.ndarray:
@@ -281,10 +281,10 @@ class GreedyTeam:
         goal = np.zeros_like(xy)
         lost = np.zeros(len(xy), bool)
         for j in range(len(xy)):
-            rxy, _, mine = own_runner_entries(self.geom, self._obs, env, j)
+            rxy, rvel, mine = own_runner_entries(self.geom, self._obs, env, j)
             if mine.any():
                 k = np.flatnonzero(mine)[0]  # hovers where its runner will be a step on (as under state)
-                goal[j] = rxy[k] + self.geom.entry_vel(own_entries(self._obs, env, j)[k]) * self.geom.dt
+                goal[j] = rxy[k] + rvel[k] * self.geom.dt
             else:
                 lost[j] = True
         if lost.any():

@@ -304,16 +304,11 @@ def env_observer_pairing(observer_xy: np.ndarray, runner_xy: np.ndarray) -> np.n
 
 def own_runner_entries(geom: ArenaGeometry, obs: Mapping[str, np.ndarray], env: int, robot: int
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """What one robot's own observation holds about the runners: ``(xy (m, 2) m, age (m,)
-    in units of comms.max_age, assigned bool (m,))`` of its valid runner entries."""
-    entries = own_entries(obs, env, robot)
+    """What one robot's own observation holds about the runners: ``(xy (m, 2) m, velocity
+    (m, 2) m/s (`ArenaGeometry.entry_vel`), assigned bool (m,))`` of its valid runner entries."""
+    entries = np.asarray(obs["runners"])[env, robot][np.asarray(obs["runners_mask"])[env, robot]]
     f = geom.runner_fields
-    return geom.entry_xy(entries), entries[:, f["age_s"]].astype(np.float64), entries[:, f["assigned"]] > 0.5
-
-
-def own_entries(obs: Mapping[str, np.ndarray], env: int, robot: int) -> np.ndarray:
-    """One robot's valid runner entries ``f32 (m, F)`` in env ``env``."""
-    return np.asarray(obs["runners"])[env, robot][np.asarray(obs["runners_mask"])[env, robot]]
+    return geom.entry_xy(entries), geom.entry_vel(entries), entries[:, f["assigned"]] > 0.5
 
 
 class SweepSearch:

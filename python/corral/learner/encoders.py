@@ -158,15 +158,6 @@ class EntityPool(nn.Module):
 VELOCITY_FIELDS = ("vx", "vy", "v_forward", "v_left")
 
 
-def kept_columns(entity: EntityLayout, velocity: bool) -> tuple[int, ...] | None:
-    """Columns of `entity`'s entries an encoder reads: all (None) unless `velocity` is off
-    and `entity` is a runner list with `VELOCITY_FIELDS`, then the others (the team lists'
-    own `vx`, `vy` stay)."""
-    if velocity or entity.name != "runners" or not any(f in entity.names for f in VELOCITY_FIELDS):
-        return None
-    return tuple(i for i, f in enumerate(entity.names) if f not in VELOCITY_FIELDS)
-
-
 #: Entry fields a bearing is derived from (`ObsEncoder(bearing=True)`).
 BEARING_FIELDS = ("forward", "left", "distance")
 
@@ -189,10 +180,14 @@ def with_bearing(x: Tensor, cols: tuple[int, int, int]) -> Tensor:
     return torch.cat([x, torch.where(dist > 1e-6, unit, torch.zeros_like(unit))], dim=-1)
 
 
-def _kept(entity: EntityLayout, velocity: bool) -> tuple[EntityLayout, tuple[int, ...] | None]:
-    cols = kept_columns(entity, velocity)
-    if cols is None:
+def kept_entity(entity: EntityLayout, velocity: bool) -> tuple[EntityLayout, tuple[int, ...] | None]:
+    """The entity list an encoder reads and the columns of `entity`'s entries it keeps:
+    `entity` itself and None (every column) unless `velocity` is off and `entity` is a runner
+    list with `VELOCITY_FIELDS`, then the list without them (the team lists' own `vx`, `vy`
+    stay)."""
+    if velocity or entity.name != "runners" or not any(f in entity.names for f in VELOCITY_FIELDS):
         return entity, None
+    cols = tuple(i for i, f in enumerate(entity.names) if f not in VELOCITY_FIELDS)
     return dataclasses.replace(entity, fields=len(cols), names=tuple(entity.names[i] for i in cols)), cols
 
 
@@ -200,7 +195,7 @@ class ObsEncoder(nn.Module):
     """One kind's observation (grid, vec, entity lists) → `f32 (B, hidden)`. With
     `bearing`, entity lists with `forward`, `left` and `distance` fields (the runner lists)
     get each entry's unit bearing as two more features (`with_bearing`); with
-    `velocity=False` the entries' `VELOCITY_FIELDS` are dropped first (`kept_columns`)."""
+    `velocity=False` the entries' `VELOCITY_FIELDS` are dropped first (`kept_entity`)."""
 
     def __init__(
         self,
@@ -215,7 +210,7 @@ class ObsEncoder(nn.Module):
         velocity: bool = True,
     ) -> None:
         super().__init__()
-        entities = [_kept(e, velocity) for e in layout.entities]
+        entities = [kept_entity(e, velocity) for e in layout.entities]
         self.entity_names = tuple(e.name for e, _ in entities)
         # Plain column lists, not buffers: the state dict is that of an encoder on the kept fields.
         self.keep = {e.name: list(cols) for e, cols in entities if cols is not None}

@@ -198,6 +198,7 @@ impl Sensors {
         }
         let (s, c) = viewer.theta.sin_cos();
         let own = viewer.own;
+        let report_velocity = ctx.cfg.comms.runner_velocity;
         let vmax = ctx.cfg.robots.runner.max_speed.max(1e-6);
         for (slot, &(_, r)) in self.order.iter().take(cap).enumerate() {
             let known = self.comms.known(viewer.id, r);
@@ -208,7 +209,7 @@ impl Sensors {
             }
             let d = [p[0] - own[0], p[1] - own[1]];
             let age = ((ctx.step - known.step) as f32 * ctx.cfg.arena.dt / ctx.cfg.comms.max_age).min(1.0);
-            let v = if ctx.cfg.comms.runner_velocity { known.vel.map(|x| x / vmax) } else { [0.0; 2] };
+            let v = if report_velocity { known.vel.map(|x| x / vmax) } else { [0.0; 2] };
             out[slot * RUNNER_DIM..(slot + 1) * RUNNER_DIM].copy_from_slice(&[
                 p[0] / size,
                 p[1] / size,
