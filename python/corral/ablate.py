@@ -61,6 +61,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from corral.baselines.runners import RUNNERS
 from corral.sweep import compare_teams, load_run_configs, optional_pyplot, save_curve_figure, train_or_resume
 
 #: Points of the common env-step grid the training curves are averaged on.
@@ -78,7 +79,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=64, help="validation episodes per team (default: %(default)s)")
     p.add_argument("--seed", type=int, default=500000, help="seed of validation episode 0 (default: %(default)s)")
     p.add_argument("--runners", action="append", metavar="RUNNERS",
-                   help="evaluation opponent (repeatable): flee | walk | frozen:PATH | frozen-of:VARIANT (the "
+                   help="evaluation opponent (repeatable): flee | flee-grid | walk | frozen:PATH | frozen-of:VARIANT (the "
                         "frozen runners of VARIANT's run of the same seed, cross-play) (default: flee)")
     p.add_argument("--horizon", type=int, help="evaluation episode length (default: the run's last-stage scenario's)")
     p.add_argument("--observability", default="sensors", choices=("sensors", "full"),
@@ -151,8 +152,8 @@ def check_runners(values: Sequence[str] | None, variants: Sequence[str] = ()) ->
             if r[len(FROZEN_OF):] not in variants:
                 raise ValueError(f"--runners {r}: {r[len(FROZEN_OF):]!r} is not one of the variants "
                                  f"({', '.join(variants)})")
-        elif r not in ("flee", "walk"):
-            raise ValueError(f"--runners {r}: choose flee, walk, frozen:PATH or frozen-of:VARIANT")
+        elif r not in RUNNERS:
+            raise ValueError(f"--runners {r}: choose {', '.join(RUNNERS)}, frozen:PATH or frozen-of:VARIANT")
     if len(set(runners)) != len(runners):
         raise ValueError(f"--runners names an opponent twice ({runners})")
     return runners

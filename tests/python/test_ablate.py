@@ -140,7 +140,7 @@ def test_a_metric_judges_the_same_runs_by_an_episode_metric_without_playing_them
     (["--seeds", "0,x"], "--seeds '0,x': comma-separated integers"),
     (["--seeds", "1,1"], "names a seed twice"),
     (["--runners", "frozen:nowhere.pt"], "--runners frozen:nowhere.pt: no checkpoint"),
-    (["--runners", "teleport"], "--runners teleport: choose flee, walk, frozen:PATH or frozen-of:VARIANT"),
+    (["--runners", "teleport"], "--runners teleport: choose flee, flee-grid, walk, frozen:PATH or frozen-of:VARIANT"),
     (["--runners", "frozen-of:nope"], "--runners frozen-of:nope: 'nope' is not one of the variants (ref)"),
     (["--episodes", "1"], "--episodes must be >= 2"),
     (["--metric", "speed"], "--metric speed: choose catch_steps or one of success,"),

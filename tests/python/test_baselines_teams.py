@@ -438,3 +438,39 @@ def test_wall_gaps_and_normals_are_the_simulators_walls():
     assert np.allclose(faces[:, 2, 1], 0.0) and np.allclose(faces[:, 3, 1], geom.height)
     assert np.allclose(gaps[1], [0.5 * geom.width] * 2 + [0.5 * geom.height] * 2)
     env.close()
+
+
+def test_flee_grid_runners_flee_only_the_catchers_their_grid_shows():
+    # paper-sim: the runners' grid spans 20 m of a 50 m arena, so at the first steps some
+    # runners see a catcher and some do not. `flee-grid` random-walks (the same walk as
+    # `walk`-like RandomPolicy draws) exactly where no catcher cell is on its grid and flees
+    # elsewhere; omniscient `flee` flees every catcher everywhere.
+    from corral.learner.policies import RandomPolicy
+    from corral.spec import Spec
+
+    env = corral.VecEnv(SCENARIOS / "paper-sim.toml", 16, seed=21, threads=1)
+    grid_flee = make_runners("flee-grid", env, seed=4)["runner"]
+    state_flee = make_runners("flee", env, seed=4)["runner"]
+    walk = RandomPolicy(2, seed=4, hold=10)
+    catcher_bit = Spec.parse(env.spec).categories.index("catcher")
+    obs, info = env.reset()
+    blind = seeing = 0
+    for _ in range(20):
+        o, state = obs["runner"], np.array(info["global_state"])
+        sees = ((np.asarray(o["grid"]) >> catcher_bit) & 1).any((2, 3))  # (E, n)
+        g, s, w = grid_flee.act("runner", o, state), state_flee.act("runner", o, state), walk.act("runner", o, state)
+        assert np.array_equal(g[~sees], w[~sees])
+        assert not np.isclose(s[~sees], w[~sees]).all(-1).any()
+        if sees.any():
+            assert not np.isclose(g[sees], w[sees]).all(-1).any()
+        blind, seeing = blind + int((~sees).sum()), seeing + int(sees.sum())
+        actions = env.zero_actions()
+        actions["runner"] = g
+        obs, _, _, _, info = env.step(actions)
+    assert blind > 0 and seeing > 0  # both cases were checked
+
+
+def test_unknown_runners_name_the_choices():
+    env = corral.VecEnv(SCENARIOS / "smoke-2v1.toml", 1, seed=0, threads=1)
+    with pytest.raises(ValueError, match="flee, flee-grid, walk or frozen:PATH"):
+        make_runners("fle", env, seed=0)

@@ -1,5 +1,6 @@
 """Runner teams for evaluation: ``flee`` (flee-from-catchers, `learner.policies.FleePolicy`
-with the true state), ``walk`` (a random walk: uniform commands held for 1 s) and
+with the true state), ``flee-grid`` (the same rule fleeing only the catchers its own grid
+shows: the inputs the learned runners' grid gives them), ``walk`` (a random walk: uniform commands held for 1 s) and
 ``frozen:PATH`` (the runner policy of a trained checkpoint, e.g. the self-play runners
 π_r^T frozen at step T, played deterministically)."""
 
@@ -10,7 +11,7 @@ from typing import Any
 from corral.learner.policies import FleePolicy, PolicySource, RandomPolicy
 
 #: Names `make_runners` accepts (plus ``frozen:PATH``).
-RUNNERS = ("flee", "walk")
+RUNNERS = ("flee", "flee-grid", "walk")
 
 
 def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[str, PolicySource]:
@@ -20,8 +21,9 @@ def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[st
         return {}
     act_dim = env.act_dims["runner"]
     first = int(getattr(env, "first_env", 0))  # the env's place in its seed's streams
-    if name == "flee":
-        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense="state", first_env=first)}
+    if name in ("flee", "flee-grid"):
+        sense = "state" if name == "flee" else "grid"
+        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense=sense, first_env=first)}
     if name == "walk":
         hold = max(1, round(1.0 / float(env.scenario.to_dict()["arena"]["dt"])))
         return {"runner": RandomPolicy(act_dim, seed=seed, hold=hold, first_env=first)}
@@ -29,4 +31,4 @@ def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[st
         from .checkpoints import checkpoint_sources
 
         return checkpoint_sources(name.split(":", 1)[1], env, ("runner",), seed, device)
-    raise ValueError(f"unknown runners {name!r}: choose flee, walk or frozen:PATH")
+    raise ValueError(f"unknown runners {name!r}: choose {', '.join(RUNNERS)} or frozen:PATH")

@@ -26,7 +26,7 @@ def parser() -> argparse.ArgumentParser:
                     "eval.json / table.md / bridging.png (or `corral eval CHECKPOINT` for one checkpoint's metrics).")
     p.add_argument("--config", help="study TOML (keys as StudyConfig fields; flags override)")
     p.add_argument("--team", action="append", help="greedy | pursuit (greedy catchers straight at their nearest runner) | s2m2 | random | learned:PATH | untrained:PATH | hybrid:PATH (the checkpoint's observers and comm robots with pursuit catchers), or NAME=TEAM to name its row (repeat for several)")
-    p.add_argument("--runners", help="flee | walk | frozen:PATH (default flee)")
+    p.add_argument("--runners", help="flee (omniscient) | flee-grid (fleeing what its grid shows) | walk | frozen:PATH (default flee)")
     p.add_argument("--scenario", help="scenario file (default scenarios/paper-sim.toml)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="scenario override (repeatable)")
     p.add_argument("--episodes", type=int, help="episodes (seeds) per team (default 20)")

@@ -29,7 +29,7 @@ class StudyConfig:
     #: Catching teams: greedy | pursuit | s2m2 | random | learned:PATH | untrained:PATH |
     #: hybrid:PATH.
     teams: list[str] = field(default_factory=lambda: ["greedy", "s2m2", "random"])
-    #: Runner team: flee | walk | frozen:PATH.
+    #: Runner team: flee | flee-grid | walk | frozen:PATH.
     runners: str = "flee"
     #: Episodes (seeds) per team.
     episodes: int = 20
@@ -68,6 +68,7 @@ class StudyConfig:
     def check(self) -> None:
         """Raises ``ValueError`` naming the first bad field."""
         from corral.baselines import TEAMS
+        from corral.baselines.runners import RUNNERS
 
         if not self.teams:
             raise ValueError("no team: pass --team greedy|s2m2|random|learned:PATH (repeatable)")
@@ -81,8 +82,8 @@ class StudyConfig:
         labels = [team_label(t) for t in self.teams]
         if len(set(labels)) != len(labels):
             raise ValueError(f"a team is named twice in {self.teams}")
-        if self.runners not in ("flee", "walk") and not self.runners.startswith("frozen:"):
-            raise ValueError(f"unknown runners {self.runners!r}: choose flee, walk or frozen:PATH")
+        if self.runners not in RUNNERS and not self.runners.startswith("frozen:"):
+            raise ValueError(f"unknown runners {self.runners!r}: choose {', '.join(RUNNERS)} or frozen:PATH")
         if self.runners.startswith("frozen:") and not os.path.isfile(self.runners.split(":", 1)[1]):
             raise ValueError(f"runners {self.runners!r}: checkpoint {self.runners.split(':', 1)[1]!r} not found")
         if self.episodes < 2:
