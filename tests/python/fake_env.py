@@ -22,7 +22,7 @@ STATE_ROBOT_FIELDS = ["x", "y", "z", "cos_theta", "sin_theta", "vx", "vy", "vz",
 STATE_FIELDS = ["x", "y", "z", "theta", "vx", "vy", "vz"]
 RUNNER_FIELDS = ["x", "y", "forward", "left", "distance", "age_s", "assigned", "vx", "vy", "v_forward", "v_left"]
 TEAM_FIELDS = VEC_FIELDS[:8] + ["is_catcher", "is_observer", "is_communication"]
-REWARD_TERMS = ["catch", "collision", "observer_distance", "comm_distance", "comm_coverage", "evade", "approach"]
+REWARD_TERMS = ["catch", "collision", "observer_distance", "comm_distance", "comm_coverage", "evade", "approach", "escape"]
 METRICS = [
     "episode_length", "catch_steps", "success", "success_step", "observer_follow", "observer_follow_success",
     "comm_coverage", "robot_collisions", "obstacle_collisions", "moving_obstacle_approaches",

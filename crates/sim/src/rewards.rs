@@ -25,13 +25,16 @@ pub enum RewardTerm {
     /// Catchers: `w_approach ·` the metres closed on the runner nearest at the previous
     /// step (shaping from eq. 2's objective; 0 unless `rewards.approach` is set).
     Approach = 6,
+    /// Runners: `w_escape ·` the metres opened on the catcher nearest at the previous step
+    /// (the runners' counterpart of `Approach`; 0 unless `rewards.escape` is set).
+    Escape = 7,
 }
 
 impl RewardTerm {
     /// Number of terms.
-    pub const COUNT: usize = 7;
+    pub const COUNT: usize = 8;
     /// All terms in buffer order.
-    pub const ALL: [RewardTerm; 7] = [
+    pub const ALL: [RewardTerm; 8] = [
         RewardTerm::Catch,
         RewardTerm::Collision,
         RewardTerm::ObserverDistance,
@@ -39,6 +42,7 @@ impl RewardTerm {
         RewardTerm::CommCoverage,
         RewardTerm::Evade,
         RewardTerm::Approach,
+        RewardTerm::Escape,
     ];
 
     /// Snake-case name (`reward/<name>` in logs).
@@ -51,6 +55,7 @@ impl RewardTerm {
             RewardTerm::CommCoverage => "comm_coverage",
             RewardTerm::Evade => "evade",
             RewardTerm::Approach => "approach",
+            RewardTerm::Escape => "escape",
         }
     }
 }
@@ -63,6 +68,9 @@ pub struct Rewards {
     /// Per catcher: the runner nearest to it at the previous step and the distance then
     /// (`None`: no runner in play), for the approach term.
     nearest: Vec<Option<(RunnerIdx, f32)>>,
+    /// Per runner: the catcher nearest to it at the previous step (its index among the
+    /// catchers) and the distance then (`None`: none in play), for the escape term.
+    chaser: Vec<Option<(usize, f32)>>,
 }
 
 impl Rewards {
@@ -72,6 +80,7 @@ impl Rewards {
             terms: vec![[0.0; RewardTerm::COUNT]; cfg.robots.total()],
             team: [0.0; 2],
             nearest: vec![None; cfg.robots.count(RobotKind::Catcher)],
+            chaser: vec![None; cfg.robots.count(RobotKind::Runner)],
         }
     }
 
@@ -80,6 +89,9 @@ impl Rewards {
         self.clear();
         for (c, slot) in self.nearest.iter_mut().enumerate() {
             *slot = nearest_runner(robots, robots.id(RobotKind::Catcher, c));
+        }
+        for (r, slot) in self.chaser.iter_mut().enumerate() {
+            *slot = nearest_catcher(robots, robots.id(RobotKind::Runner, r));
         }
     }
 
@@ -101,6 +113,7 @@ impl Rewards {
         self.comm_distance(w, robots, events);
         self.comm_coverage(w, robots, events);
         self.approach(w, robots);
+        self.escape(w, robots);
         for (r, t) in robots.all().iter().zip(&self.terms) {
             self.team[r.kind.team() as usize] += t.iter().sum::<f32>();
         }
@@ -185,6 +198,24 @@ impl Rewards {
         }
     }
 
+    /// Runners: `w_escape ·` the metres opened since the previous step on the catcher that
+    /// was nearest then (telescoping, like `approach`; a runner caught or removed earns 0).
+    fn escape(&mut self, w: &RewardConfig, robots: &RobotSet) {
+        if w.escape == 0.0 {
+            return;
+        }
+        for (r, slot) in self.chaser.iter_mut().enumerate() {
+            let id = robots.id(RobotKind::Runner, r);
+            if let Some((c, before)) = *slot {
+                let catcher = &robots[robots.id(RobotKind::Catcher, c)];
+                if catcher.alive && robots[id].alive {
+                    self.terms[id.0][RewardTerm::Escape as usize] = w.escape * (dist(robots[id].pos, catcher.pos) - before);
+                }
+            }
+            *slot = nearest_catcher(robots, id);
+        }
+    }
+
     /// Sum of robot `i`'s terms.
     pub fn total(&self, i: RobotId) -> f32 {
         self.terms[i.0].iter().sum()
@@ -204,6 +235,17 @@ impl Rewards {
     pub fn team(&self, team: Team) -> f32 {
         self.team[team as usize]
     }
+}
+
+/// The catcher in play nearest to robot `id` (its index among the catchers) and its
+/// distance (`None`: none in play).
+fn nearest_catcher(robots: &RobotSet, id: RobotId) -> Option<(usize, f32)> {
+    let at = robots[id].pos;
+    (0..robots.count(RobotKind::Catcher))
+        .map(|c| (c, &robots[robots.id(RobotKind::Catcher, c)]))
+        .filter(|(_, r)| r.alive)
+        .map(|(c, r)| (c, dist(at, r.pos)))
+        .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
 }
 
 /// The runner in play nearest to robot `id` and its distance (`None`: none in play).

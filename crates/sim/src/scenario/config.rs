@@ -359,6 +359,9 @@ pub struct RewardConfig {
     /// Weight of the catchers' approach shaping, per metre closed on the nearest runner
     /// (default 0.0: off, the paper's reward; training configs switch it on per stage).
     pub approach: f32,
+    /// Weight of the runners' escape shaping, per metre opened on the nearest catcher (the
+    /// runners' counterpart of `approach`; default 0.0: off, the paper's reward).
+    pub escape: f32,
 }
 
 impl Default for RewardConfig {
@@ -371,6 +374,7 @@ impl Default for RewardConfig {
             comm_distance: 1.0,
             comm_coverage: 0.1,
             approach: 0.0,
+            escape: 0.0,
         }
     }
 }

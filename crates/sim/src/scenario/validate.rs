@@ -181,6 +181,7 @@ impl ScenarioConfig {
             ("rewards.comm_distance", w.comm_distance),
             ("rewards.comm_coverage", w.comm_coverage),
             ("rewards.approach", w.approach),
+            ("rewards.escape", w.escape),
         ] {
             non_negative(key, v)?;
         }
