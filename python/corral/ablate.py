@@ -79,7 +79,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes", type=int, default=64, help="validation episodes per team (default: %(default)s)")
     p.add_argument("--seed", type=int, default=500000, help="seed of validation episode 0 (default: %(default)s)")
     p.add_argument("--runners", action="append", metavar="RUNNERS",
-                   help="evaluation opponent (repeatable): flee | flee-grid | walk | frozen:PATH | frozen-of:VARIANT (the "
+                   help=f"evaluation opponent (repeatable): {' | '.join(RUNNERS)} | frozen:PATH | frozen-of:VARIANT (the "
                         "frozen runners of VARIANT's run of the same seed, cross-play) (default: flee)")
     p.add_argument("--horizon", type=int, help="evaluation episode length (default: the run's last-stage scenario's)")
     p.add_argument("--observability", default="sensors", choices=("sensors", "full"),

@@ -34,6 +34,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from corral.baselines import TEAMS
+from corral.baselines.runners import RUNNERS
 
 #: Default x of the plot: the catcher team size (Fig. 14(a)).
 DEFAULT_KEY = "robots.catcher.count"
@@ -52,7 +53,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--key", default=DEFAULT_KEY, help="dotted scenario key of the x axis (default: %(default)s)")
     p.add_argument("--total-steps", type=int, help="override every config's total_steps (env steps)")
     p.add_argument("--episodes", type=int, default=50, help="evaluation episodes per team (default: %(default)s)")
-    p.add_argument("--runners", default="flee", help="evaluation runners: flee | flee-grid | walk | frozen:PATH (default: %(default)s)")
+    p.add_argument("--runners", default="flee", help=f"evaluation runners: {' | '.join(RUNNERS)} | frozen:PATH (default: %(default)s)")
     p.add_argument("--seed", type=int, default=12345, help="seed of evaluation episode 0 (default: %(default)s)")
     p.add_argument("--compare", action="append", metavar="TEAM",
                    help="team evaluated next to each final team on the same episodes (repeatable): untrained "

@@ -1,8 +1,8 @@
 """Runner teams for evaluation: ``flee`` (flee-from-catchers, `learner.policies.FleePolicy`
 with the true state), ``flee-grid`` (the same rule fleeing only the catchers its own grid
-shows: the inputs the learned runners' grid gives them), ``walk`` (a random walk: uniform commands held for 1 s) and
-``frozen:PATH`` (the runner policy of a trained checkpoint, e.g. the self-play runners
-π_r^T frozen at step T, played deterministically)."""
+shows: the inputs the learned runners' grid gives them), ``walk`` (a random walk: uniform
+commands held for 1 s) and ``frozen:PATH`` (the runner policy of a trained checkpoint,
+e.g. the self-play runners π_r^T frozen at step T, played deterministically)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,10 @@ from typing import Any
 
 from corral.learner.policies import FleePolicy, PolicySource, RandomPolicy
 
+#: What each flee team senses its catchers by (`FleePolicy`'s `sense`).
+FLEE_SENSE = {"flee": "state", "flee-grid": "grid"}
 #: Names `make_runners` accepts (plus ``frozen:PATH``).
-RUNNERS = ("flee", "flee-grid", "walk")
+RUNNERS = (*FLEE_SENSE, "walk")
 
 
 def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[str, PolicySource]:
@@ -21,9 +23,8 @@ def make_runners(name: str, env: Any, seed: int, device: str = "cpu") -> dict[st
         return {}
     act_dim = env.act_dims["runner"]
     first = int(getattr(env, "first_env", 0))  # the env's place in its seed's streams
-    if name in ("flee", "flee-grid"):
-        sense = "state" if name == "flee" else "grid"
-        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense=sense, first_env=first)}
+    if name in FLEE_SENSE:
+        return {"runner": FleePolicy(env.spec, kind="runner", seed=seed, sense=FLEE_SENSE[name], first_env=first)}
     if name == "walk":
         hold = max(1, round(1.0 / float(env.scenario.to_dict()["arena"]["dt"])))
         return {"runner": RandomPolicy(act_dim, seed=seed, hold=hold, first_env=first)}
