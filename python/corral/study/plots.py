@@ -4,6 +4,7 @@ with its 95% band, extrapolated a little past the largest horizon as in the pape
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -54,8 +55,10 @@ def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
             ax.plot(horizons, y.reshape(len(horizons), -1).mean(1), color=c, label=f"{team} (constant)")
     ax.set_xlabel("episode steps (horizon)")
     ax.set_ylabel("catch steps")
-    ax.set_title(f"Catch steps vs horizon on {Path(report['config']['scenario']).stem} "
-                 f"({report['config']['episodes']} seeds, {report['config']['runners']} runners)")
+    # Wrapped: a frozen runners' checkpoint path would run past the figure's edge.
+    ax.set_title(textwrap.fill(f"Catch steps vs horizon on {Path(report['config']['scenario']).stem} "
+                               f"({report['config']['episodes']} seeds, {report['config']['runners']} runners)", 72),
+                 fontsize=10)
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
