@@ -10,6 +10,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+#: The bridging plot's title wraps at this many characters, in this font size.
+TITLE_WIDTH, TITLE_FONTSIZE = 72, 10
+
 
 def gpr_fit(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean and SD of a GPR (constant × RBF + white noise, hyper-parameters by maximum
@@ -55,10 +58,10 @@ def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
             ax.plot(horizons, y.reshape(len(horizons), -1).mean(1), color=c, label=f"{team} (constant)")
     ax.set_xlabel("episode steps (horizon)")
     ax.set_ylabel("catch steps")
+    cfg = report["config"]
+    title = f"Catch steps vs horizon on {Path(cfg['scenario']).stem} ({cfg['episodes']} seeds, {cfg['runners']} runners)"
     # Wrapped: a frozen runners' checkpoint path would run past the figure's edge.
-    ax.set_title(textwrap.fill(f"Catch steps vs horizon on {Path(report['config']['scenario']).stem} "
-                               f"({report['config']['episodes']} seeds, {report['config']['runners']} runners)", 72),
-                 fontsize=10)
+    ax.set_title(textwrap.fill(title, width=TITLE_WIDTH), fontsize=TITLE_FONTSIZE)
     ax.legend(loc="upper left", fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
