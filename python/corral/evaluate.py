@@ -21,6 +21,7 @@ from typing import Any
 import corral
 from corral.learner.checkpoint import learner_from_checkpoint, policy_from_checkpoint
 from corral.learner.evaluation import json_safe, run_episodes, summarize
+from corral.learner.policies import EVAL_MIN_ROWS
 from corral.training.config import checkpoint_config, checkpoint_play_scenario
 from corral.training.run_state import read_record
 from corral.training.policy_config import FleeConfig, policy_config
@@ -52,14 +53,15 @@ def evaluate(
     policies = {} if cfg is None else dict(cfg.policies)
     sources = build_sources(spec, {k: v for k, v in policies.items() if k not in learner.actors}, seed, device)
     for kind in learner.actors:
-        sources[kind] = learner.snapshot(kind, deterministic=True)
+        sources[kind] = learner.snapshot(kind, deterministic=True, min_rows=EVAL_MIN_ROWS)
     if runner is not None and "runner" in env.kinds:
         if runner in ("walk", "random", "flee"):
             own = policies.get("runner")
             opts = asdict(own) if runner == "flee" and isinstance(own, FleeConfig) else {"policy": runner}
             sources.update(build_sources(spec, {"runner": policy_config("runner", opts)}, seed, device))
         else:
-            sources["runner"] = policy_from_checkpoint(runner, spec, "runner", device, deterministic=True, seed=seed)
+            sources["runner"] = policy_from_checkpoint(runner, spec, "runner", device, deterministic=True, seed=seed,
+                                                       min_rows=EVAL_MIN_ROWS)
     missing = [k for k in env.kinds if k not in sources]
     if missing:
         raise ValueError(f"no policy for kinds {missing}: the checkpoint does not train them; pass --runner")

@@ -193,6 +193,36 @@ def test_scripted_policies_give_env_i_the_same_draws_in_any_batch():
     assert not np.array_equal(other.act("runner", o, None), RandomPolicy(2, seed=4, hold=3).act("runner", o, None))
 
 
+def test_an_evaluated_checkpoint_acts_in_env_i_of_a_small_batch_as_in_a_large_one(tmp_path):
+    """A checkpoint's policies under evaluation (`checkpoint_sources`, so `learned:`,
+    `hybrid:` and `frozen:` rows) give env i the same actions, bit for bit, in a batch of 1,
+    2 or 3 envs as in one of 40 (unpadded, a batch of 1–3 envs rounds otherwise in torch's
+    CPU matrix products), so a study's learned rows replay in part (`corral repro --episodes K`)."""
+    import numpy as np
+
+    import corral
+    from corral.baselines.checkpoints import checkpoint_sources
+    from corral.learner import PocaConfig, PocaLearner, save_checkpoint
+
+    scenarios = Path(__file__).resolve().parents[2] / "scenarios"
+    sc = scenarios / "paper-sim.toml"
+    big = corral.VecEnv(sc, 40, seed=11)
+    learner = PocaLearner(big.spec, PocaConfig(), seed=3)  # the shipped teams' network sizes
+    path = save_checkpoint(tmp_path / "team.pt", learner, extra={"config": {"scenario": str(sc)}})
+    kinds = ("catcher", "observer", "communication", "runner")
+    sources = checkpoint_sources(str(path), big, kinds, seed=0)
+    rng = np.random.default_rng(5)
+    big.reset()
+    for _ in range(3):
+        obs = big.step({k: rng.uniform(-1, 1, a.shape).astype(np.float32) for k, a in big.zero_actions().items()})[0]
+        for kind in kinds:
+            o = {key: np.asarray(v) for key, v in obs[kind].items()}
+            ref = sources[kind].act(kind, o, None)
+            for envs in (1, 2, 3):
+                part = sources[kind].act(kind, {key: v[:envs] for key, v in o.items()}, None)
+                assert np.array_equal(part, ref[:envs]), (kind, envs, float(np.abs(part - ref[:envs]).max()))
+
+
 def test_a_batched_study_of_8_episodes_is_the_first_8_of_one_of_32_and_the_per_episode_study():
     from corral.study import StudyConfig, run_batched, run_episode
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 from typing import Any, Iterable
 
-from corral.learner.policies import PolicySource
+from corral.learner.policies import EVAL_MIN_ROWS, PolicySource
 
 
 def checkpoint_sources(
@@ -42,7 +42,8 @@ def checkpoint_sources(
     missing = [k for k in want if k not in learner.actors]
     if missing:
         raise ValueError(f"{path}: the checkpoint trains no policy for {missing} (it has {sorted(learner.actors)})")
-    return {k: learner.snapshot(k, deterministic=True, seed=seed) for k in want}
+    # Padded to EVAL_MIN_ROWS: env i acts alike in a batch of 1 and of 200 (a study replays in part).
+    return {k: learner.snapshot(k, deterministic=True, seed=seed, min_rows=EVAL_MIN_ROWS) for k in want}
 
 
 #: Kinds the `hybrid` team takes from its checkpoint; its catchers are scripted `pursuit`.

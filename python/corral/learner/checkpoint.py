@@ -100,10 +100,11 @@ def learner_from_checkpoint(
 
 def policy_from_checkpoint(
     path: str | os.PathLike[str], spec: Mapping[str, Any], kind: str, device: Any = "cpu",
-    deterministic: bool = True, seed: int = 0,
+    deterministic: bool = True, seed: int = 0, min_rows: int = 0,
 ) -> Any:
-    """The frozen actor of `kind` from a checkpoint, as a `PolicySource`."""
+    """The frozen actor of `kind` from a checkpoint, as a `PolicySource` (`min_rows`: see
+    `ActorPolicy`)."""
     learner = learner_from_checkpoint(path, spec, device)
     if kind not in learner.actors:
         raise ValueError(f"{path}: the checkpoint trains no {kind!r} policy (it has {sorted(learner.actors)})")
-    return learner.snapshot(kind, deterministic=deterministic, seed=seed)
+    return learner.snapshot(kind, deterministic=deterministic, seed=seed, min_rows=min_rows)

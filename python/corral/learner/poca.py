@@ -180,9 +180,10 @@ class PocaLearner:
         `tanh(u) (B, A)`."""
         return self.actors[kind].act(obs, self.sample_generator, deterministic)
 
-    def snapshot(self, kind: str, deterministic: bool = False, seed: int = 0) -> ActorPolicy:
-        """A frozen copy of a kind's actor as a `PolicySource` (for a self-play pool)."""
-        return ActorPolicy(copy.deepcopy(self.actors[kind]), self.device, deterministic, seed)
+    def snapshot(self, kind: str, deterministic: bool = False, seed: int = 0, min_rows: int = 0) -> ActorPolicy:
+        """A frozen copy of a kind's actor as a `PolicySource` (for a self-play pool, or
+        evaluation with `min_rows`: see `ActorPolicy`)."""
+        return ActorPolicy(copy.deepcopy(self.actors[kind]), self.device, deterministic, seed, min_rows)
 
     # ----------------------------------------------------------------------------- targets
 

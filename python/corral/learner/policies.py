@@ -42,26 +42,43 @@ class PolicySource(Protocol):
     def load_state_dict(self, state: Mapping[str, Any]) -> None: ...
 
 
+#: Rows below which torch's CPU matrix products round differently from a large batch (a
+#: batch of 1–5 envs of 2–3 robots differs in the 7th digit from the same rows among 200
+#: envs; from a few dozen rows on they agree). `ActorPolicy(min_rows=EVAL_MIN_ROWS)` pads a
+#: smaller batch with zero rows, so that an evaluated team acts in env i of a batch of 3 as
+#: in a batch of 200 and a study's learned rows replay in part (`corral repro --episodes K`).
+EVAL_MIN_ROWS = 64
+
+
 class ActorPolicy:
     """A frozen actor (a self-play snapshot, or a trained policy under evaluation).
 
     `deterministic=True` plays `tanh(mean)`; otherwise it samples from its own generator.
+    With `min_rows` a batch of fewer robot rows (envs × robots) is padded with zero rows to
+    that many before the network and cut back after (evaluation passes `EVAL_MIN_ROWS`).
     """
 
     def __init__(
-        self, actor: Actor, device: torch.device | str = "cpu", deterministic: bool = True, seed: int = 0
+        self, actor: Actor, device: torch.device | str = "cpu", deterministic: bool = True, seed: int = 0,
+        min_rows: int = 0,
     ) -> None:
+        if min_rows and not deterministic:
+            raise ValueError("min_rows pads deterministic policies only (a sampling one would draw for the padding)")
         self.actor = actor.to(device).eval()
         self.device = torch.device(device)
         self.deterministic = deterministic
+        self.min_rows = int(min_rows)
         self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
     @torch.no_grad()
     def act(self, kind: str, obs: ObsArrays, state: np.ndarray | None) -> np.ndarray:
         e, n = obs["vec"].shape[:2]
         flat = {key: torch.from_numpy(np.array(a)).to(self.device).flatten(0, 1) for key, a in obs.items()}
+        pad = self.min_rows - e * n
+        if pad > 0:
+            flat = {key: torch.cat([t, t.new_zeros((pad, *t.shape[1:]))]) for key, t in flat.items()}
         _, _, action = self.actor.act(flat, self.generator, self.deterministic)
-        return action.view(e, n, -1).cpu().numpy().astype(np.float32, copy=False)
+        return action[: e * n].reshape(e, n, -1).cpu().numpy().astype(np.float32, copy=False)
 
     def state_dict(self) -> dict[str, Any]:
         return {"generator": self.generator.get_state()}
