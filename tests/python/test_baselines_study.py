@@ -46,6 +46,21 @@ def test_eval_with_greedy_s2m2_and_random_prints_the_table_and_writes_the_files(
     assert {"milps", "binaries", "milp_seconds", "pbs_nodes", "fallback", "episode"} <= set(rows[0])
 
 
+def test_the_bridging_fit_takes_the_same_evenly_spaced_episodes_of_every_horizon():
+    from corral.study.plots import GPR_MAX_POINTS, _fit_points
+
+    episodes, horizons = 200, 6
+    x = np.repeat(np.arange(1.0, horizons + 1), episodes) * 100.0  # horizon-major blocks, as the plot builds them
+    y = np.tile(np.arange(episodes, dtype=np.float64), horizons)  # y = the episode's index
+    fx, fy = _fit_points(x, y, horizons)
+    assert len(fx) <= GPR_MAX_POINTS and len(fx) % horizons == 0
+    per = fy.reshape(horizons, -1)
+    assert (per == per[0]).all() and per[0][0] == 0 and per[0][-1] == episodes - 1  # same episodes, first to last
+    assert (fx.reshape(horizons, -1) == np.arange(1.0, horizons + 1)[:, None] * 100.0).all()
+    small_x, small_y = x[: 3 * 40], y[: 3 * 40] % 40
+    assert _fit_points(small_x, small_y, 3)[0] is small_x  # few points: every one
+
+
 def test_per_step_catch_count_matches_the_simulators_metric():
     cfg = StudyConfig(scenario=str(SCENARIOS / "smoke-2v1.toml"), teams=["greedy"], episodes=2, horizons=[50, 120])
     r = run_episode(cfg, "greedy", 0)  # run_episode raises when the two counts differ

@@ -1,6 +1,7 @@
 """The bridging plot (paper Fig. 15): catch steps against the horizon, every episode's value
-as a dot and, per team, a Gaussian-process regression fit (maximum likelihood, scikit-learn)
-with its 95% band, extrapolated a little past the largest horizon as in the paper."""
+as a dot and, per team, a Gaussian-process regression fit (maximum likelihood, scikit-learn;
+on at most `GPR_MAX_POINTS` of the episodes) with its 95% band, extrapolated a little past the
+largest horizon as in the paper."""
 
 from __future__ import annotations
 
@@ -12,6 +13,11 @@ import numpy as np
 
 #: The bridging plot's title wraps at this many characters, in this font size.
 TITLE_WIDTH, TITLE_FONTSIZE = 72, 10
+
+#: Most points a team's GPR is fitted on: an exact GP costs O(n³) per likelihood evaluation,
+#: and 200 episodes × 6 horizons (1,201 points) took minutes per team; above this the fit takes
+#: the same evenly spaced episodes at every horizon (the dots still show every episode).
+GPR_MAX_POINTS = 300
 
 
 def gpr_fit(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -26,6 +32,18 @@ def gpr_fit(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray,
     gpr.fit((x / scale)[:, None], y)
     mean, sd = gpr.predict((grid / scale)[:, None], return_std=True)
     return mean, sd
+
+
+def _fit_points(x: np.ndarray, y: np.ndarray, horizons: int) -> tuple[np.ndarray, np.ndarray]:
+    """``x, y`` (episode-major within each horizon's block) cut to at most `GPR_MAX_POINTS`:
+    the same evenly spaced episodes of every horizon."""
+    per = len(x) // horizons
+    keep = max(1, GPR_MAX_POINTS // horizons)
+    if per <= keep:
+        return x, y
+    pick = np.unique(np.linspace(0, per - 1, keep).round().astype(int))
+    rows = (np.arange(horizons)[:, None] * per + pick[None, :]).ravel()
+    return x[rows], y[rows]
 
 
 def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
@@ -51,7 +69,8 @@ def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
         jitter = rng.uniform(-0.012, 0.012, len(x)) * max(horizons)
         ax.scatter(x + jitter, y, s=6, alpha=0.25, color=c, linewidths=0)
         if np.ptp(y) > 0:
-            mean, sd = gpr_fit(np.concatenate([[0.0], x]), np.concatenate([[0.0], y]), grid)
+            fx, fy = _fit_points(x, y, len(horizons))
+            mean, sd = gpr_fit(np.concatenate([[0.0], fx]), np.concatenate([[0.0], fy]), grid)
             ax.plot(grid, mean, color=c, label=f"{team} (GPR mean)")
             ax.fill_between(grid, mean - 1.96 * sd, mean + 1.96 * sd, color=c, alpha=0.15)
         else:
