@@ -46,19 +46,29 @@ def test_eval_with_greedy_s2m2_and_random_prints_the_table_and_writes_the_files(
     assert {"milps", "binaries", "milp_seconds", "pbs_nodes", "fallback", "episode"} <= set(rows[0])
 
 
+@pytest.mark.filterwarnings("ignore:The optimal value found")  # the kernel of a constant subsample sits on its bounds
 def test_the_bridging_fit_takes_the_same_evenly_spaced_episodes_of_every_horizon():
-    from corral.study.plots import GPR_MAX_POINTS, _fit_points
+    """Above `GPR_MAX_POINTS` the kernel is fitted on the same episodes of every horizon, first
+    to last, and the posterior on every point: its mean follows the data, not the subsample."""
+    from corral.study.plots import GPR_MAX_POINTS, fit_rows, gpr_fit
 
     episodes, horizons = 200, 6
     x = np.repeat(np.arange(1.0, horizons + 1), episodes) * 100.0  # horizon-major blocks, as the plot builds them
     y = np.tile(np.arange(episodes, dtype=np.float64), horizons)  # y = the episode's index
-    fx, fy = _fit_points(x, y, horizons)
-    assert len(fx) <= GPR_MAX_POINTS and len(fx) % horizons == 0
-    per = fy.reshape(horizons, -1)
+    rows = fit_rows(len(x), horizons)
+    assert rows is not None and len(rows) <= GPR_MAX_POINTS and len(rows) % horizons == 0
+    per = y[rows].reshape(horizons, -1)
     assert (per == per[0]).all() and per[0][0] == 0 and per[0][-1] == episodes - 1  # same episodes, first to last
-    assert (fx.reshape(horizons, -1) == np.arange(1.0, horizons + 1)[:, None] * 100.0).all()
-    small_x, small_y = x[: 3 * 40], y[: 3 * 40] % 40
-    assert _fit_points(small_x, small_y, 3)[0] is small_x  # few points: every one
+    assert (x[rows].reshape(horizons, -1) == np.arange(1.0, horizons + 1)[:, None] * 100.0).all()
+    assert fit_rows(3 * 40, 3) is None  # few points: every one
+    # Values whose subsample mean (every 4th of 1, 0, 0, 0, ...: all ones) differs from the
+    # data's (0.25): the posterior on every point follows the data.
+    y = np.tile((np.arange(episodes) % 4 == 0).astype(np.float64), horizons) * 100.0
+    step = episodes // (GPR_MAX_POINTS // horizons)
+    rows = np.concatenate([np.arange(0, episodes, step) + h * episodes for h in range(horizons)])
+    assert y[rows].mean() == 100.0
+    mean, _ = gpr_fit(x, y, np.array([350.0]), rows)
+    assert abs(mean[0] - 25.0) < 5.0, mean
 
 
 def test_per_step_catch_count_matches_the_simulators_metric():

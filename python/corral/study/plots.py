@@ -1,6 +1,6 @@
 """The bridging plot (paper Fig. 15): catch steps against the horizon, every episode's value
 as a dot and, per team, a Gaussian-process regression fit (maximum likelihood, scikit-learn;
-on at most `GPR_MAX_POINTS` of the episodes) with its 95% band, extrapolated a little past the
+its kernel fitted on at most `GPR_MAX_POINTS` of the points) with its 95% band, extrapolated a little past the
 largest horizon as in the paper."""
 
 from __future__ import annotations
@@ -14,36 +14,45 @@ import numpy as np
 #: The bridging plot's title wraps at this many characters, in this font size.
 TITLE_WIDTH, TITLE_FONTSIZE = 72, 10
 
-#: Most points a team's GPR is fitted on: an exact GP costs O(n³) per likelihood evaluation,
-#: and 200 episodes × 6 horizons (1,201 points) took minutes per team; above this the fit takes
-#: the same evenly spaced episodes at every horizon (the dots still show every episode).
+#: Most points a team's GPR hyper-parameters are fitted on: an exact GP costs O(n³) per
+#: likelihood evaluation and the fit evaluates it a few hundred times (200 episodes × 6
+#: horizons, 1,201 points: 15.6 s of CPU per team, 2.1 s on 301). Above this the kernel is
+#: fitted on the same evenly spaced episodes at every horizon, and the curve and band are the
+#: posterior of that kernel on every point.
 GPR_MAX_POINTS = 300
 
 
-def gpr_fit(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def gpr_fit(
+    x: np.ndarray, y: np.ndarray, grid: np.ndarray, fit_rows: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Mean and SD of a GPR (constant × RBF + white noise, hyper-parameters by maximum
-    likelihood on normalised targets) of ``y`` against ``x``, evaluated on ``grid``."""
+    likelihood on normalised targets) of ``y`` against ``x``, evaluated on ``grid``; with
+    ``fit_rows`` the hyper-parameters come from those points only and the posterior from all."""
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 
     scale = float(max(x.max(), 1.0))
     kernel = ConstantKernel(1.0, (1e-3, 1e3)) * RBF(0.5, (0.05, 10.0)) + WhiteKernel(0.1, (1e-6, 10.0))
+    rows = slice(None) if fit_rows is None else fit_rows
     gpr = GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=2, random_state=0)
-    gpr.fit((x / scale)[:, None], y)
+    gpr.fit((x[rows] / scale)[:, None], y[rows])
+    if fit_rows is not None:
+        gpr = GaussianProcessRegressor(kernel=gpr.kernel_, normalize_y=True, optimizer=None)
+        gpr.fit((x / scale)[:, None], y)
     mean, sd = gpr.predict((grid / scale)[:, None], return_std=True)
     return mean, sd
 
 
-def _fit_points(x: np.ndarray, y: np.ndarray, horizons: int) -> tuple[np.ndarray, np.ndarray]:
-    """``x, y`` (episode-major within each horizon's block) cut to at most `GPR_MAX_POINTS`:
-    the same evenly spaced episodes of every horizon."""
-    per = len(x) // horizons
+def fit_rows(points: int, horizons: int) -> np.ndarray | None:
+    """Rows of a team's ``points`` values (one block of episodes per horizon) that its GPR's
+    hyper-parameters are fitted on: None (all) up to `GPR_MAX_POINTS`, else the same evenly
+    spaced episodes of every horizon."""
+    per = points // horizons
     keep = max(1, GPR_MAX_POINTS // horizons)
     if per <= keep:
-        return x, y
+        return None
     pick = np.unique(np.linspace(0, per - 1, keep).round().astype(int))
-    rows = (np.arange(horizons)[:, None] * per + pick[None, :]).ravel()
-    return x[rows], y[rows]
+    return (np.arange(horizons)[:, None] * per + pick[None, :]).ravel()
 
 
 def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
@@ -69,8 +78,9 @@ def bridging_plot(report: Mapping[str, Any], path: Path) -> None:
         jitter = rng.uniform(-0.012, 0.012, len(x)) * max(horizons)
         ax.scatter(x + jitter, y, s=6, alpha=0.25, color=c, linewidths=0)
         if np.ptp(y) > 0:
-            fx, fy = _fit_points(x, y, len(horizons))
-            mean, sd = gpr_fit(np.concatenate([[0.0], fx]), np.concatenate([[0.0], fy]), grid)
+            rows = fit_rows(len(x), len(horizons))  # + the origin, row 0 below
+            fit = None if rows is None else np.concatenate([[0], rows + 1])
+            mean, sd = gpr_fit(np.concatenate([[0.0], x]), np.concatenate([[0.0], y]), grid, fit)
             ax.plot(grid, mean, color=c, label=f"{team} (GPR mean)")
             ax.fill_between(grid, mean - 1.96 * sd, mean + 1.96 * sd, color=c, alpha=0.15)
         else:
