@@ -267,6 +267,39 @@ def test_init_starts_a_new_run_from_a_checkpoints_weights(scenarios, tmp_path, c
     assert not all(torch.equal(a["actors"][k], c["actors"][k]) for k in a["actors"])
 
 
+def test_init_optimizer_continues_the_checkpoints_adam_state(scenarios, tmp_path, capsys):
+    """`init_optimizer`: a run started from a checkpoint takes its Adam moments and step counts
+    (as a stage change inside one run does), so its optimiser continues where the checkpoint's
+    stopped; without it Adam starts at step 0."""
+    torch.set_num_threads(1)
+    train(plain(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)
+    ckpt = str(tmp_path / "a" / "checkpoint.pt")
+    a = read_checkpoint(ckpt)["learner"]["optimizer"]["state"]
+    steps_a = {int(v["step"]) for v in a.values()}
+    assert len(steps_a) == 1 and steps_a.pop() > 0
+    one = {"total_steps": 16}  # one update of 2 envs x 8 steps
+    runs = {}
+    for name, carry in (("b", True), ("c", False)):
+        capsys.readouterr()
+        train(plain(scenarios, tmp_path / name, init=ckpt, init_optimizer=carry, **one), tmp_path / name, progress=True)
+        assert ("[train] init_optimizer: Adam state of" in capsys.readouterr().err) == carry
+        runs[name] = read_checkpoint(tmp_path / name / "checkpoint.pt")["learner"]["optimizer"]["state"]
+    steps_a = int(next(iter(a.values()))["step"])
+    fresh = {int(v["step"]) for v in runs["c"].values()}
+    assert len(fresh) == 1 and 0 < fresh.pop() < steps_a
+    per_update = int(next(iter(runs["c"].values()))["step"])
+    assert {int(v["step"]) for v in runs["b"].values()} == {steps_a + per_update}
+    # The second moment carried: after k Adam steps b's is at least β2^k times a's (plus the
+    # new g² ≥ 0, β2 = 0.999).
+    decay = 0.999 ** per_update * (1 - 1e-5)
+    b2 = [runs["b"][i]["exp_avg_sq"] for i in sorted(a)]
+    assert all(bool((x >= decay * a[i]["exp_avg_sq"]).all()) for x, i in zip(b2, sorted(a)))
+    c2 = [runs["c"][i]["exp_avg_sq"] for i in sorted(a)]
+    assert not all(bool((x >= decay * a[i]["exp_avg_sq"]).all()) for x, i in zip(c2, sorted(a)))
+    with pytest.raises(ValueError, match="init_optimizer takes the Adam state of `init`"):
+        plain(scenarios, tmp_path / "d", init_optimizer=True)
+
+
 def test_init_from_another_architecture_or_a_missing_file_is_one_line(scenarios, tmp_path):
     torch.set_num_threads(1)
     train(plain(scenarios, tmp_path / "a"), tmp_path / "a", progress=False)

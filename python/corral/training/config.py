@@ -314,6 +314,14 @@ class TrainConfig:
     #: optimiser, generators and counters start fresh, and only the teams both train carry
     #: over. Empty: the weights start from `seed`.
     init: str = ""
+    #: With `init`: also take the Adam moments and step counts of the parameters the run
+    #: shares with the checkpoint (what a stage change inside one run carries, `carry_over`),
+    #: so a run started from a stage checkpoint continues it as the pipeline does. A fresh
+    #: Adam's first steps move every weight by about the learning rate whatever its gradient:
+    #: the paper-escape teacher-free A/B arms started from `stages/stage-6.pt` that way ran
+    #: their first updates at approx KL 0.13–0.15 (clip fraction 0.5), where the pipeline's
+    #: own stage change ran at 0.017–0.023.
+    init_optimizer: bool = False
     #: `kind -> policy` for kinds the learner does not train (absent kinds are learned).
     policies: dict[str, PolicyConfig] = field(default_factory=dict)
     #: `[[curriculum]]` stages; empty: the run is one stage (see `stages`).
@@ -325,6 +333,8 @@ class TrainConfig:
         for name in ("num_envs", "num_steps", "total_steps", "checkpoint_every", "replay_limit"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"training config: {name} must be >= 1, got {getattr(self, name)}")
+        if self.init_optimizer and not self.init:
+            raise ValueError("training config: init_optimizer takes the Adam state of `init`; set init too")
         if int(self.record_every) < 0:
             raise ValueError(f"training config: record_every must be >= 0, got {self.record_every}")
         if self.device not in ("auto", "cpu", "cuda"):

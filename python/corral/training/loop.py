@@ -60,7 +60,7 @@ from .parallel import NullLog, Ranks
 from .replay import ActionLog, LoggedEnv
 from .selfplay import EpisodeHooks, SelfPlay
 from .teacher import ScriptedTeacher
-from .sources import MixedSource, WithoutAlt, build_sources, carry_over, trained_teams
+from .sources import MixedSource, WithoutAlt, build_sources, carry_adam, carry_over, trained_teams
 from .summary import final_evaluation, plots, record_episode, stage_metrics, write_summary
 
 #: Finished training episodes a stage's `final_train_metrics` average over.
@@ -293,6 +293,8 @@ class Trainer:
             carry_over(init, self.learner)
         elif warm is not None:
             _warm_start(self.learner, warm, cfg.init, quiet=not self.progress)
+        if cfg.init_optimizer:
+            self._warm_adam()
         self.own(self.learner, cfg.seed)
         self.collector_seed = cfg.seed
         self.collector = self.make_collector(self.env, self.learner, self.spec, self.collector_seed)
@@ -388,6 +390,22 @@ class Trainer:
         if not self.pooled():
             return ()
         return tuple((s, tuple(self.sp.opponent_ids(s, self.env_steps))) for s in ("catching", "runner"))
+
+    def _warm_adam(self) -> None:
+        """`init_optimizer`: the Adam state of `cfg.init`'s parameters that this run's
+        learner shares (`carry_adam`); an error if it shares none."""
+        from corral.learner.checkpoint import learner_from_checkpoint
+
+        try:
+            src = learner_from_checkpoint(self.cfg.init, self.spec, self.device)
+        except (KeyError, RuntimeError, ValueError) as e:
+            raise ValueError(f"init {self.cfg.init}: init_optimizer cannot restore its optimiser ({e})") from None
+        count = carry_adam(src, self.learner)
+        if not count:
+            raise ValueError(f"init {self.cfg.init}: init_optimizer found no Adam state for this run's parameters "
+                             "(a checkpoint saved before its first update, or other teams)")
+        if self.progress:
+            print(f"[train] init_optimizer: Adam state of {count} parameters from {self.cfg.init}", file=sys.stderr)
 
     @functools.cached_property
     def warm_state(self) -> Mapping[str, Any]:

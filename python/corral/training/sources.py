@@ -121,15 +121,13 @@ class WithoutAlt:
         self.hook(self.mixed.without_alt(info))
 
 
-def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
-    """Copies into `dst` what it shares with `src`: the weights of actors of common kinds and
-    critic entries of the same name and shape, the Adam moments and step counts of those
-    parameters, the value normalisers of common teams, both generators and the update
-    counter. Parameters new in `dst` start fresh (no Adam state). Returns the copied weight
-    keys (`actors.<kind>.…`, `critics.<team>.…`)."""
-    copied = dst.load_weights(src.state_dict(), partial=True)  # weights and value normalisers
+def carry_adam(src: PocaLearner, dst: PocaLearner) -> int:
+    """Copies into `dst`'s optimiser the Adam moments and step counts of every parameter it
+    shares with `src` (same name and shape, one with Adam state in `src`); the others keep
+    theirs. Returns how many parameters took `src`'s state."""
     theirs_params = {f"{g}.{n}": p for g in ("actors", "critics") for n, p in getattr(src, g).named_parameters()}
     adam_state = src.optimizer.state
+    count = 0
     for key, p in ((f"{g}.{n}", p) for g in ("actors", "critics") for n, p in getattr(dst, g).named_parameters()):
         old = theirs_params.get(key)
         if old is None or old.shape != p.shape or old not in adam_state:
@@ -137,6 +135,18 @@ def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
         dst.optimizer.state[p] = {k: v.detach().clone().to(p.device) if torch.is_tensor(v) and v.dim() > 0
                                   else (v.detach().clone() if torch.is_tensor(v) else v)
                                   for k, v in adam_state[old].items()}
+        count += 1
+    return count
+
+
+def carry_over(src: PocaLearner, dst: PocaLearner) -> list[str]:
+    """Copies into `dst` what it shares with `src`: the weights of actors of common kinds and
+    critic entries of the same name and shape, the Adam moments and step counts of those
+    parameters, the value normalisers of common teams, both generators and the update
+    counter. Parameters new in `dst` start fresh (no Adam state). Returns the copied weight
+    keys (`actors.<kind>.…`, `critics.<team>.…`)."""
+    copied = dst.load_weights(src.state_dict(), partial=True)  # weights and value normalisers
+    carry_adam(src, dst)
     dst.sample_generator.set_state(src.sample_generator.get_state())
     dst.update_generator.set_state(src.update_generator.get_state())
     dst.updates = src.updates
