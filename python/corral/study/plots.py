@@ -1,7 +1,7 @@
 """The bridging plot (paper Fig. 15): catch steps against the horizon, every episode's value
 as a dot and, per team, a Gaussian-process regression fit (maximum likelihood, scikit-learn;
-its kernel fitted on at most `GPR_MAX_POINTS` of the points) with its 95% band, extrapolated a little past the
-largest horizon as in the paper."""
+its kernel fitted on at most `GPR_MAX_POINTS` of the points) with its 95% band, extrapolated
+a little past the largest horizon as in the paper."""
 
 from __future__ import annotations
 

@@ -315,8 +315,9 @@ class TrainConfig:
     #: over. Empty: the weights start from `seed`.
     init: str = ""
     #: With `init`: also take the Adam moments and step counts of the parameters the run
-    #: shares with the checkpoint (what a stage change inside one run carries, `carry_over`),
-    #: so a run started from a stage checkpoint continues it as the pipeline does. A fresh
+    #: shares with the checkpoint at its start (what a stage change inside one run carries,
+    #: `carry_over`; kinds that join at a later stage start with a fresh Adam), so a run
+    #: started from a stage checkpoint continues it as the pipeline does. A fresh
     #: Adam's first steps move every weight by about the learning rate whatever its gradient:
     #: the paper-escape teacher-free A/B arms started from `stages/stage-6.pt` that way ran
     #: their first updates at approx KL 0.13–0.15 (clip fraction 0.5), where the pipeline's
