@@ -394,10 +394,13 @@ class Trainer:
     def _warm_adam(self) -> None:
         """`init_optimizer`: the Adam state of `cfg.init`'s parameters that this run's
         learner shares (`carry_adam`); an error if it shares none."""
-        from corral.learner.checkpoint import learner_from_checkpoint
+        from corral.learner.poca_config import PocaConfig
 
+        state = self.warm_state  # read once, with the weights
         try:
-            src = learner_from_checkpoint(self.cfg.init, self.spec, self.device)
+            src = PocaLearner(self.spec, PocaConfig.from_dict(PocaConfig.saved(state["config"])), device=self.device,
+                              teams=state["teams"])
+            src.load_state_dict(state)
         except (KeyError, RuntimeError, ValueError) as e:
             raise ValueError(f"init {self.cfg.init}: init_optimizer cannot restore its optimiser ({e})") from None
         count = carry_adam(src, self.learner)
