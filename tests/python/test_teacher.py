@@ -15,12 +15,13 @@ import torch
 import corral
 from corral.baselines import make_team
 from corral.learner import PocaLearner
+from corral.learner.checkpoint import save_checkpoint
 from corral.learner.losses import imitation_loss
 from corral.learner.poca_config import PocaConfig
 from corral.learner.rollout import Collector
 from corral.train import main
 from corral.training import TrainConfig, train
-from corral.training.config import Stage, TeacherConfig
+from corral.training.config import Stage, TeacherConfig, load_train_config
 from corral.training.teacher import ScriptedTeacher
 from test_training import TINY, Killed, assert_same_run, kill_at_update
 
@@ -34,6 +35,9 @@ from test_training import TINY, Killed, assert_same_run, kill_at_update
     ({"assignment": "closest"}, "assignment must be 'nearest' or 'hungarian'"),
     ({"wieght": 1.0}, "wieght"),
     ("greedy", "teacher must be a table"),
+    ({"team": "checkpoint"}, "a checkpoint teacher needs path"),
+    ({"team": "pursuit", "path": "a.pt"}, "teacher path is for team = \"checkpoint\""),
+    ({"team": "checkpoint", "path": "a.pt", "sensing": "state"}, "sensing must be 'obs'"),
 ])
 def test_bad_teacher_tables_are_errors_naming_the_stage(teacher, message):
     with pytest.raises(ValueError, match="stage 's'") as e:
@@ -174,3 +178,41 @@ def test_a_run_with_a_teacher_stage_killed_mid_stage_resumes_bit_for_bit(scenari
     monkeypatch.undo()
     assert main(["--resume", str(tmp_path / "cut"), "--quiet"]) == 0
     assert_same_run(tmp_path / "full", tmp_path / "cut")
+
+
+def test_a_checkpoint_teacher_labels_every_robot_of_its_envs_with_the_checkpoints_deterministic_actions(scenarios, tmp_path):
+    """`team = "checkpoint"`: the labels are the checkpoint's `tanh(mean)` in the learner's
+    own states, for every living robot of the first `envs` envs, runner in sight or not;
+    its path resolves against the config file; a missing file or kind is an error."""
+    torch.set_num_threads(1)
+    env = _env(scenarios, **{"comms.runner_positions": "relay", "robots.observer.count": 0,
+                             "robots.communication.count": 0, "robots.catcher.grid": {"size": 2, "cell": 0.5}})
+    anchor = PocaLearner(env.spec, PocaConfig(**TINY), seed=7)
+    save_checkpoint(tmp_path / "anchor" / "checkpoint.pt", anchor)
+    (tmp_path / "cfg").mkdir()
+    (tmp_path / "cfg" / "run.toml").write_text(
+        f'scenario = "{scenarios / "smoke-all.toml"}"\n[[curriculum]]\nname = "anchored"\n'
+        'teacher = { team = "checkpoint", path = "../anchor/checkpoint.pt", envs = 3, weight = 1.0 }\n')
+    tc = load_train_config(tmp_path / "cfg" / "run.toml").curriculum[0].teacher
+    assert Path(tc.path).resolve() == (tmp_path / "anchor" / "checkpoint.pt").resolve()
+    learner = PocaLearner(env.spec, PocaConfig(**TINY), seed=0)  # other weights than the anchor's
+    runners = {"runner": corral.learner.FleePolicy(env.spec, kind="runner", seed=1, speed=0.5)}
+    collector = Collector(env, learner, 16, runners, ScriptedTeacher(tc, env, list(learner.kinds)))
+    collector.reset(seed=4)
+    obs0, _, _ = collector.latest()
+    first = {k: np.array(v)[:3] for k, v in obs0["catcher"].items()}  # copies: the env writes its arrays in place
+    buf = collector.collect()
+    want = anchor.snapshot("catcher", deterministic=True).act("catcher", first, None)
+    assert torch.allclose(buf.teacher["catcher"][0, :3], torch.from_numpy(want), atol=1e-6)
+    mine = learner.snapshot("catcher", deterministic=True).act("catcher", first, None)
+    assert not np.allclose(want, mine, atol=1e-3)  # the labels are the anchor's, not the learner's own
+    mask = buf.teacher_mask["catcher"]
+    assert torch.equal(mask[:, :3], buf.alive["catcher"][:-1, :3]) and not mask[:, 3:].any()
+    sees = buf.obs["catcher"]["runners_mask"][:-1, :3].flatten(2).any(-1)
+    assert not sees.all()  # some labelled steps see no runner: the anchor holds the search too
+    with pytest.raises(ValueError, match="is not a file"):
+        ScriptedTeacher(TeacherConfig(team="checkpoint", path=str(tmp_path / "none.pt")), env, list(learner.kinds))
+    with pytest.raises(ValueError, match=r"no policy for kinds \['catcher'\]"):
+        only_obs = PocaLearner(_env(scenarios, **{"robots.catcher.count": 0}).spec, PocaConfig(**TINY), seed=0)
+        save_checkpoint(tmp_path / "obs.pt", only_obs)
+        ScriptedTeacher(TeacherConfig(team="checkpoint", path=str(tmp_path / "obs.pt")), env, list(learner.kinds))

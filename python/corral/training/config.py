@@ -61,20 +61,23 @@ from .policy_config import CheckpointPolicyConfig, LearnPolicy, PolicyConfig, po
 
 # ----------------------------------------------------------------------------- teacher
 
-#: Scripted teams a stage's `teacher` may name: `greedy` (the baseline, `assignment` as
-#: set) and `pursuit` (the greedy catchers without the potential field, each after its
-#: nearest runner: pure pursuit with the greedy team's high-gain steering and reversing,
-#: whose actions are a function of one catcher's own observations).
-TEACHERS = ("greedy", "pursuit")
+#: Teams a stage's `teacher` may name: `greedy` (the baseline, `assignment` as set),
+#: `pursuit` (the greedy catchers without the potential field, each after its nearest
+#: runner: pure pursuit with the greedy team's high-gain steering and reversing, whose
+#: actions are a function of one catcher's own observations) and `checkpoint` (the
+#: deterministic actors of a trained run, `path`: an anchor to an earlier team, e.g. the
+#: end of a teacher stage, that can be annealed to 0).
+TEACHERS = ("greedy", "pursuit", "checkpoint")
 
 
 @dataclass
 class TeacherConfig:
-    """A stage's `teacher` table: a scripted team whose actions in the learner's own states
-    the learned `kinds` imitate (DAgger), next to their MA-POCA loss (`corral.learner.losses.imitation_loss`).
-    The teacher labels a robot only while its team sees a runner (`training.teacher`)."""
+    """A stage's `teacher` table: a scripted team (or a checkpoint's actors) whose actions in
+    the learner's own states the learned `kinds` imitate (DAgger), next to their MA-POCA loss
+    (`corral.learner.losses.imitation_loss`). A scripted teacher labels a robot only while
+    its team sees a runner, a checkpoint one every robot (`training.teacher`)."""
 
-    #: The scripted team (`TEACHERS`): `greedy` or `pursuit`.
+    #: The team (`TEACHERS`): `greedy`, `pursuit` or `checkpoint`.
     team: str = "greedy"
     #: Learned kinds it labels.
     kinds: list[str] = field(default_factory=lambda: ["catcher"])
@@ -94,8 +97,17 @@ class TeacherConfig:
     #: `hungarian` (the greedy baseline's one-to-one assignment over the whole team, which
     #: an actor of one catcher cannot infer from its own observations).
     assignment: str = "nearest"
+    #: With `team = "checkpoint"`: the checkpoint whose actors label (their `tanh(mean)`);
+    #: relative to the config file. Its kinds' observations must be this run's.
+    path: str = ""
 
     def __post_init__(self) -> None:
+        if self.team == "checkpoint" and not self.path:
+            raise ValueError("a checkpoint teacher needs path = \"<checkpoint.pt>\"")
+        if self.team != "checkpoint" and self.path:
+            raise ValueError(f"teacher path is for team = \"checkpoint\"; team {self.team!r} is scripted")
+        if self.team == "checkpoint" and self.sensing != "obs":
+            raise ValueError("a checkpoint teacher reads the learner's observations; sensing must be 'obs'")
         if self.assignment not in ("nearest", "hungarian"):
             raise ValueError(f"teacher assignment must be 'nearest' or 'hungarian', got {self.assignment!r}")
         if self.team not in TEACHERS:
@@ -383,6 +395,8 @@ class TrainConfig:
         for st in v["curriculum"]:
             st.policies = {k: _resolved(p, base) for k, p in st.policies.items()}
             st.mix = {k: _resolved(p, base) for k, p in st.mix.items()}
+            if st.teacher is not None and st.teacher.path:
+                st.teacher.path = resolve_path(st.teacher.path, base)
         if v.get("selfplay") is not None:
             v["selfplay"] = SelfPlayConfig.from_dict(v["selfplay"])
         v["scenario"] = resolve_path(str(v["scenario"]), base)
@@ -493,6 +507,8 @@ def checkpoint_config(values: Mapping[str, Any], checkpoint: str | os.PathLike[s
     for st in cfg.curriculum:
         st.policies = {k: _resolved(p, None, find) for k, p in st.policies.items()}
         st.mix = {k: _resolved(p, None, find) for k, p in st.mix.items()}
+        if st.teacher is not None and st.teacher.path:
+            st.teacher.path = find(st.teacher.path)
     return cfg
 
 
@@ -530,6 +546,10 @@ def _read_table(path: Path, depth: int = 0) -> dict[str, Any]:
         for pol in (pols or {}).values() if isinstance(pols, dict) else ():
             if isinstance(pol, dict) and "path" in pol:
                 pol["path"] = resolve_path(str(pol["path"]), path.parent)
+    for st in stages:
+        teacher = st.get("teacher")
+        if isinstance(teacher, dict) and "path" in teacher:
+            teacher["path"] = resolve_path(str(teacher["path"]), path.parent)
     parent = table.pop("extends", None)
     remove = table.pop("remove", None)
     if parent is None:

@@ -17,10 +17,17 @@ Only the first `envs` envs are labelled each step: a `greedy` call costs about 1
 and kind in Python (its assignment and potential field go env by env). The `pursuit`
 catchers are one vectorised pass over every env (`GreedyTeam._pursuit`: 1.5 ms for 128
 paper-sim envs against 100 ms env by env), so a pursuit teacher can label them all.
+
+A `checkpoint` teacher is the deterministic actors of a trained run (`path`): an anchor to
+an earlier team (the end of a teacher stage, say) whose weight can anneal to 0 while
+reinforcement learning takes over. It labels every robot of its kinds in its envs, seeing a
+runner or not (the anchor holds the search too), and reads what the learner reads.
 """
 
 from __future__ import annotations
 
+import json
+import os
 from typing import Any, Mapping, Sequence
 
 import numpy as np
@@ -28,8 +35,31 @@ import numpy as np
 from .config import TeacherConfig
 
 
+#: Checkpoint teachers read so far, by file version, scenario and kinds: a stage rebuilds its
+#: collector (and so its teacher) at every opponent change.
+_ACTORS: dict[tuple[str, float, str, tuple[str, ...]], dict[str, Any]] = {}
+
+
+def _checkpoint_actors(path: str, spec: Mapping[str, Any], kinds: tuple[str, ...]) -> dict[str, Any]:
+    """The deterministic actors of `kinds` in the checkpoint `path` (`actors_only`: its
+    critics are not needed)."""
+    from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
+
+    key = (os.path.abspath(path), os.path.getmtime(path), json.dumps(spec, sort_keys=True), kinds)
+    if key not in _ACTORS:
+        held = sorted({name.split(".", 1)[0] for name in read_checkpoint(path)["learner"]["actors"]})
+        absent = sorted(set(kinds) - set(held))
+        if absent:
+            raise ValueError(f"teacher checkpoint {path} has no policy for kinds {absent} (it has {held})")
+        learner = learner_from_checkpoint(path, spec, actors_only=True)
+        _ACTORS.clear()
+        _ACTORS[key] = {k: learner.snapshot(k, deterministic=True) for k in kinds}
+    return _ACTORS[key]
+
+
 class ScriptedTeacher:
-    """A `corral.learner.rollout.Teacher` from a scripted catching team of `env`."""
+    """A `corral.learner.rollout.Teacher` from a scripted catching team of `env`, or from
+    a checkpoint's actors (`team = "checkpoint"`)."""
 
     def __init__(self, cfg: TeacherConfig, env: Any, trained: Sequence[str], seed: int = 0) -> None:
         from corral.baselines import make_team
@@ -40,7 +70,11 @@ class ScriptedTeacher:
         self.cfg = cfg
         self.kinds = list(cfg.kinds)
         self.envs = min(int(cfg.envs), int(env.num_envs))
-        if cfg.team == "pursuit":
+        if cfg.team == "checkpoint":
+            if not os.path.isfile(cfg.path):
+                raise ValueError(f"teacher checkpoint {cfg.path!r} is not a file")
+            self.sources = _checkpoint_actors(cfg.path, env.spec, tuple(self.kinds))
+        elif cfg.team == "pursuit":
             self.sources = make_team("pursuit", env, seed, sensing=cfg.sensing)
         else:
             self.sources = make_team(cfg.team, env, seed, sensing=cfg.sensing, assignment=cfg.assignment)
@@ -51,7 +85,7 @@ class ScriptedTeacher:
     def label(self, kind: str, obs: Mapping[str, np.ndarray], state: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         act = np.asarray(self.sources[kind].act(kind, obs, state), np.float32)
         n = act.shape[1]
-        if self.cfg.sensing == "state" or "runners_mask" not in obs:
+        if self.cfg.team == "checkpoint" or self.cfg.sensing == "state" or "runners_mask" not in obs:
             sees = np.ones(act.shape[0], bool)
         else:
             mask = np.asarray(obs["runners_mask"])
