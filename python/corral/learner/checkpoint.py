@@ -80,8 +80,16 @@ def learner_from_checkpoint(
     plays on a scenario with fewer of its kinds (catchers without the observers and comm
     robots they trained with); its critics keep their initial weights."""
     payload = read_checkpoint(path)
-    state = payload["learner"]
     seed = int(((payload.get("extra") or {}).get("config") or {}).get("seed", 0))
+    return learner_from_state(payload["learner"], spec, device, seed, load, actors_only, where=str(path))
+
+
+def learner_from_state(
+    state: Mapping[str, Any], spec: Mapping[str, Any], device: Any = "cpu", seed: int = 0, load: bool = True,
+    actors_only: bool = False, where: str = "checkpoint",
+) -> Any:
+    """`learner_from_checkpoint` from a checkpoint's learner state already read (its
+    `["learner"]` entry); `where` names it in errors."""
     learner = PocaLearner(spec, PocaConfig.from_dict(PocaConfig.saved(state["config"])), seed=seed, device=device, teams=state["teams"])
     if load:
         try:
@@ -93,7 +101,7 @@ def learner_from_checkpoint(
                 learner.load_state_dict(state)
         except RuntimeError as e:
             first = next((line.strip() for line in str(e).splitlines() if "size mismatch" in line), str(e).splitlines()[0])
-            raise ValueError(f"{path}: its networks do not fit the observations of this scenario ({first}); it was "
+            raise ValueError(f"{where}: its networks do not fit the observations of this scenario ({first}); it was "
                              "trained on another observation layout (another scenario or Corral version)") from None
     return learner
 

@@ -394,13 +394,10 @@ class Trainer:
     def _warm_adam(self) -> None:
         """`init_optimizer`: the Adam state of `cfg.init`'s parameters that this run's
         learner shares (`carry_adam`); an error if it shares none."""
-        from corral.learner.poca_config import PocaConfig
+        from corral.learner.checkpoint import learner_from_state
 
-        state = self.warm_state  # read once, with the weights
         try:
-            src = PocaLearner(self.spec, PocaConfig.from_dict(PocaConfig.saved(state["config"])), device=self.device,
-                              teams=state["teams"])
-            src.load_state_dict(state)
+            src = learner_from_state(self.warm_state, self.spec, self.device, where=self.cfg.init)  # read once, with the weights
         except (KeyError, RuntimeError, ValueError) as e:
             raise ValueError(f"init {self.cfg.init}: init_optimizer cannot restore its optimiser ({e})") from None
         count = carry_adam(src, self.learner)

@@ -43,15 +43,16 @@ _ACTORS: dict[tuple[str, float, str, tuple[str, ...]], dict[str, Any]] = {}
 def _checkpoint_actors(path: str, spec: Mapping[str, Any], kinds: tuple[str, ...]) -> dict[str, Any]:
     """The deterministic actors of `kinds` in the checkpoint `path` (`actors_only`: its
     critics are not needed)."""
-    from corral.learner.checkpoint import learner_from_checkpoint, read_checkpoint
+    from corral.learner.checkpoint import learner_from_state, read_checkpoint
 
     key = (os.path.abspath(path), os.path.getmtime(path), json.dumps(spec, sort_keys=True), kinds)
     if key not in _ACTORS:
-        held = sorted({name.split(".", 1)[0] for name in read_checkpoint(path)["learner"]["actors"]})
+        state = read_checkpoint(path)["learner"]  # read once: the kinds it holds, then its actors
+        held = sorted({name.split(".", 1)[0] for name in state["actors"]})
         absent = sorted(set(kinds) - set(held))
         if absent:
             raise ValueError(f"teacher checkpoint {path} has no policy for kinds {absent} (it has {held})")
-        learner = learner_from_checkpoint(path, spec, actors_only=True)
+        learner = learner_from_state(state, spec, actors_only=True, where=path)
         _ACTORS.clear()
         _ACTORS[key] = {k: learner.snapshot(k, deterministic=True) for k in kinds}
     return _ACTORS[key]
